@@ -1,0 +1,5 @@
+import sys
+
+from vinjector.cli import main
+
+sys.exit(main())

@@ -1,0 +1,61 @@
+"""The ``vinjector`` command line: one module per subcommand (cantools' layout).
+
+Each module in ``SUBCOMMANDS`` defines ``add_subparser(subparsers)`` that registers its
+parser with ``func=run``; ``run(args)`` returns the exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS = [
+    "shot",
+    "validate",
+    "calibrate",
+    "sensitivity",
+    "map",
+    "serve",
+    "replay",
+    "report",
+    "scenario",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from vinjector import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="vinjector",
+        description="A virtual common-rail diesel injector on CAN for testing ECU software.",
+    )
+    parser.add_argument("--version", action="version", version=f"vinjector {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    subparsers.required = True
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"vinjector.cli.{name}")
+        except ModuleNotFoundError as exc:
+            # Only a subcommand module that is not written yet may be absent.
+            if exc.name != f"vinjector.cli.{name}":
+                raise
+            continue
+        module.add_subparser(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, OSError) as exc:
+        print(f"vinjector {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""Engineering units at the edges: parse ``5ms``, ``5000us``, ``500bar``, ``50MPa``.
+
+Everything returned is SI (seconds, pascals, fractions). A bare number is refused: a
+command-line value without its unit is the classic source of a factor-1000 error.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from vinjector.errors import UsageError
+
+DURATION_UNITS_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9}
+PRESSURE_UNITS_PA = {"pa": 1.0, "kpa": 1e3, "mpa": 1e6, "gpa": 1e9, "bar": 1e5, "mbar": 1e2}
+
+_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Zµ%]*)\s*$")
+
+
+def _parse(text: str, units: dict[str, float], kind: str) -> float:
+    match = _NUMBER_UNIT.match(str(text))
+    allowed = ", ".join(units)
+    if not match:
+        raise UsageError(f"{kind} {text!r} is not a number with a unit (one of: {allowed})")
+    number, unit = match.groups()
+    scale = units.get(unit) if unit in units else units.get(unit.lower())
+    if not unit:
+        raise UsageError(f"{kind} {text!r} has no unit; expected one of: {allowed}")
+    if scale is None:
+        raise UsageError(f"{kind} {text!r} has unknown unit {unit!r}; expected one of: {allowed}")
+    value = float(number) * scale
+    if not math.isfinite(value):
+        raise UsageError(f"{kind} {text!r} is not finite")
+    return value
+
+
+def parse_duration_s(text: str) -> float:
+    """``"5ms"`` -> 0.005."""
+    return _parse(text, DURATION_UNITS_S, "duration")
+
+
+def parse_pressure_pa(text: str) -> float:
+    """``"500bar"`` -> 5e7."""
+    return _parse(text, PRESSURE_UNITS_PA, "pressure")
+
+
+def parse_fraction(text: str) -> float:
+    """``"2%"`` -> 0.02; a bare number is taken as a fraction."""
+    text = str(text).strip()
+    try:
+        if text.endswith("%"):
+            return float(text[:-1]) / 100.0
+        return float(text)
+    except ValueError:
+        raise UsageError(f"fraction {text!r} is not a number or a percentage like '2%'") from None
+
+
+def parse_range(text: str, parse) -> np.ndarray:
+    """``"0.2ms:10ms:0.2ms"`` -> array of values from start to stop inclusive.
+
+    A single value (no colon) gives a one-element array; a comma-separated list is taken
+    as it is.
+    """
+    text = str(text)
+    if "," in text:
+        return np.array([parse(part) for part in text.split(",")])
+    parts = text.split(":")
+    if len(parts) == 1:
+        return np.array([parse(parts[0])])
+    if len(parts) != 3:
+        raise UsageError(f"range {text!r} is not START:STOP:STEP (e.g. 0.2ms:10ms:0.2ms)")
+    start, stop, step = (parse(p) for p in parts)
+    if step <= 0 or stop < start:
+        raise UsageError(f"range {text!r} needs STEP > 0 and STOP >= START")
+    count = int(math.floor((stop - start) / step + 1e-9)) + 1
+    if count > 100_000:
+        raise UsageError(f"range {text!r} has {count} points; at most 100000 are allowed")
+    return start + step * np.arange(count)
