@@ -1,0 +1,904 @@
+"""Read a scenario file into typed steps, reporting every mistake with its line and a hint.
+
+A file is read with ``tomllib`` (data only: nothing in it is executed) and then checked
+completely: unknown keys and step kinds, wrong types, values without units, unknown message
+and signal names (against the DBC), unknown choice names, values outside the DBC's range.
+``load_scenario`` raises ``ScenarioError`` listing every mistake; nothing is sent then.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from vinjector.errors import UsageError
+from vinjector.scenario import dbc as names
+from vinjector.scenario.lines import LineMap
+from vinjector.scenario.model import (
+    CountFramesStep,
+    Defaults,
+    DeviceSpec,
+    EngineCycleStep,
+    EngineStateStep,
+    Expectation,
+    ExpectMessageStep,
+    FaultStep,
+    InjectStep,
+    Matcher,
+    Pulse,
+    RawStep,
+    ReplyExpect,
+    Scenario,
+    StreamStep,
+    SweepStep,
+    WaitStep,
+)
+from vinjector.units import DURATION_UNITS_S, parse_duration_s, parse_pressure_pa
+
+STEP_KINDS = (
+    "engine_state",
+    "inject",
+    "engine_cycle",
+    "sweep",
+    "wait",
+    "fault",
+    "raw",
+    "stream",
+    "expect_message",
+    "count_frames",
+)
+TRENDS = ("increasing", "decreasing", "non-decreasing", "non-increasing")
+_COMMON_STEP_KEYS = ("kind", "label")
+_REPLY_KEYS = ("deadline", "reply")
+
+
+@dataclass
+class Mistake:
+    """One thing wrong in a scenario file."""
+
+    path: str
+    line: int | None
+    message: str
+    hint: str = ""
+
+    def __str__(self) -> str:
+        where = f"{self.path}:{self.line}" if self.line else self.path
+        text = f"{where}: {self.message}"
+        if self.hint:
+            text += f" (hint: {self.hint})"
+        return text
+
+
+class ScenarioError(UsageError):
+    """A scenario file has mistakes; ``mistakes`` lists each with its line."""
+
+    def __init__(self, mistakes: list[Mistake]):
+        self.mistakes = mistakes
+        super().__init__("\n".join(str(m) for m in mistakes))
+
+
+class _Skip(Exception):
+    """Raised inside a step once a mistake makes the rest of it meaningless."""
+
+
+def _suggest(word: str, options) -> str:
+    options = list(options)
+    close = difflib.get_close_matches(str(word), options, n=1, cutoff=0.6)
+    if close:
+        return f"did you mean {close[0]!r}?"
+    if len(options) <= 12:
+        return "expected one of: " + ", ".join(options)
+    return ""
+
+
+def _type_name(value: Any) -> str:
+    return {
+        bool: "boolean",
+        int: "integer",
+        float: "float",
+        str: "string",
+        list: "array",
+        dict: "table",
+    }.get(type(value), type(value).__name__)
+
+
+def physical_choices(sig) -> dict[float, str]:
+    """A signal's choices as ``physical value -> name`` (the DBC keys them by raw value)."""
+    out = {}
+    for raw, name in (getattr(sig, "choices", None) or {}).items():
+        out[round(float(raw) * sig.scale + sig.offset, 6)] = str(name)
+    return out
+
+
+class _Parser:
+    def __init__(self, text: str, source: str, db, base_dir: Path | None):
+        self.source = source
+        self.db = db
+        self.base_dir = base_dir
+        self.mistakes: list[Mistake] = []
+        self.text = text
+        self.lines = LineMap(text)
+        self.doc: dict = {}
+
+    # -- reporting -------------------------------------------------------------------
+
+    def line(self, path) -> int | None:
+        return self.lines.line_of(tuple(path))
+
+    def mistake(self, path, message: str, hint: str = "") -> None:
+        self.mistakes.append(Mistake(self.source, self.line(path), message, hint))
+
+    def where(self, path) -> str:
+        out = ""
+        for part in path:
+            out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else part)
+        return out
+
+    # -- typed getters ---------------------------------------------------------------
+
+    def check_keys(self, table: dict, path, allowed, what: str, extra_ok: Callable = None):
+        for key in table:
+            if key in allowed or (extra_ok is not None and extra_ok(key)):
+                continue
+            self.mistake(path + (key,), f"unknown key {key!r} in {what}", _suggest(key, allowed))
+
+    def get(self, table, path, key, types, default=None, required=False, what="value"):
+        if key not in table:
+            if required:
+                self.mistake(path, f"missing {key!r} in {self.where(path) or 'file'}",
+                             f"add `{key} = ...`")
+                raise _Skip
+            return default
+        value = table[key]
+        types = types if isinstance(types, tuple) else (types,)
+        ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
+        if float in types and isinstance(value, int) and not isinstance(value, bool):
+            ok = True
+        if not ok:
+            expected = " or ".join(_type_name(t()) if t is not bool else "a boolean" for t in types)
+            self.mistake(path + (key,),
+                         f"{key!r} must be {expected}, got {_type_name(value)} {value!r}",
+                         f"write it like `{key} = {self._example(types[0])}`")
+            if required:
+                raise _Skip
+            return default
+        return value
+
+    @staticmethod
+    def _example(t) -> str:
+        return {int: "4", float: "1.5", str: '"text"', bool: "true", list: "[...]",
+                dict: "{ ... }"}.get(t, "...")
+
+    def duration(self, table, path, key, default=None, required=False) -> float | None:
+        if key not in table:
+            if required:
+                self.mistake(path, f"missing {key!r}", f'add `{key} = "10ms"`')
+                raise _Skip
+            return default
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, str):
+            self.mistake(path + (key,), f"{key!r} must be a duration with a unit, got "
+                         f"{_type_name(value)} {value!r}",
+                         f'write it with a unit, e.g. `{key} = "{value}ms"`')
+            if required:
+                raise _Skip
+            return default
+        try:
+            seconds = parse_duration_s(value)
+        except ValueError as exc:
+            self.mistake(path + (key,), f"{key!r}: {exc}", 'e.g. "10ms", "500us", "2s"')
+            if required:
+                raise _Skip from None
+            return default
+        if seconds < 0:
+            self.mistake(path + (key,), f"{key!r} is negative", "durations are >= 0")
+            raise _Skip
+        return seconds
+
+    # -- DBC signals -----------------------------------------------------------------
+
+    def message(self, name: str, path):
+        try:
+            return self.db.get_message_by_name(name)
+        except KeyError:
+            self.mistake(path, f"unknown message {name!r} (not in the DBC)",
+                         _suggest(name, [m.name for m in self.db.messages]))
+            raise _Skip from None
+
+    def signal_value(self, sig, value, path, check_range=True) -> float | None:
+        """A scenario value for DBC signal ``sig`` -> the physical value (DBC unit), or the
+        integer of a choice. Reports a mistake and returns None when it is not one."""
+        unit = sig.unit or ""
+        choices = {name: v for v, name in physical_choices(sig).items()}
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            self.mistake(path, f"{sig.name} must be a number or a string, got "
+                         f"{_type_name(value)} {value!r}",
+                         f"a number in {unit or 'the signal unit'}" +
+                         (f" or one of {', '.join(choices)}" if choices else ""))
+            return None
+        if isinstance(value, str):
+            if value in choices:
+                return choices[value]
+            number = self._number_with_unit(value, unit)
+            if number is None:
+                if choices and not re.match(r"^\s*[-+\d.]", value):
+                    self.mistake(path, f"{value!r} is not a choice of {sig.name}",
+                                 _suggest(value, choices))
+                else:
+                    self.mistake(path, f"{value!r} is not a value for {sig.name} "
+                                 f"(unit {unit or 'none'})",
+                                 f"write a number in {unit or 'the signal unit'}" +
+                                 (f', or e.g. "4ms" for us' if unit == "us" else ""))
+                return None
+            value = number
+        value = round(float(value), 6)
+        if not math.isfinite(value):
+            self.mistake(path, f"{sig.name} value {value!r} is not finite", "")
+            return None
+        if check_range and sig.minimum is not None and sig.maximum is not None:
+            if not (sig.minimum - 1e-9 <= value <= sig.maximum + 1e-9):
+                self.mistake(path, f"{sig.name} = {value:g} {unit} is outside the DBC range "
+                             f"[{sig.minimum:g}, {sig.maximum:g}]",
+                             "use a `raw` step to send out-of-range values on purpose")
+                return None
+        return value
+
+    @staticmethod
+    def _number_with_unit(text: str, unit: str) -> float | None:
+        text = text.strip()
+        try:
+            if unit == "us":
+                return parse_duration_s(text) / 1e-6
+            if unit == "ms":
+                return parse_duration_s(text) / 1e-3
+            if unit == "s":
+                return parse_duration_s(text)
+            if unit == "bar":
+                return parse_pressure_pa(text) / 1e5
+        except ValueError:
+            return None
+        match = re.match(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S*)$", text)
+        if not match:
+            return None
+        number, suffix = match.groups()
+        if suffix and suffix.lower() != unit.lower():
+            return None
+        return float(number)
+
+    def signals(self, table: dict, path, msg, own_keys, check_range=True,
+                required=()) -> dict[str, float]:
+        """The keys of ``table`` that are not in ``own_keys`` are ``msg``'s signals."""
+        sigs = {s.name: s for s in msg.signals}
+        settable = [n for n in sigs if n not in names.E2E_SIGNALS]
+        out: dict[str, float] = {}
+        for key, value in table.items():
+            if key in own_keys:
+                continue
+            if key in names.E2E_SIGNALS and key in sigs:
+                self.mistake(path + (key,), f"{key} is filled by the sender (E2E)",
+                             "use a `raw` step with `counter = ...` / `crc = ...` to spoil it")
+                continue
+            if key not in sigs:
+                self.mistake(path + (key,), f"unknown signal {key!r} of {msg.name}",
+                             _suggest(key, list(own_keys) + settable))
+                continue
+            v = self.signal_value(sigs[key], value, path + (key,), check_range)
+            if v is not None:
+                out[key] = v
+        for key in required:
+            if key not in table:
+                self.mistake(path, f"missing signal {key!r} of {msg.name}", f"add `{key} = ...`")
+        return out
+
+    # -- expectations ----------------------------------------------------------------
+
+    def matcher(self, sig, spec, path) -> Matcher | None:
+        unit = sig.unit or ""
+        choices = physical_choices(sig) or None
+
+        def val(v, p):
+            return self.signal_value(sig, v, p, check_range=False)
+
+        if not isinstance(spec, dict):
+            v = val(spec, path)
+            return None if v is None else Matcher("exact", value=v, unit=unit, choices=choices)
+        keys = set(spec)
+        allowed = ("approx", "rel", "abs", "min", "max", "one_of")
+        self.check_keys(spec, path, allowed, f"the expectation on {sig.name}")
+        if keys - set(allowed):
+            return None
+        if "one_of" in spec:
+            if keys != {"one_of"} or not isinstance(spec["one_of"], list) or not spec["one_of"]:
+                self.mistake(path + ("one_of",), "`one_of` takes a non-empty array, alone",
+                             'e.g. `{ one_of = ["OK", "OVERLOAD"] }`')
+                return None
+            vals = [val(v, path + ("one_of", i)) for i, v in enumerate(spec["one_of"])]
+            if None in vals:
+                return None
+            return Matcher("one_of", values=tuple(vals), unit=unit, choices=choices)
+        if "approx" in spec:
+            if keys - {"approx", "rel", "abs"} or not keys & {"rel", "abs"}:
+                self.mistake(path, f"`approx` on {sig.name} needs `rel` and/or `abs` "
+                             "(and no min/max)", '`{ approx = 114, rel = "2%" }`')
+                return None
+            v = val(spec["approx"], path + ("approx",))
+            rel = abs_ = None
+            if "rel" in spec:
+                rel = self._fraction(spec["rel"], path + ("rel",))
+            if "abs" in spec:
+                abs_ = val(spec["abs"], path + ("abs",))
+            if v is None or ("rel" in spec and rel is None) or ("abs" in spec and abs_ is None):
+                return None
+            return Matcher("approx", value=v, rel=rel, abs=abs_, unit=unit)
+        if keys & {"rel", "abs"}:
+            self.mistake(path, "`rel`/`abs` need `approx`", '`{ approx = 114, rel = "2%" }`')
+            return None
+        if not keys & {"min", "max"}:
+            self.mistake(path, f"empty expectation on {sig.name}",
+                         "give a value, `{ min = .., max = .. }`, `{ approx = .., rel = .. }` "
+                         "or `{ one_of = [..] }`")
+            return None
+        lo = val(spec["min"], path + ("min",)) if "min" in spec else None
+        hi = val(spec["max"], path + ("max",)) if "max" in spec else None
+        if ("min" in spec and lo is None) or ("max" in spec and hi is None):
+            return None
+        if lo is not None and hi is not None and lo > hi:
+            self.mistake(path, f"min {lo:g} > max {hi:g}", "swap them")
+            return None
+        return Matcher("range", minimum=lo, maximum=hi, unit=unit)
+
+    def _fraction(self, value, path) -> float | None:
+        if isinstance(value, str) and value.strip().endswith("%"):
+            try:
+                return float(value.strip()[:-1]) / 100.0
+            except ValueError:
+                pass
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        self.mistake(path, f"relative tolerance {value!r} is not a fraction or a percentage",
+                     'e.g. `rel = "2%"` or `rel = 0.02`')
+        return None
+
+    def reply_expect(self, table, path, what="expect") -> ReplyExpect:
+        if not isinstance(table, dict):
+            self.mistake(path, f"`{what}` must be a table, got {_type_name(table)}",
+                         '`expect = { Status = "OK" }` or a `[steps.expect]` table')
+            return ReplyExpect()
+        sigs = names.result_signals(self.db)
+        out = ReplyExpect(line=self.line(path))
+        for key, spec in table.items():
+            p = path + (key,)
+            if key == "deadline":
+                try:
+                    out.deadline_s = self.duration(table, path, "deadline")
+                except _Skip:
+                    pass
+            elif key == "reply":
+                if not isinstance(spec, bool):
+                    self.mistake(p, "`reply` must be true or false",
+                                 "`reply = false` expects that no result comes back")
+                else:
+                    out.reply = spec
+            elif key in sigs:
+                m = self.matcher(sigs[key], spec, p)
+                if m is not None:
+                    out.expectations.append(Expectation(key, m, self.line(p)))
+            else:
+                self.mistake(p, f"unknown result signal {key!r}",
+                             _suggest(key, list(_REPLY_KEYS) + list(sigs)))
+        if not out.reply and out.expectations:
+            self.mistake(path, "`reply = false` with expectations on the reply",
+                         "drop one of them")
+        return out
+
+    def message_expectations(self, msg, table, path) -> list[Expectation]:
+        if not isinstance(table, dict):
+            self.mistake(path, "`expect` must be a table", '`expect = { DeviceState = ... }`')
+            return []
+        sigs = {s.name: s for s in msg.signals}
+        out = []
+        for key, spec in table.items():
+            p = path + (key,)
+            if key not in sigs:
+                self.mistake(p, f"unknown signal {key!r} of {msg.name}", _suggest(key, sigs))
+                continue
+            m = self.matcher(sigs[key], spec, p)
+            if m is not None:
+                out.append(Expectation(key, m, self.line(p)))
+        return out
+
+    # -- the document ----------------------------------------------------------------
+
+    def parse(self) -> Scenario | None:
+        try:
+            self.doc = tomllib.loads(self.text)
+        except tomllib.TOMLDecodeError as exc:
+            match = re.search(r"line (\d+)", str(exc))
+            self.mistakes.append(Mistake(self.source, int(match.group(1)) if match else None,
+                                         f"not valid TOML: {exc}",
+                                         "check quotes, brackets and `key = value` syntax"))
+            return None
+        doc = self.doc
+        self.check_keys(doc, (), ("scenario", "device", "defaults", "steps"), "the file")
+        head = doc.get("scenario", {})
+        name = Path(self.source).stem
+        description = ""
+        if not isinstance(head, dict):
+            self.mistake(("scenario",), "`scenario` must be a table", "`[scenario]`")
+            head = {}
+        self.check_keys(head, ("scenario",), ("name", "description"), "[scenario]")
+        try:
+            name = self.get(head, ("scenario",), "name", str, name)
+        except _Skip:
+            pass
+        try:
+            description = self.get(head, ("scenario",), "description", str, "")
+        except _Skip:
+            pass
+        device = self.device(doc.get("device", {}))
+        defaults = self.defaults(doc.get("defaults", {}))
+        self.defaults_ = defaults
+        self.device_ = device
+        steps_raw = doc.get("steps")
+        steps = []
+        if steps_raw is None:
+            self.mistake((), "no steps", "add `[[steps]]` tables")
+        elif not isinstance(steps_raw, list):
+            self.mistake(("steps",), "`steps` must be an array of tables", "write `[[steps]]`")
+        else:
+            for i, raw in enumerate(steps_raw):
+                step = self.step(i, raw)
+                if step is not None:
+                    steps.append(step)
+        return Scenario(name, description, Path(self.source), device, defaults, steps)
+
+    def device(self, table) -> DeviceSpec:
+        path = ("device",)
+        spec = DeviceSpec()
+        if not isinstance(table, dict):
+            self.mistake(path, "`device` must be a table", "`[device]`")
+            return spec
+        self.check_keys(table, path, ("mode", "injectors", "timing", "params", "tolerance",
+                                      "seed"), "[device]")
+        try:
+            spec.mode = self.get(table, path, "mode", str, "in-process")
+            if spec.mode not in ("in-process", "external"):
+                self.mistake(path + ("mode",), f"unknown device mode {spec.mode!r}",
+                             _suggest(spec.mode, ["in-process", "external"]))
+        except _Skip:
+            pass
+        try:
+            spec.injectors = self.get(table, path, "injectors", int, 4)
+            if not 1 <= spec.injectors <= 8:
+                self.mistake(path + ("injectors",), f"injectors = {spec.injectors}", "1 to 8")
+        except _Skip:
+            pass
+        try:
+            spec.timing = self.get(table, path, "timing", str, "immediate")
+            if spec.timing not in ("immediate", "realtime"):
+                self.mistake(path + ("timing",), f"unknown timing {spec.timing!r}",
+                             _suggest(spec.timing, ["immediate", "realtime"]))
+        except _Skip:
+            pass
+        try:
+            params = self.get(table, path, "params", str, None)
+            if params is not None:
+                p = Path(params)
+                if not p.is_absolute() and self.base_dir is not None:
+                    p = self.base_dir / p
+                if not p.is_file():
+                    self.mistake(path + ("params",), f"parameter file {params!r} not found",
+                                 "a path relative to the scenario file")
+                spec.params = p
+        except _Skip:
+            pass
+        try:
+            tol = self.get(table, path, "tolerance", (str, float), None)
+            if tol is not None:
+                spec.tolerance = self._fraction(tol, path + ("tolerance",))
+        except _Skip:
+            pass
+        try:
+            spec.seed = self.get(table, path, "seed", int, None)
+        except _Skip:
+            pass
+        if spec.mode == "external":
+            for key in ("injectors", "timing", "params", "tolerance", "seed"):
+                if key in table:
+                    self.mistake(path + (key,), f"`{key}` has no effect on an external device",
+                                 "remove it, or use mode = \"in-process\"")
+        return spec
+
+    def defaults(self, table) -> Defaults:
+        path = ("defaults",)
+        out = Defaults()
+        if not isinstance(table, dict):
+            self.mistake(path, "`defaults` must be a table", "`[defaults]`")
+            return out
+        self.check_keys(table, path, ("deadline", "settle"), "[defaults]")
+        try:
+            out.deadline_s = self.duration(table, path, "deadline", out.deadline_s)
+        except _Skip:
+            pass
+        try:
+            out.settle_s = self.duration(table, path, "settle", out.settle_s)
+        except _Skip:
+            pass
+        return out
+
+    def step(self, i: int, raw):
+        path = ("steps", i)
+        if not isinstance(raw, dict):
+            self.mistake(path, "a step must be a table", "write `[[steps]]`")
+            return None
+        if "kind" not in raw:
+            self.mistake(path, "step without `kind`", "expected one of: " + ", ".join(STEP_KINDS))
+            return None
+        kind = raw["kind"]
+        if not isinstance(kind, str) or kind not in STEP_KINDS:
+            self.mistake(path + ("kind",), f"unknown step kind {kind!r}", _suggest(kind, STEP_KINDS))
+            return None
+        label = raw.get("label", "")
+        if not isinstance(label, str):
+            self.mistake(path + ("label",), "`label` must be a string", '`label = "4 ms"`')
+            label = ""
+        line = self.line(path)
+        before = len(self.mistakes)
+        try:
+            step = getattr(self, "step_" + kind)(i, line, label or kind, raw, path)
+        except _Skip:
+            return None
+        return step if len(self.mistakes) == before else None
+
+    # -- one method per kind ---------------------------------------------------------
+
+    def step_engine_state(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("cycle", "cyclic", "settle")
+        msg = self.message(names.ENGINE_STATE, path)
+        sigs = self.signals(raw, path, msg, own)
+        step = EngineStateStep(i, line, label, signals=sigs,
+                               settle_s=self.defaults_.settle_s)
+        step.cycle_s = self.duration(raw, path, "cycle", None)
+        step.cyclic = self.get(raw, path, "cyclic", bool, True)
+        step.settle_s = self.duration(raw, path, "settle", step.settle_s)
+        return step
+
+    def step_inject(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("expect", "repeat", "interval")
+        msg = self.message(names.COMMAND, path)
+        sigs = self.signals(raw, path, msg, own)
+        step = InjectStep(i, line, label, signals=sigs)
+        step.repeat = self.get(raw, path, "repeat", int, 1)
+        if step.repeat < 1:
+            self.mistake(path + ("repeat",), "repeat must be >= 1", "")
+        step.interval_s = self.duration(raw, path, "interval", 0.0)
+        step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
+        return step
+
+    def step_engine_cycle(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("firing_order", "speed", "cycles", "start_delay",
+                                   "pattern", "expect", "set_engine_speed")
+        self.check_keys(raw, path, own, "an engine_cycle step")
+        msg = self.message(names.COMMAND, path)
+        step = EngineCycleStep(i, line, label)
+        order = self.get(raw, path, "firing_order", list, required=True)
+        if not order or not all(isinstance(c, int) and not isinstance(c, bool) for c in order):
+            self.mistake(path + ("firing_order",), "firing_order must be a non-empty array of "
+                         "cylinder numbers", "`firing_order = [1, 3, 4, 2]`")
+        elif len(set(order)) != len(order):
+            self.mistake(path + ("firing_order",), "a cylinder appears twice in firing_order", "")
+        else:
+            cyl = {s.name: s for s in msg.signals}.get("Cylinder")
+            for k, c in enumerate(order):
+                if cyl is not None:
+                    self.signal_value(cyl, c, path + ("firing_order", k))
+            step.firing_order = list(order)
+        speed = self.get(raw, path, "speed", (float, str), required=True)
+        if isinstance(speed, str):
+            m = re.match(r"^\s*(\d+\.?\d*)\s*rpm\s*$", speed, re.I)
+            if not m:
+                self.mistake(path + ("speed",), f"speed {speed!r} is not in rpm",
+                             '`speed = 800` or `speed = "800rpm"`')
+                raise _Skip
+            speed = float(m.group(1))
+        if speed <= 0:
+            self.mistake(path + ("speed",), "speed must be > 0 rpm", "")
+            raise _Skip
+        step.speed_rpm = float(speed)
+        step.cycles = self.get(raw, path, "cycles", int, required=True)
+        if step.cycles < 1:
+            self.mistake(path + ("cycles",), "cycles must be >= 1", "")
+        step.start_delay_us = (self.duration(raw, path, "start_delay", 0.0) or 0.0) / 1e-6
+        step.set_engine_speed = self.get(raw, path, "set_engine_speed", bool, True)
+        pattern = self.get(raw, path, "pattern", list, required=True)
+        if not pattern:
+            self.mistake(path + ("pattern",), "empty pattern",
+                         '`pattern = [{ PulseType = "MAIN", EnergizingTime = "800us" }]`')
+        for k, p in enumerate(pattern):
+            pp = path + ("pattern", k)
+            if not isinstance(p, dict):
+                self.mistake(pp, "a pulse must be an inline table",
+                             '`{ PulseType = "MAIN", EnergizingTime = "800us", dwell = "1ms" }`')
+                continue
+            try:
+                sigs = self.signals(p, pp, msg, ("dwell", "expect"),
+                                    required=("PulseType", "EnergizingTime"))
+                if "Cylinder" in sigs:
+                    self.mistake(pp + ("Cylinder",), "a pulse takes its cylinder from the "
+                                 "firing order", "remove `Cylinder`")
+                dwell = self.duration(p, pp, "dwell", 0.0) / 1e-6
+                exp = self.reply_expect(p["expect"], pp + ("expect",)) if "expect" in p else None
+                step.pattern.append(Pulse(sigs, dwell, exp))
+            except _Skip:
+                continue
+        step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
+        if step.speed_rpm and step.firing_order and step.pattern:
+            # A firing's pulses must fit its share of the cycle.
+            slot_us = 120.0 / step.speed_rpm / len(step.firing_order) * 1e6
+            span = step.start_delay_us
+            for p in step.pattern:
+                span += p.dwell_us + p.signals.get("EnergizingTime", 0.0)
+            if span > slot_us:
+                self.mistake(path + ("pattern",), f"the pattern lasts {span:.0f} us but each "
+                             f"firing has only {slot_us:.0f} us at {step.speed_rpm:g} rpm",
+                             "shorten pulses/dwell or lower the speed")
+        return step
+
+    def step_sweep(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("signal", "values", "range", "command", "expect", "trend",
+                                   "settle")
+        self.check_keys(raw, path, own, "a sweep step")
+        state = self.message(names.ENGINE_STATE, path)
+        cmd = self.message(names.COMMAND, path)
+        step = SweepStep(i, line, label, settle_s=self.defaults_.settle_s)
+        signal = self.get(raw, path, "signal", str, required=True)
+        state_sigs = {s.name: s for s in state.signals if s.name not in names.E2E_SIGNALS}
+        cmd_sigs = {s.name: s for s in cmd.signals if s.name not in names.E2E_SIGNALS}
+        if signal in cmd_sigs:
+            step.message, sig = names.COMMAND, cmd_sigs[signal]
+        elif signal in state_sigs:
+            step.message, sig = names.ENGINE_STATE, state_sigs[signal]
+        else:
+            self.mistake(path + ("signal",), f"cannot sweep {signal!r}: not a signal of "
+                         f"{names.ENGINE_STATE} or {names.COMMAND}",
+                         _suggest(signal, list(cmd_sigs) + list(state_sigs)))
+            raise _Skip
+        step.signal = signal
+        if ("values" in raw) == ("range" in raw):
+            self.mistake(path, "a sweep needs exactly one of `values` and `range`",
+                         '`values = ["300bar", "500bar"]` or `range = { from = 300, to = 1500, '
+                         'step = 200 }`')
+            raise _Skip
+        if "values" in raw:
+            vals = self.get(raw, path, "values", list)
+            for k, v in enumerate(vals):
+                x = self.signal_value(sig, v, path + ("values", k))
+                if x is not None:
+                    step.values.append(x)
+            if not vals:
+                self.mistake(path + ("values",), "no values", "")
+        else:
+            rng = self.get(raw, path, "range", dict)
+            rp = path + ("range",)
+            self.check_keys(rng, rp, ("from", "to", "step"), "a sweep range")
+            if not {"from", "to", "step"} <= set(rng):
+                self.mistake(rp, "range needs `from`, `to` and `step`",
+                             "`range = { from = 300, to = 1500, step = 200 }`")
+                raise _Skip
+            lo = self.signal_value(sig, rng["from"], rp + ("from",))
+            hi = self.signal_value(sig, rng["to"], rp + ("to",))
+            st = self.signal_value(sig, rng["step"], rp + ("step",), check_range=False)
+            if None in (lo, hi, st):
+                raise _Skip
+            if st <= 0 or hi < lo:
+                self.mistake(rp, "range needs step > 0 and to >= from", "")
+                raise _Skip
+            n = int(math.floor((hi - lo) / st + 1e-9)) + 1
+            if n > 10000:
+                self.mistake(rp, f"range has {n} points", "at most 10000")
+                raise _Skip
+            step.values = [lo + k * st for k in range(n)]
+        command = self.get(raw, path, "command", dict, {})
+        cp = path + ("command",)
+        step.command = self.signals(command, cp, cmd, ())
+        if signal in step.command:
+            self.mistake(cp + (signal,), f"{signal} is the swept signal", "remove it here")
+        if step.message == names.COMMAND or True:
+            for need in ("Cylinder", "PulseType", "EnergizingTime"):
+                if need not in command and need != signal and need in cmd_sigs:
+                    self.mistake(cp, f"the sweep's command lacks {need}",
+                                 f"add {need} to `command`")
+        step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
+        trend = self.get(raw, path, "trend", dict, {})
+        rsigs = names.result_signals(self.db)
+        for key, direction in trend.items():
+            tp = path + ("trend", key)
+            if key not in rsigs:
+                self.mistake(tp, f"unknown result signal {key!r}", _suggest(key, rsigs))
+            elif direction not in TRENDS:
+                self.mistake(tp, f"unknown trend {direction!r}", _suggest(direction, TRENDS))
+            else:
+                step.trend[key] = direction
+                step.trend_lines[key] = self.line(tp)
+        step.settle_s = self.duration(raw, path, "settle", step.settle_s)
+        return step
+
+    def step_wait(self, i, line, label, raw, path):
+        self.check_keys(raw, path, _COMMON_STEP_KEYS + ("duration",), "a wait step")
+        return WaitStep(i, line, label, duration_s=self.duration(raw, path, "duration",
+                                                                  required=True))
+
+    def step_fault(self, i, line, label, raw, path):
+        msg = self.message(names.FAULT, path)
+        sigs = self.signals(raw, path, msg, _COMMON_STEP_KEYS + ("settle",))
+        step = FaultStep(i, line, label, signals=sigs, settle_s=self.defaults_.settle_s)
+        step.settle_s = self.duration(raw, path, "settle", step.settle_s)
+        return step
+
+    def step_raw(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("message", "id", "data", "crc", "counter", "dlc", "extended",
+                                   "remote", "fd", "error_frame", "expect")
+        step = RawStep(i, line, label)
+        if "message" in raw:
+            name = self.get(raw, path, "message", str)
+            msg = self.message(name, path + ("message",))
+            step.message = name
+            step.signals = self.signals(raw, path, msg, own, check_range=False)
+            for key in ("id", "data"):
+                if key in raw:
+                    self.mistake(path + (key,), f"`{key}` with `message`",
+                                 "give either `message` (+ signals) or `id` + `data`")
+        else:
+            self.check_keys(raw, path, own, "a raw step without `message`")
+            step.frame_id = self.get(raw, path, "id", int, required=True)
+            data = self.get(raw, path, "data", str, "")
+            try:
+                step.data = bytes.fromhex(data.replace(":", " "))
+            except ValueError:
+                self.mistake(path + ("data",), f"data {data!r} is not hex bytes",
+                             '`data = "01 02 0a ff"`')
+            for key in ("crc", "counter"):
+                if key in raw:
+                    self.mistake(path + (key,), f"`{key}` needs `message`",
+                                 "the counter and CRC are those of a DBC message")
+        crc = self.get(raw, path, "crc", (str, int), "good")
+        if isinstance(crc, str) and crc not in ("good", "bad"):
+            self.mistake(path + ("crc",), f"unknown crc {crc!r}", 'expected "good", "bad" or a '
+                         "byte value")
+        step.crc = crc
+        counter = self.get(raw, path, "counter", (str, int), "next")
+        if isinstance(counter, str) and counter not in ("next", "repeat", "jump"):
+            self.mistake(path + ("counter",), f"unknown counter {counter!r}",
+                         _suggest(counter, ["next", "repeat", "jump"]) + " (or an integer)")
+        step.counter = counter
+        dlc = self.get(raw, path, "dlc", int, None)
+        if dlc is not None and not 0 <= dlc <= 64:
+            self.mistake(path + ("dlc",), f"dlc {dlc} out of 0..64", "")
+        step.dlc = dlc
+        for key in ("extended", "remote", "fd", "error_frame"):
+            setattr(step, key, self.get(raw, path, key, bool, False))
+        is_cmd = step.message == names.COMMAND or (
+            step.frame_id is not None and step.frame_id == self._cmd_id())
+        step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
+        if "expect" not in raw or "reply" not in raw.get("expect", {}):
+            # By default a frame sent as a command is answered; anything else is not.
+            step.expect.reply = bool(is_cmd) and not (step.remote or step.error_frame)
+        if not step.expect.reply and step.expect.expectations:
+            self.mistake(path + ("expect",), "expectations on a reply to a frame that gets "
+                         "none", "set `reply = true` in `expect` if a result should come")
+        return step
+
+    def _cmd_id(self):
+        try:
+            return self.db.get_message_by_name(names.COMMAND).frame_id
+        except KeyError:
+            return None
+
+    def step_stream(self, i, line, label, raw, path):
+        own = _COMMON_STEP_KEYS + ("rate", "duration", "count", "cylinders", "expect")
+        msg = self.message(names.COMMAND, path)
+        step = StreamStep(i, line, label)
+        step.signals = self.signals(raw, path, msg, own)
+        if "Cylinder" in step.signals:
+            self.mistake(path + ("Cylinder",), "a stream takes cylinders from `cylinders`",
+                         "`cylinders = [1, 2, 3, 4]`")
+        step.rate_hz = float(self.get(raw, path, "rate", float, required=True))
+        if step.rate_hz <= 0 or step.rate_hz > 20000:
+            self.mistake(path + ("rate",), f"rate {step.rate_hz:g} commands/s", "0 < rate <= 20000")
+            raise _Skip
+        if ("count" in raw) == ("duration" in raw):
+            self.mistake(path, "a stream needs exactly one of `count` and `duration`",
+                         '`duration = "60s"` or `count = 1000`')
+            raise _Skip
+        if "count" in raw:
+            step.count = self.get(raw, path, "count", int)
+        else:
+            step.count = int(round(self.duration(raw, path, "duration") * step.rate_hz))
+        if step.count < 1:
+            self.mistake(path, "the stream sends no command", "")
+        cyl = self.get(raw, path, "cylinders", list, [1])
+        csig = {s.name: s for s in msg.signals}.get("Cylinder")
+        for k, c in enumerate(cyl):
+            if csig is not None:
+                self.signal_value(csig, c, path + ("cylinders", k))
+        if not cyl:
+            self.mistake(path + ("cylinders",), "no cylinders", "`cylinders = [1, 2, 3, 4]`")
+        step.cylinders = [int(c) for c in cyl if isinstance(c, int)]
+        step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
+        return step
+
+    def step_expect_message(self, i, line, label, raw, path):
+        self.check_keys(raw, path, _COMMON_STEP_KEYS + ("message", "within", "expect"),
+                        "an expect_message step")
+        name = self.get(raw, path, "message", str, required=True)
+        msg = self.message(name, path + ("message",))
+        step = ExpectMessageStep(i, line, label, message=name)
+        step.within_s = self.duration(raw, path, "within", 1.0)
+        step.expectations = self.message_expectations(msg, raw.get("expect", {}),
+                                                      path + ("expect",))
+        return step
+
+    def step_count_frames(self, i, line, label, raw, path):
+        self.check_keys(raw, path, _COMMON_STEP_KEYS + ("message", "id", "during", "count"),
+                        "a count_frames step")
+        step = CountFramesStep(i, line, label)
+        if ("message" in raw) == ("id" in raw):
+            self.mistake(path, "count_frames needs exactly one of `message` and `id`",
+                         '`message = "VINJ_Status"`')
+            raise _Skip
+        if "message" in raw:
+            step.message = self.get(raw, path, "message", str)
+            step.frame_id = self.message(step.message, path + ("message",)).frame_id
+        else:
+            step.frame_id = self.get(raw, path, "id", int)
+        step.during_s = self.duration(raw, path, "during", required=True)
+        spec = self.get(raw, path, "count", (int, dict), required=True)
+
+        class _Count:  # a unitless integer "signal" for the matcher parser
+            name, unit, choices, minimum, maximum = "count", "", None, None, None
+
+        m = self.matcher(_Count, spec, path + ("count",))
+        if m is None:
+            raise _Skip
+        step.count = m
+        return step
+
+
+def parse_text(text: str, source: str = "<scenario>", db=None,
+               base_dir: Path | None = None) -> tuple[Scenario | None, list[Mistake]]:
+    """Parse and check scenario text; returns the scenario (None if unreadable) and the
+    list of mistakes (empty when it may be run)."""
+    if db is None:
+        db = names.load_database()
+    parser = _Parser(text, source, db, base_dir)
+    scenario = parser.parse()
+    parser.mistakes.sort(key=lambda m: (m.line or 0))
+    return scenario, parser.mistakes
+
+
+def check_file(path, db=None) -> list[Mistake]:
+    """Every mistake of the scenario file at ``path`` (empty list: it may be run)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        return [Mistake(str(path), None, f"cannot read: {exc}", "")]
+    return parse_text(text, str(path), db, path.parent)[1]
+
+
+def load_scenario(path, db=None) -> Scenario:
+    """The scenario at ``path``; raises ``ScenarioError`` listing every mistake."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([Mistake(str(path), None, f"cannot read: {exc}", "")]) from None
+    scenario, mistakes = parse_text(text, str(path), db, path.parent)
+    if mistakes:
+        raise ScenarioError(mistakes)
+    return scenario
