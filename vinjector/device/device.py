@@ -1,0 +1,755 @@
+"""The virtual injector device on a CAN bus.
+
+``Device`` listens for the ECU's frames (``ECU_EngineState``, ``ECU_InjectionCmd``,
+``TEST_FaultControl``), simulates every accepted command with one ``vinjector.Injector``
+per cylinder, answers every command exactly once with ``VINJ_InjectionResult`` +
+``VINJ_InjectionResult2`` (OK or the reason), and sends ``VINJ_Status`` + ``VINJ_Status2``
+every 100 ms. See ``docs/device.md`` and the DBC's comments for the contract.
+
+Threads: a receiver (checks, decodes, answers rejections at once, queues accepted
+commands), a simulator (one shot after another, in reception order) and a timer (the
+cyclic status, and in ``realtime`` timing the results at their due time). Queues are
+bounded: a command that finds ``queue_limit`` commands waiting, or ``max_in_flight``
+results pending, is answered OVERLOAD.
+"""
+
+from __future__ import annotations
+
+import collections
+import heapq
+import itertools
+import logging
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from vinjector.device.bus import bus_config, open_bus, supports_kernel_filters
+from vinjector.device.injectors import fault_is_reported, injector_fault, injector_parameters
+from vinjector.log.recorder import Recorder
+from vinjector.wire import (
+    DEVICE_TX_MESSAGES,
+    ENGINE_STATE,
+    FAULT_CONTROL,
+    INJECTION_CMD,
+    RESULT,
+    RESULT2,
+    STATUS,
+    STATUS2,
+    AliveCounter,
+    Codec,
+    CounterChecker,
+    CounterStatus,
+    DeviceState,
+    FaultType,
+    Status,
+    TimingMode,
+    WireError,
+    next_counter,
+)
+
+log = logging.getLogger("vinjector.device")
+
+TIMINGS = ("realtime", "immediate")
+NOT_INJECTED = 65535
+STATUS_PERIOD_S = 0.100
+# A frame timestamp further than this from the device's clock is taken as being on another
+# time base (hardware clocks, replays): the device's reception time is used instead.
+TIMESTAMP_TRUST_S = 1.0
+SEND_RETRIES = 20
+
+
+@dataclass
+class DeviceStats:
+    """Counters since start (the content of ``VINJ_Status``/``VINJ_Status2``, unsaturated)."""
+
+    commands_received: int = 0
+    shots_simulated: int = 0
+    commands_rejected: int = 0
+    overruns: int = 0
+    frames_ignored: int = 0
+    results_sent: int = 0
+    worst_latency_s: float = 0.0
+    rejected_by_status: dict[str, int] = field(default_factory=dict)
+    ignored_by_reason: dict[str, int] = field(default_factory=dict)
+    send_errors: int = 0
+
+
+@dataclass
+class EngineState:
+    rail_pressure_pa: float
+    engine_speed_rpm: float
+    fuel_temperature_c: float | None
+    supply_voltage_v: float | None
+    time_s: float
+
+
+@dataclass
+class _Job:
+    seq: int
+    cylinder: int
+    pulse_raw: int
+    counter: int
+    energizing_time_s: float
+    start_delay_s: float
+    rx_time_s: float
+    engine: EngineState
+    fault: Any
+    record: dict[str, Any]
+
+    @property
+    def start_time_s(self) -> float:
+        return self.rx_time_s + self.start_delay_s
+
+
+@dataclass(order=True)
+class _Pending:
+    due_s: float
+    seq: int
+    payload: Any = field(compare=False)
+
+
+class Device:
+    """The virtual injector on a CAN bus.
+
+    Parameters (all keyword):
+
+    - ``bus``: an open python-can bus to use (not shut down by the device); otherwise one is
+      opened from ``interface``/``channel``/``bus_kwargs`` with python-can's configuration
+      as defaults (nothing configured: the in-process ``virtual`` bus, channel
+      ``"vinjector"``).
+    - ``dbc``: path of the DBC (default: the packaged ``vinjector.dbc``).
+    - ``injectors``: number of cylinders 1..8 (default 4).
+    - ``params``: None (calibrated default), a TOML path, an ``InjectorParameters``, or a
+      list with one of these per injector.
+    - ``tolerance``: fraction (0.02 = 2 %) for a seeded scatter of the manufacturing
+      parameters (``injectors.SCATTER_PARAMETERS``); ``seed`` makes it reproducible.
+    - ``timing``: ``"realtime"`` sends a result at reception + StartDelay + end of injection;
+      ``"immediate"`` as soon as it is computed.
+    - ``recorder``: a ``vinjector.log.Recorder`` (default: the no-op base); the device calls
+      ``frame`` for every frame received and sent, ``command`` for every command frame,
+      ``result`` for every result pair sent, ``shot`` for every simulation, ``status`` for
+      every status pair, and ``metadata``/``attachment`` once at start. The device does not
+      close it.
+    - ``trace_interval_s``: sample interval of the shot traces handed to
+      ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
+    - ``queue_limit``: commands waiting for simulation before OVERLOAD (default 32);
+      ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
+    - ``solver``: ``"fast"`` (default) or ``"reference"``.
+    - ``kernel_filters``: receive only the device's IDs where the interface filters in the
+      kernel (socketcan); other interfaces see all frames and count unknown ones.
+    - ``status_period_s``: period of ``VINJ_Status`` (default 0.1 s, the DBC's cycle time).
+
+    Use as a context manager, or ``start()`` / ``stop()``. ``stats()`` returns the counters;
+    ``parameters`` the per-injector ``InjectorParameters``.
+
+    Record formats handed to the recorder (JSON-able dicts, ``time_ns`` is wall-clock ns):
+
+    - ``command``: ``time_ns, frame_id, data (hex), cylinder, pulse_type, counter,
+      energizing_time_us, start_delay_us, rail_pressure_bar, fuel_temperature_c,
+      supply_voltage_v, fault, status ("ACCEPTED" or the rejection status), reason``;
+    - ``result``: ``time_ns, cylinder, pulse_type, cmd_counter, status, quantity_mg,
+      hydraulic_delay_us, injection_duration_us`` (as sent, None = NOT_INJECTED),
+      ``latency_us, reason, rx_time_ns`` and the exact ``shot`` summary (None when no shot);
+    - ``status``: ``time_ns`` and every signal of VINJ_Status and VINJ_Status2 by name.
+    """
+
+    def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
+                 channel: Any = None, bus_kwargs: dict[str, Any] | None = None,
+                 dbc: str | os.PathLike | None = None, injectors: int = 4, params: Any = None,
+                 tolerance: float = 0.0, seed: int = 0, timing: str = "realtime",
+                 recorder: Recorder | None = None, trace_interval_s: float | None = None,
+                 queue_limit: int = 32, max_in_flight: int = 4096, solver: str = "fast",
+                 kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
+                 drain_timeout_s: float = 2.0) -> None:
+        if timing not in TIMINGS:
+            raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
+        if queue_limit < 1:
+            raise ValueError(f"queue_limit = {queue_limit} is outside the allowed range >= 1")
+        if not 0.001 <= status_period_s <= 10.0:
+            raise ValueError(f"status_period_s = {status_period_s} is outside 0.001..10 s")
+        self.codec = Codec(dbc)
+        self.dbc_path = os.fspath(dbc) if dbc is not None else None
+        self.timing = timing
+        self.injector_count = int(injectors)
+        self.parameters = injector_parameters(self.injector_count, params, tolerance, seed)
+        self.tolerance = float(tolerance)
+        self.seed = int(seed)
+        self.solver = solver
+        self.recorder = recorder if recorder is not None else Recorder()
+        if trace_interval_s is None:
+            trace_interval_s = getattr(self.recorder, "trace_interval_s", None)
+        self.trace_interval_s = trace_interval_s
+        self.queue_limit = int(queue_limit)
+        self.max_in_flight = int(max_in_flight)
+        self.status_period_s = float(status_period_s)
+        self.drain_timeout_s = float(drain_timeout_s)
+        self.kernel_filters = kernel_filters
+        self._bus_given = bus
+        self._bus_args = (interface, channel, dict(bus_kwargs or {}))
+        self.bus: can.BusABC | None = bus
+        self.bus_config: dict[str, Any] = (
+            {"interface": getattr(bus, "__class__", type(bus)).__name__,
+             "channel": getattr(bus, "channel_info", None)} if bus is not None
+            else bus_config(interface, channel, **(bus_kwargs or {})))
+
+        from vinjector.physics import RAIL_PRESSURE_RANGE_PA, Injector
+
+        self.rail_pressure_range_pa = RAIL_PRESSURE_RANGE_PA
+        self._injectors = [Injector(p, solver=solver) for p in self.parameters]
+        self._faults: list[Any] = [None] * self.injector_count
+        self._fault_types: list[FaultType] = [FaultType.NONE] * self.injector_count
+
+        spec = self.codec.spec
+        self._id_cmd = spec(INJECTION_CMD).frame_id
+        self._id_engine = spec(ENGINE_STATE).frame_id
+        self._id_fault = spec(FAULT_CONTROL).frame_id
+        self._tx_ids = {spec(n).frame_id for n in DEVICE_TX_MESSAGES}
+        self._checkers = {self._id_cmd: CounterChecker(), self._id_engine: CounterChecker(),
+                          self._id_fault: CounterChecker()}
+        self._tx_counters = {n: AliveCounter() for n in DEVICE_TX_MESSAGES}
+        self._send_lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._stats = DeviceStats()
+        self._engine: EngineState | None = None
+        self._state = DeviceState.STARTING
+        self._seq = itertools.count()
+
+        self._queue: collections.deque[_Job] = collections.deque()
+        self._queue_cv = threading.Condition()
+        self._pending: list[_Pending] = []
+        self._timer_cv = threading.Condition()
+        self._rx_stop = threading.Event()
+        self._worker_stop = False
+        self._timer_stop = False
+        self._accepting = True
+        self._threads: list[threading.Thread] = []
+        self._started = False
+        self._stopped = False
+        self._t0_perf = 0.0
+        self._t0_wall_ns = 0
+        self._drain_deadline = 0.0
+
+    # ---- life cycle --------------------------------------------------------------------
+    def __enter__(self) -> "Device":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def state(self) -> DeviceState:
+        return self._state
+
+    @property
+    def running(self) -> bool:
+        return self._started and not self._stopped
+
+    def now_s(self) -> float:
+        """Device time in seconds since start (the time base of the injectors)."""
+        return time.perf_counter() - self._t0_perf
+
+    def wall_ns(self, device_time_s: float) -> int:
+        return self._t0_wall_ns + int(round(device_time_s * 1e9))
+
+    def start(self) -> "Device":
+        """Compile the physics (first use), open the bus, start the threads."""
+        if self._started:
+            raise RuntimeError("device already started")
+        self._warm_up()
+        if self.bus is None:
+            interface, channel, kwargs = self._bus_args
+            self.bus = open_bus(interface, channel, **kwargs)
+        if self.kernel_filters and supports_kernel_filters(self.bus):
+            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                  for i in (self._id_cmd, self._id_engine, self._id_fault)])
+        self._t0_perf = time.perf_counter()
+        self._t0_wall_ns = time.time_ns()
+        self._state = DeviceState.NO_ENGINE_STATE
+        self._started = True
+        self._record_metadata()
+        for name, target in (("rx", self._rx_loop), ("sim", self._worker_loop),
+                             ("timer", self._timer_loop)):
+            thread = threading.Thread(target=target, name=f"vinjector-{name}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        log.info("device started: %s", self.describe())
+        return self
+
+    def describe(self) -> str:
+        cfg = self.bus_config
+        return (f"{self.injector_count} injectors on {cfg.get('interface')} "
+                f"channel {cfg.get('channel')!r}, timing {self.timing}")
+
+    def stop(self, timeout: float | None = None) -> None:
+        """Stop: frames still in the bus's receive buffer are answered (commands with
+        OVERLOAD), queued commands are simulated within ``drain_timeout_s`` (the rest are
+        answered OVERLOAD), pending realtime results are sent at once, a last status is
+        sent, then the threads end (and the bus is shut down if the device opened it)."""
+        if not self._started or self._stopped:
+            return
+        self._stopped = True
+        self._state = DeviceState.STOPPING
+        self._rx_stop.set()
+        rx = self._threads[0]
+        rx.join(timeout)
+        self._accepting = False
+        self._drain_bus()
+        with self._queue_cv:
+            self._worker_stop = True
+            self._drain_deadline = time.perf_counter() + self.drain_timeout_s
+            self._queue_cv.notify_all()
+        self._threads[1].join(timeout)
+        with self._timer_cv:
+            self._timer_stop = True
+            self._timer_cv.notify_all()
+        self._threads[2].join(timeout)
+        if self._bus_given is None and self.bus is not None:
+            self.bus.shutdown()
+        log.info("device stopped: %s", self.stats())
+
+    def _warm_up(self) -> None:
+        """Run one shot per injector so numba compiles before the first command."""
+        from vinjector.physics import simulate_shot
+
+        simulate_shot(1e-3, 500e5, self.parameters[0], solver=self.solver)
+        if self.trace_interval_s:
+            simulate_shot(1e-3, 500e5, self.parameters[0], solver=self.solver,
+                          sample_interval_s=self.trace_interval_s)
+
+    def _record_metadata(self) -> None:
+        from vinjector import __version__
+
+        rec = self.recorder
+        cfg = {k: str(v) for k, v in self.bus_config.items() if v is not None}
+        rec.metadata("vinjector", {
+            "version": __version__,
+            "command_line": " ".join(sys.argv),
+            "interface": str(self.bus_config.get("interface")),
+            "channel": str(self.bus_config.get("channel")),
+            "bus_config": repr(cfg),
+            "timing": self.timing,
+            "injectors": str(self.injector_count),
+            "tolerance": repr(self.tolerance),
+            "seed": str(self.seed),
+            "solver": self.solver,
+            "queue_limit": str(self.queue_limit),
+            "dbc": self.dbc_path or "vinjector.dbc (packaged)",
+        })
+        for number, params in enumerate(self.parameters, start=1):
+            rec.metadata(f"parameters/injector{number}",
+                         {k: repr(v) for k, v in params.to_dict().items()})
+        path = self.dbc_path
+        if path is None:
+            from vinjector.wire.codec import _default_dbc_path
+
+            path = _default_dbc_path()
+        try:
+            with open(path, "rb") as fh:
+                rec.attachment(os.path.basename(path), fh.read(), "text/x-dbc")
+        except OSError as exc:  # pragma: no cover
+            log.warning("cannot attach DBC %s: %s", path, exc)
+
+    # ---- statistics --------------------------------------------------------------------
+    def stats(self) -> DeviceStats:
+        """A copy of the counters."""
+        with self._stats_lock:
+            s = self._stats
+            return DeviceStats(**{**s.__dict__,
+                                  "rejected_by_status": dict(s.rejected_by_status),
+                                  "ignored_by_reason": dict(s.ignored_by_reason)})
+
+    def _ignore(self, reason: str) -> None:
+        with self._stats_lock:
+            self._stats.frames_ignored += 1
+            d = self._stats.ignored_by_reason
+            d[reason] = d.get(reason, 0) + 1
+        log.debug("frame ignored: %s", reason)
+
+    @property
+    def engine_state(self) -> EngineState | None:
+        return self._engine
+
+    def faults(self) -> list[Any]:
+        """The ``InjectorFault`` (or None) of each cylinder."""
+        return list(self._faults)
+
+    # ---- sending -----------------------------------------------------------------------
+    def _send(self, name: str, signals: dict[str, Any]) -> can.Message:
+        """Encode and send one frame (caller holds ``_send_lock``)."""
+        data = self.codec.encode(name, signals, self._tx_counters[name].next())
+        msg = can.Message(arbitration_id=self.codec.spec(name).frame_id, data=data,
+                          is_extended_id=False, dlc=len(data))
+        for attempt in range(SEND_RETRIES):
+            try:
+                self.bus.send(msg, timeout=0.05)
+                break
+            except can.CanError as exc:
+                if attempt == SEND_RETRIES - 1:
+                    with self._stats_lock:
+                        self._stats.send_errors += 1
+                    log.error("cannot send %s: %s", name, exc)
+                    break
+                time.sleep(0.001)
+        msg.timestamp = time.time()
+        self.recorder.frame("tx", msg)
+        return msg
+
+    @staticmethod
+    def _us(seconds: float | None) -> int:
+        if seconds is None:
+            return NOT_INJECTED
+        return max(0, min(NOT_INJECTED - 1, int(round(seconds * 1e6))))
+
+    def _answer(self, cylinder: int, pulse_raw: int, cmd_counter: int, status: Status,
+                rx_time_s: float, intended_wait_s: float = 0.0, shot: Any = None,
+                reason: str = "") -> None:
+        """Send the result pair for one command (exactly once per command)."""
+        if shot is not None:
+            quantity = max(0.0, min(655.34, round(shot.quantity_mg, 2)))
+            hd = self._us(shot.hydraulic_delay_s)
+            duration = self._us(shot.injection_duration_s)
+        else:
+            quantity, hd, duration = 0.0, NOT_INJECTED, NOT_INJECTED
+        common = {"Cylinder": cylinder & 0xF, "PulseType": pulse_raw & 0xF,
+                  "CmdCounter": cmd_counter & 0xF, "Status": int(status)}
+        with self._send_lock:
+            self._send(RESULT, {**common, "Quantity": quantity, "HydraulicDelay": hd})
+            self._send(RESULT2, {**common, "InjectionDuration": duration})
+            sent = self.now_s()
+        latency = max(0.0, sent - rx_time_s - intended_wait_s)
+        with self._stats_lock:
+            st = self._stats
+            st.results_sent += 1
+            st.worst_latency_s = max(st.worst_latency_s, latency)
+            if status == Status.OVERLOAD:
+                st.overruns += 1
+            if status not in (Status.OK, Status.INJECTOR_FAULT):
+                st.commands_rejected += 1
+                st.rejected_by_status[status.name] = st.rejected_by_status.get(status.name, 0) + 1
+        pulse_name = self.codec.spec(RESULT).signals["PulseType"].choices.get(pulse_raw, pulse_raw)
+        self.recorder.result({
+            "time_ns": self.wall_ns(sent),
+            "rx_time_ns": self.wall_ns(rx_time_s),
+            "cylinder": cylinder, "pulse_type": pulse_name, "cmd_counter": cmd_counter,
+            "status": status.name, "quantity_mg": quantity,
+            "hydraulic_delay_us": None if hd == NOT_INJECTED else hd,
+            "injection_duration_us": None if duration == NOT_INJECTED else duration,
+            "latency_us": latency * 1e6, "reason": reason,
+            "shot": shot.to_dict() if shot is not None else None,
+        })
+
+    def _send_status(self) -> None:
+        sat = lambda v, bits: min(int(v), (1 << bits) - 1)  # noqa: E731
+        st = self.stats()
+        s1 = {"DeviceState": int(self._state), "ShotsSimulated": sat(st.shots_simulated, 24),
+              "CommandsRejected": sat(st.commands_rejected, 24)}
+        s2 = {"TimingMode": int(TimingMode.REALTIME if self.timing == "realtime"
+                                else TimingMode.IMMEDIATE),
+              "Overruns": sat(st.overruns, 16),
+              "WorstLatency": sat(round(st.worst_latency_s * 1e6), 16),
+              "FramesIgnored": sat(st.frames_ignored, 16)}
+        with self._send_lock:
+            self._send(STATUS, s1)
+            self._send(STATUS2, s2)
+            sent = self.now_s()
+        self.recorder.status({"time_ns": self.wall_ns(sent),
+                              **s1, "DeviceState": self._state.name,
+                              **s2, "TimingMode": self.timing.upper()})
+
+    # ---- receiving ---------------------------------------------------------------------
+    def _rx_time(self, msg: can.Message, now_s: float) -> float:
+        """Reception time on the device clock: the frame's timestamp where it is on the
+        same (wall-clock) time base, else now."""
+        ts = msg.timestamp
+        if ts:
+            age = time.time() - ts
+            if -0.001 <= age <= TIMESTAMP_TRUST_S:
+                return now_s - max(0.0, age)
+        return now_s
+
+    def _rx_loop(self) -> None:
+        bus = self.bus
+        while not self._rx_stop.is_set():
+            try:
+                msg = bus.recv(timeout=0.05)
+            except Exception as exc:  # noqa: BLE001 - a bus error must not end the device
+                if self._rx_stop.is_set():
+                    break
+                log.warning("receive error: %s", exc)
+                time.sleep(0.01)
+                continue
+            if msg is not None:
+                self._handle(msg)
+
+    def _drain_bus(self) -> None:
+        """Answer what is still in the receive buffer (called while stopping)."""
+        for _ in range(100_000):
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except Exception:  # noqa: BLE001
+                break
+            if msg is None:
+                break
+            self._handle(msg)
+
+    def _handle(self, msg: can.Message) -> None:
+        now = self.now_s()
+        try:
+            self.recorder.frame("rx", msg)
+            if msg.is_error_frame:
+                self._ignore("error frame")
+                return
+            fid = msg.arbitration_id
+            if msg.is_extended_id:
+                self._ignore("unknown ID")
+                return
+            if fid == self._id_cmd:
+                self._on_command(msg, self._rx_time(msg, now))
+            elif fid == self._id_engine:
+                self._on_engine_state(msg, now)
+            elif fid == self._id_fault:
+                self._on_fault_control(msg)
+            elif fid in self._tx_ids:
+                return      # our own frames echoed back (udp_multicast), or a twin device
+            else:
+                self._ignore("unknown ID")
+        except Exception:  # noqa: BLE001 - the device keeps serving
+            log.exception("error handling frame %s", msg)
+
+    def _check_frame(self, msg: can.Message, name: str) -> tuple[Status, str] | None:
+        """Length, frame kind, CRC and counter: None if fine, else (status, reason)."""
+        spec = self.codec.spec(name)
+        data = bytes(msg.data)
+        if msg.is_remote_frame:
+            return Status.BAD_FRAME, f"{name} received as a remote frame"
+        if msg.is_fd:
+            return Status.BAD_FRAME, f"{name} received as a CAN FD frame (classic CAN only)"
+        if len(data) != spec.length:
+            return Status.BAD_LENGTH, (f"{name} frame has DLC {len(data)}; "
+                                       f"the allowed length is {spec.length}")
+        try:
+            self.codec.check_crc(spec, data)
+        except WireError as exc:
+            return exc.status, str(exc)
+        counter = data[1] & 0x0F
+        checker = self._checkers[spec.frame_id]
+        previous = checker.last
+        if checker.check(counter) is CounterStatus.BAD_COUNTER:
+            allowed = "0..14" if previous is None else str(next_counter(previous))
+            return Status.BAD_COUNTER, (f"{name}.Counter = {counter} after {previous}; "
+                                        f"the allowed value is {allowed}")
+        return None
+
+    def _on_engine_state(self, msg: can.Message, now: float) -> None:
+        problem = self._check_frame(msg, ENGINE_STATE)
+        if problem is None:
+            try:
+                values = self.codec.decode(ENGINE_STATE, bytes(msg.data), check_crc=False)
+            except WireError as exc:
+                problem = (exc.status, str(exc))
+        if problem is not None:
+            self._ignore(f"ECU_EngineState {problem[0].name}")
+            log.debug("ECU_EngineState discarded: %s", problem[1])
+            return
+        fuel = values["FuelTemperature"]
+        volts = values["SupplyVoltage"]
+        self._engine = EngineState(
+            rail_pressure_pa=float(values["RailPressure"]) * 1e5,
+            engine_speed_rpm=float(values["EngineSpeed"]),
+            fuel_temperature_c=None if isinstance(fuel, str) else float(fuel),
+            supply_voltage_v=None if isinstance(volts, str) else float(volts),
+            time_s=now)
+        if self._state == DeviceState.NO_ENGINE_STATE:
+            self._state = DeviceState.READY
+
+    def _on_fault_control(self, msg: can.Message) -> None:
+        problem = self._check_frame(msg, FAULT_CONTROL)
+        if problem is None:
+            try:
+                values = self.codec.decode(FAULT_CONTROL, bytes(msg.data), check_crc=False)
+                cylinder = values["Cylinder"]
+                if cylinder != "ALL" and cylinder > self.injector_count:
+                    raise WireError(Status.OUT_OF_RANGE,
+                                    f"TEST_FaultControl.Cylinder = {cylinder} is outside the "
+                                    f"allowed range 0..{self.injector_count} (0 = ALL)")
+                coil = values["CoilTemperature"]
+                kind = FaultType[values["FaultType"]]
+                fault = injector_fault(kind, float(values["FlowLoss"]),
+                                       None if isinstance(coil, str) else float(coil))
+            except (WireError, ValueError) as exc:
+                status = getattr(exc, "status", Status.OUT_OF_RANGE)
+                problem = (status, str(exc))
+        if problem is not None:
+            self._ignore(f"TEST_FaultControl {problem[0].name}")
+            log.debug("TEST_FaultControl discarded: %s", problem[1])
+            return
+        targets = range(self.injector_count) if cylinder == "ALL" else [cylinder - 1]
+        for index in targets:
+            self._faults[index] = fault
+            self._fault_types[index] = kind
+        log.info("fault on cylinder %s: %s", cylinder, fault)
+
+    def _on_command(self, msg: can.Message, rx_time: float) -> None:
+        data = bytes(msg.data)
+        raw = self.codec.raw(INJECTION_CMD, data if not msg.is_remote_frame else b"")
+        cyl_raw, pulse_raw, counter = raw["Cylinder"], raw["PulseType"], raw["Counter"]
+        record: dict[str, Any] = {
+            "time_ns": self.wall_ns(rx_time), "frame_id": msg.arbitration_id,
+            "data": data.hex(), "cylinder": cyl_raw, "pulse_type": pulse_raw,
+            "counter": counter, "energizing_time_us": raw["EnergizingTime"],
+            "start_delay_us": raw["StartDelay"],
+        }
+        with self._stats_lock:
+            self._stats.commands_received += 1
+        engine = self._engine
+        status, reason, values = Status.OK, "", None
+        problem = self._check_frame(msg, INJECTION_CMD)
+        if problem is None:
+            try:
+                values = self.codec.decode(INJECTION_CMD, data, check_crc=False)
+            except WireError as exc:
+                problem = (exc.status, str(exc))
+        if problem is None:
+            record["pulse_type"] = values["PulseType"]
+            if values["Cylinder"] > self.injector_count:
+                problem = (Status.OUT_OF_RANGE,
+                           f"ECU_InjectionCmd.Cylinder = {values['Cylinder']} is outside the "
+                           f"allowed range 1..{self.injector_count} (the device has "
+                           f"{self.injector_count} injectors)")
+            elif engine is None:
+                problem = (Status.NO_RAIL_PRESSURE, "no valid ECU_EngineState received yet")
+            else:
+                low, high = self.rail_pressure_range_pa
+                rail = engine.rail_pressure_pa
+                if rail < low:
+                    problem = (Status.NO_RAIL_PRESSURE,
+                               f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is below the "
+                               f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar")
+                elif rail > high:
+                    problem = (Status.OUT_OF_RANGE,
+                               f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is above the "
+                               f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar")
+        if engine is not None:
+            record.update(rail_pressure_bar=engine.rail_pressure_pa / 1e5,
+                          fuel_temperature_c=engine.fuel_temperature_c,
+                          supply_voltage_v=engine.supply_voltage_v)
+        if problem is None:
+            job = _Job(seq=next(self._seq), cylinder=values["Cylinder"], pulse_raw=pulse_raw,
+                       counter=counter, energizing_time_s=values["EnergizingTime"] * 1e-6,
+                       start_delay_s=values["StartDelay"] * 1e-6, rx_time_s=rx_time,
+                       engine=engine, fault=self._faults[values["Cylinder"] - 1],
+                       record=record)
+            record["fault"] = job.fault.to_dict() if job.fault is not None else None
+            with self._queue_cv:
+                if not self._accepting or self._worker_stop:
+                    problem = (Status.OVERLOAD, "device stopping")
+                elif len(self._queue) >= self.queue_limit:
+                    problem = (Status.OVERLOAD, f"{len(self._queue)} commands waiting for "
+                               f"simulation; the allowed queue is {self.queue_limit}")
+                elif len(self._pending) >= self.max_in_flight:
+                    problem = (Status.OVERLOAD, f"{len(self._pending)} results pending; the "
+                               f"allowed number is {self.max_in_flight}")
+                else:
+                    self._queue.append(job)
+                    self._queue_cv.notify()
+                    record.update(status="ACCEPTED", reason="")
+                    self.recorder.command(record)
+                    return
+        status, reason = problem
+        record.update(status=status.name, reason=reason)
+        self.recorder.command(record)
+        log.debug("command rejected: %s", reason)
+        self._answer(cyl_raw, pulse_raw, counter, status, rx_time, reason=reason)
+
+    # ---- simulation --------------------------------------------------------------------
+    def _worker_loop(self) -> None:
+        while True:
+            with self._queue_cv:
+                while not self._queue and not self._worker_stop:
+                    self._queue_cv.wait()
+                if not self._queue:
+                    return
+                job = self._queue.popleft()
+                late = self._worker_stop and time.perf_counter() > self._drain_deadline
+            if late:
+                self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
+                             job.rx_time_s, reason="device stopping: not simulated in time")
+                continue
+            self._simulate(job)
+
+    def _simulate(self, job: _Job) -> None:
+        index = job.cylinder - 1
+        engine = job.engine
+        try:
+            shot = self._injectors[index].fire(
+                job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,
+                supply_voltage_v=engine.supply_voltage_v,
+                fuel_temperature_c=engine.fuel_temperature_c, fault=job.fault,
+                sample_interval_s=self.trace_interval_s)
+        except ValueError as exc:
+            self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OUT_OF_RANGE,
+                         job.rx_time_s, reason=str(exc))
+            return
+        except Exception as exc:  # noqa: BLE001 - every command gets its answer
+            log.exception("simulation failed for %s", job.record)
+            self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
+                         job.rx_time_s, reason=f"simulation failed: {exc}")
+            return
+        with self._stats_lock:
+            self._stats.shots_simulated += 1
+        self.recorder.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
+        status = Status.INJECTOR_FAULT if fault_is_reported(job.fault) else Status.OK
+        reason = self._fault_types[index].name if status == Status.INJECTOR_FAULT else ""
+        if self.timing == "immediate":
+            self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
+                         shot=shot, reason=reason)
+            return
+        if shot.end_of_injection_s is not None:
+            end = shot.end_of_injection_s
+        elif shot.injected:
+            end = shot.end_time_s
+        else:
+            end = job.energizing_time_s
+        wait = job.start_delay_s + end
+        with self._timer_cv:
+            heapq.heappush(self._pending, _Pending(job.rx_time_s + wait, job.seq,
+                                                   (job, status, shot, reason, wait)))
+            self._timer_cv.notify()
+
+    # ---- timer: status and realtime results --------------------------------------------
+    def _timer_loop(self) -> None:
+        next_status = self.now_s()
+        while True:
+            due: list[_Pending] = []
+            send_status = False
+            with self._timer_cv:
+                now = self.now_s()
+                stopping = self._timer_stop
+                while self._pending and (stopping or self._pending[0].due_s <= now):
+                    due.append(heapq.heappop(self._pending))
+                if now >= next_status or stopping:
+                    send_status = True
+                    next_status = max(next_status + self.status_period_s, now)
+                elif not due:
+                    wake = next_status
+                    if self._pending:
+                        wake = min(wake, self._pending[0].due_s)
+                    self._timer_cv.wait(max(0.0, wake - now))
+                    continue
+            for item in due:
+                job, status, shot, reason, wait = item.payload
+                self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
+                             intended_wait_s=wait, shot=shot, reason=reason)
+            if send_status:
+                try:
+                    self._send_status()
+                except Exception:  # noqa: BLE001
+                    log.exception("cannot send status")
+            if stopping:
+                return

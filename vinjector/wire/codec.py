@@ -1,0 +1,385 @@
+"""Encode and decode vinjector's CAN messages: E2E filled in and checked, ranges checked.
+
+cantools decodes values outside a signal's ``[min|max]`` silently and knows nothing of the
+E2E rule, so this layer adds both on top of it. Every error names the message, the signal,
+the value and what is allowed, and carries the ``Status`` a device answers with.
+
+Decoded values are physical (``raw * factor + offset``; ints where factor and offset are
+whole numbers); a raw value with a name in the DBC's choice list decodes to that name
+(``"MAIN"``, ``"NOT_AVAILABLE"``). ``encode`` takes the same form back.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any, Mapping
+
+import cantools
+
+from vinjector.wire import e2e
+
+INJECTION_CMD = "ECU_InjectionCmd"
+ENGINE_STATE = "ECU_EngineState"
+RESULT = "VINJ_InjectionResult"
+RESULT2 = "VINJ_InjectionResult2"
+STATUS = "VINJ_Status"
+STATUS2 = "VINJ_Status2"
+FAULT_CONTROL = "TEST_FaultControl"
+
+DEVICE_RX_MESSAGES = (INJECTION_CMD, ENGINE_STATE, FAULT_CONTROL)
+DEVICE_TX_MESSAGES = (RESULT, RESULT2, STATUS, STATUS2)
+MESSAGE_NAMES = DEVICE_RX_MESSAGES + DEVICE_TX_MESSAGES
+
+# The signals each message must have (the public contract; a user's --dbc may move them).
+REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
+    INJECTION_CMD: ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"),
+    ENGINE_STATE: ("RailPressure", "EngineSpeed", "FuelTemperature", "SupplyVoltage"),
+    RESULT: ("Cylinder", "PulseType", "CmdCounter", "Status", "Quantity", "HydraulicDelay"),
+    RESULT2: ("Cylinder", "PulseType", "CmdCounter", "Status", "InjectionDuration"),
+    STATUS: ("DeviceState", "ShotsSimulated", "CommandsRejected"),
+    STATUS2: ("TimingMode", "Overruns", "WorstLatency", "FramesIgnored"),
+    FAULT_CONTROL: ("Cylinder", "FaultType", "FlowLoss", "CoilTemperature"),
+}
+E2E_SIGNALS = ("CRC", "Counter")
+
+
+class Status(enum.IntEnum):
+    """``VINJ_InjectionResult.Status``: the answer to one ``ECU_InjectionCmd``."""
+
+    OK = 0
+    OUT_OF_RANGE = 1
+    BAD_CRC = 2
+    BAD_COUNTER = 3
+    NO_RAIL_PRESSURE = 4
+    OVERLOAD = 5
+    INJECTOR_FAULT = 6
+    BAD_LENGTH = 7
+    UNKNOWN_VALUE = 8
+    BAD_FRAME = 9
+
+
+class PulseType(enum.IntEnum):
+    PILOT2 = 0
+    PILOT1 = 1
+    MAIN = 2
+    POST1 = 3
+    POST2 = 4
+
+
+class FaultType(enum.IntEnum):
+    NONE = 0
+    COIL_OPEN = 1
+    COIL_SHORT = 2
+    NEEDLE_STUCK_CLOSED = 3
+    NEEDLE_STUCK_OPEN = 4
+    NOZZLE_COKING = 5
+
+
+class DeviceState(enum.IntEnum):
+    STARTING = 0
+    NO_ENGINE_STATE = 1
+    READY = 2
+    STOPPING = 3
+
+
+class TimingMode(enum.IntEnum):
+    REALTIME = 0
+    IMMEDIATE = 1
+
+
+class WireError(ValueError):
+    """A frame or value that breaks the wire contract; ``status`` is the device's answer."""
+
+    def __init__(self, status: Status, text: str) -> None:
+        super().__init__(text)
+        self.status = Status(status)
+
+
+class FrameError(WireError):
+    """The frame as a whole is wrong: its length, its kind (remote, FD) or its CRC."""
+
+
+class SignalError(WireError):
+    """One signal's value is outside its range or not in its choice list."""
+
+    def __init__(self, status: Status, message: str, signal: str, value: Any, allowed: str) -> None:
+        self.message_name = message
+        self.signal = signal
+        self.value = value
+        self.allowed = allowed
+        verb = "is not one of the allowed" if status == Status.UNKNOWN_VALUE else "is outside the allowed"
+        super().__init__(status, f"{message}.{signal} = {value} {verb} {allowed}")
+
+
+def _default_dbc_path() -> str:
+    return str(resources.files("vinjector.wire").joinpath("vinjector.dbc"))
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(path: str, mtime_ns: int) -> cantools.database.can.Database:
+    return cantools.database.load_file(path, database_format="dbc", strict=True)
+
+
+def load_database(path: str | os.PathLike | None = None) -> cantools.database.can.Database:
+    """The cantools database of the wire contract: the packaged ``vinjector.dbc`` when
+    ``path`` is None, else the DBC file at ``path``. Treat the result as read-only (it is
+    cached per file)."""
+    path = os.fspath(path) if path is not None else _default_dbc_path()
+    try:
+        mtime = os.stat(path).st_mtime_ns
+    except FileNotFoundError:
+        raise FileNotFoundError(f"DBC file {path!r} does not exist") from None
+    return _load_cached(path, mtime)
+
+
+def _is_whole(x: float) -> bool:
+    return float(x).is_integer()
+
+
+def _fmt(value: float, unit: str) -> str:
+    text = f"{value:g}" if isinstance(value, float) else str(value)
+    return f"{text} {unit}" if unit else text
+
+
+@dataclass
+class SignalSpec:
+    name: str
+    bits: int
+    factor: float
+    offset: float
+    raw_min: int
+    raw_max: int
+    minimum: float
+    maximum: float
+    unit: str
+    choices: dict[int, str]          # raw -> name
+    raw_by_name: dict[str, int]
+    enumerated: bool                 # every valid value is a named choice
+    integer: bool
+
+    def to_physical(self, raw: int) -> Any:
+        name = self.choices.get(raw)
+        if name is not None:
+            return name
+        if self.integer:
+            return int(raw * self.factor + self.offset)
+        return round(raw * self.factor + self.offset, 10)
+
+    def allowed_text(self) -> str:
+        if self.enumerated:
+            names = ", ".join(f"{n} ({r})" for r, n in self.choices.items())
+            return f"values: {names}"
+        text = f"range {self.minimum:g}..{_fmt(self.maximum, self.unit)}"
+        if self.choices:
+            text += " or " + ", ".join(self.choices.values())
+        return text
+
+    def check_raw(self, message: str, raw: int) -> None:
+        if raw in self.choices:
+            return
+        value = raw * self.factor + self.offset
+        if self.integer:
+            value = int(value)
+        if self.enumerated:
+            raise SignalError(Status.UNKNOWN_VALUE, message, self.name, value, self.allowed_text())
+        if not self.raw_min <= raw <= self.raw_max:
+            raise SignalError(Status.OUT_OF_RANGE, message, self.name,
+                              _fmt(value, self.unit), self.allowed_text())
+
+    def to_raw(self, message: str, value: Any, check: bool) -> int:
+        if isinstance(value, enum.Enum):
+            value = value.name
+        if isinstance(value, str):
+            raw = self.raw_by_name.get(value)
+            if raw is None:
+                names = ", ".join(self.raw_by_name) or "none"
+                raise SignalError(Status.UNKNOWN_VALUE, message, self.name, repr(value),
+                                  f"names: {names}")
+            return raw
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise SignalError(Status.OUT_OF_RANGE, message, self.name, repr(value),
+                              self.allowed_text()) from None
+        if not math.isfinite(number):
+            raise SignalError(Status.OUT_OF_RANGE, message, self.name, value, self.allowed_text())
+        raw = int(round((number - self.offset) / self.factor))
+        if check:
+            self.check_raw(message, raw)
+        elif not 0 <= raw < (1 << self.bits):
+            raise SignalError(Status.OUT_OF_RANGE, message, self.name, _fmt(number, self.unit),
+                              f"raw range 0..{(1 << self.bits) - 1} of its {self.bits} bits")
+        return raw
+
+
+@dataclass
+class MessageSpec:
+    name: str
+    frame_id: int
+    length: int
+    crc_index: int
+    message: Any = field(repr=False)
+    signals: dict[str, SignalSpec] = field(repr=False)
+
+    @property
+    def counter_spec(self) -> SignalSpec:
+        return self.signals["Counter"]
+
+
+def _signal_spec(sig) -> SignalSpec:
+    factor = float(sig.scale)
+    offset = float(sig.offset)
+    minimum = float(sig.minimum) if sig.minimum is not None else offset
+    maximum = (float(sig.maximum) if sig.maximum is not None
+               else offset + factor * ((1 << sig.length) - 1))
+    raw_min = int(round((minimum - offset) / factor))
+    raw_max = int(round((maximum - offset) / factor))
+    choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
+    enumerated = bool(choices) and all(r in choices for r in range(raw_min, raw_max + 1))
+    return SignalSpec(
+        name=sig.name, bits=sig.length, factor=factor, offset=offset, raw_min=raw_min,
+        raw_max=raw_max, minimum=minimum, maximum=maximum, unit=sig.unit or "",
+        choices=choices, raw_by_name={v: k for k, v in choices.items()}, enumerated=enumerated,
+        integer=_is_whole(factor) and _is_whole(offset),
+    )
+
+
+class Codec:
+    """Encode/decode the contract's messages (thread-safe: it holds no mutable state).
+
+    ``database`` is a cantools database, a DBC path, or None for the packaged DBC. Counter
+    state lives with the callers (``e2e.AliveCounter`` for sending, ``e2e.CounterChecker``
+    for receiving).
+    """
+
+    def __init__(self, database=None) -> None:
+        if database is None or isinstance(database, (str, os.PathLike)):
+            database = load_database(database)
+        self.database = database
+        self.specs: dict[str, MessageSpec] = {}
+        self.by_id: dict[int, MessageSpec] = {}
+        for name in MESSAGE_NAMES:
+            try:
+                message = database.get_message_by_name(name)
+            except KeyError:
+                raise ValueError(f"DBC has no message {name!r}; the contract needs "
+                                 f"{', '.join(MESSAGE_NAMES)}") from None
+            spec = self._message_spec(message)
+            self.specs[name] = spec
+            self.by_id[spec.frame_id] = spec
+
+    @staticmethod
+    def _message_spec(message) -> MessageSpec:
+        names = {s.name for s in message.signals}
+        missing = [s for s in E2E_SIGNALS + REQUIRED_SIGNALS[message.name] if s not in names]
+        if missing:
+            raise ValueError(f"DBC message {message.name} lacks signals {', '.join(missing)}")
+        if message.is_extended_frame or message.is_fd or message.length != 8:
+            raise ValueError(f"DBC message {message.name} must be a classic 8-byte frame "
+                             "with an 11-bit ID")
+        crc = message.get_signal_by_name("CRC")
+        counter = message.get_signal_by_name("Counter")
+        if crc.length != 8 or crc.start % 8 or crc.byte_order != "little_endian":
+            raise ValueError(f"DBC message {message.name}: CRC must be one whole byte")
+        if counter.length != 4:
+            raise ValueError(f"DBC message {message.name}: Counter must be 4 bits")
+        signals = {s.name: _signal_spec(s) for s in message.signals}
+        return MessageSpec(name=message.name, frame_id=message.frame_id, length=message.length,
+                           crc_index=crc.start // 8, message=message, signals=signals)
+
+    # ---- lookup -----------------------------------------------------------------------
+    def spec(self, name_or_id: str | int) -> MessageSpec:
+        if isinstance(name_or_id, str):
+            try:
+                return self.specs[name_or_id]
+            except KeyError:
+                raise ValueError(f"unknown message {name_or_id!r}; known: "
+                                 f"{', '.join(self.specs)}") from None
+        try:
+            return self.by_id[name_or_id]
+        except KeyError:
+            raise ValueError(f"unknown frame ID {name_or_id:#x}") from None
+
+    def frame_id(self, name: str) -> int:
+        return self.spec(name).frame_id
+
+    # ---- encoding ---------------------------------------------------------------------
+    def encode(self, name: str, signals: Mapping[str, Any], counter: int | None = None, *,
+               check: bool = True, crc: int | None = None) -> bytes:
+        """The 8 data bytes of message ``name``.
+
+        ``signals`` maps every signal other than ``CRC`` and ``Counter`` to a physical value
+        or a choice name. ``counter`` (or ``signals["Counter"]``) is the alive counter; the
+        CRC is computed unless ``crc`` forces a value (for bad-input tests). With
+        ``check=False`` values outside the signal ranges are encoded as long as they fit
+        their bits (for bad-input tests). Raises ``SignalError``.
+        """
+        spec = self.spec(name)
+        values = dict(signals)
+        values.pop("CRC", None)
+        if counter is not None:
+            values["Counter"] = counter
+        unknown = [k for k in values if k not in spec.signals]
+        if unknown:
+            raise ValueError(f"message {name} has no signal {', '.join(map(repr, unknown))}; "
+                             f"its signals: {', '.join(spec.signals)}")
+        missing = [k for k in spec.signals if k != "CRC" and k not in values]
+        if missing:
+            raise ValueError(f"message {name}: no value for signal(s) {', '.join(missing)}")
+        raw = {k: spec.signals[k].to_raw(name, v, check) for k, v in values.items()}
+        raw["CRC"] = 0
+        data = bytearray(spec.message.encode(raw, scaling=False, strict=False))
+        data[spec.crc_index] = (e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
+                                if crc is None else crc & 0xFF)
+        return bytes(data)
+
+    # ---- decoding ---------------------------------------------------------------------
+    def check_length(self, spec: MessageSpec, data: bytes) -> None:
+        if len(data) != spec.length:
+            raise FrameError(Status.BAD_LENGTH, f"{spec.name} frame has DLC {len(data)}; "
+                             f"the allowed length is {spec.length}")
+
+    def crc_ok(self, spec: MessageSpec, data: bytes) -> bool:
+        return e2e.e2e_crc(spec.frame_id, data, spec.crc_index) == data[spec.crc_index]
+
+    def check_crc(self, spec: MessageSpec, data: bytes) -> None:
+        expected = e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
+        if expected != data[spec.crc_index]:
+            raise FrameError(Status.BAD_CRC, f"{spec.name}.CRC = {data[spec.crc_index]:#04x} "
+                             f"does not match the allowed (computed) value {expected:#04x}")
+
+    def raw(self, name_or_id: str | int, data: bytes) -> dict[str, int]:
+        """Raw signal values of ``data`` with no checks (short data is zero-padded, long
+        data cut): for echoing fields of a frame that failed its checks."""
+        spec = self.spec(name_or_id)
+        buf = bytes(data[: spec.length]).ljust(spec.length, b"\0")
+        return spec.message.decode(buf, decode_choices=False, scaling=False)
+
+    def decode(self, name_or_id: str | int, data: bytes, *, check: bool = True,
+               check_crc: bool = True) -> dict[str, Any]:
+        """Physical values of a frame's signals (choice names as str).
+
+        With ``check`` (default) the length, the CRC (unless ``check_crc=False``) and every
+        value are checked, raising ``FrameError``/``SignalError`` with the status to answer.
+        The counter is not checked here: that needs the receiver's state
+        (``e2e.CounterChecker``).
+        """
+        spec = self.spec(name_or_id)
+        data = bytes(data)
+        if check:
+            self.check_length(spec, data)
+            if check_crc:
+                self.check_crc(spec, data)
+            raw = spec.message.decode(data, decode_choices=False, scaling=False)
+            for sig_name, value in raw.items():
+                if sig_name not in E2E_SIGNALS:
+                    spec.signals[sig_name].check_raw(spec.name, value)
+        else:
+            raw = self.raw(spec.name, data)
+        return {k: (v if k in E2E_SIGNALS else spec.signals[k].to_physical(v))
+                for k, v in raw.items()}
