@@ -1,0 +1,313 @@
+"""Read vinjector's MCAP logs, complete or cut short.
+
+A cleanly closed file has a summary with chunk and message indexes, which ``LogFile`` uses
+for time-ordered reading. A file whose writer was killed has none (and may end in a partial
+record); then ``LogFile`` scans the data section linearly and stops at the first record that
+is incomplete or fails its CRC, so everything that reached the disk before the crash is read.
+
+>>> log = LogFile("run.mcap")
+>>> log.complete                    # summary present?
+>>> for m in log.messages(["/injector/1/shot"]):
+...     m.topic, m.log_time_ns, m.data   # data: the decoded JSON message
+>>> log.metadata["vinjector"]        # {name: {key: value}}
+>>> log.attachments                  # [(name, media_type, bytes)]
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+)
+from mcap.stream_reader import MAGIC_SIZE, breakup_chunk, read_magic
+
+
+class LogMessage(NamedTuple):
+    topic: str
+    log_time_ns: int
+    data: Any  # decoded JSON (or the raw bytes when decode=False)
+    sequence: int
+    publish_time_ns: int
+
+
+@dataclass
+class LogAttachment:
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    attachments: list[LogAttachment] = field(default_factory=list)
+    header: Header | None = None
+    footer: Footer | None = None
+    data_end: bool = False
+    truncated_at: int | None = None  # byte offset where the readable data ends
+    error: str | None = None
+
+
+class LogFile:
+    """A vinjector (or any JSON-encoded) MCAP file.
+
+    :param validate_crcs: check chunk CRCs (a chunk failing it ends a truncated file's
+        scan; in a complete file it raises).
+    """
+
+    def __init__(self, path: str | os.PathLike, *, validate_crcs: bool = True) -> None:
+        self.path = os.fspath(path)
+        self.validate_crcs = validate_crcs
+        self._scan: _Scan | None = None
+        self._summary = None
+        self._summary_read = False
+
+    # ------------------------------------------------------------------ structure
+
+    def _summary_or_none(self):
+        if not self._summary_read:
+            self._summary_read = True
+            from mcap.reader import SeekingReader
+
+            try:
+                with open(self.path, "rb") as f:
+                    summary = SeekingReader(f).get_summary()
+                if summary is not None and summary.chunk_indexes:
+                    self._summary = summary
+            except (McapError, ValueError, OSError, EOFError):
+                self._summary = None
+        return self._summary
+
+    @property
+    def complete(self) -> bool:
+        """True when the file has a summary with chunk indexes (cleanly closed)."""
+        return self._summary_or_none() is not None
+
+    def scan(self) -> _Scan:
+        """One linear pass over the non-message records (schemas, channels, metadata...)."""
+        if self._scan is None:
+            scan = _Scan()
+            for _ in self._linear(scan, want_messages=False):
+                pass
+            self._scan = scan
+        return self._scan
+
+    @property
+    def truncated(self) -> bool:
+        """True when the file ends before its footer (the writer did not finish)."""
+        return self.scan().footer is None
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (a later record of the same name wins)."""
+        return {name: data for name, data in self.scan().metadata}
+
+    @property
+    def metadata_records(self) -> list[tuple[str, dict[str, str]]]:
+        return list(self.scan().metadata)
+
+    @property
+    def attachments(self) -> list[LogAttachment]:
+        return list(self.scan().attachments)
+
+    @property
+    def library(self) -> str | None:
+        header = self.scan().header
+        return header.library if header else None
+
+    def topics(self) -> dict[str, int]:
+        """Topic -> message count."""
+        counts: dict[str, int] = {}
+        summary = self._summary_or_none()
+        if summary is not None and summary.statistics is not None:
+            for cid, n in summary.statistics.channel_message_counts.items():
+                counts[summary.channels[cid].topic] = counts.get(summary.channels[cid].topic, 0) + n
+            return counts
+        for m in self.messages(decode=False):
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        return counts
+
+    def message_count(self) -> int:
+        summary = self._summary_or_none()
+        if summary is not None and summary.statistics is not None:
+            return summary.statistics.message_count
+        return sum(self.topics().values())
+
+    def schema_for(self, topic: str) -> dict[str, Any] | None:
+        scan = self.scan()
+        for ch in scan.channels.values():
+            if ch.topic == topic:
+                sch = scan.schemas.get(ch.schema_id)
+                return json.loads(sch.data) if sch and sch.encoding == "jsonschema" else None
+        return None
+
+    # ------------------------------------------------------------------ messages
+
+    def messages(
+        self,
+        topics: Iterable[str] | str | None = None,
+        *,
+        decode: bool = True,
+        topic_filter: Callable[[str], bool] | None = None,
+        progress: Callable[[int], None] | None = None,
+    ) -> Iterator[LogMessage]:
+        """Messages in log-time order (complete file) or file order (truncated file).
+
+        :param topics: only these topics (exact names).
+        :param topic_filter: only topics for which this returns True.
+        :param progress: called with the number of bytes read so far.
+        """
+        if isinstance(topics, str):
+            topics = [topics]
+        wanted = set(topics) if topics is not None else None
+
+        def keep(topic: str) -> bool:
+            if wanted is not None and topic not in wanted:
+                return False
+            return topic_filter is None or topic_filter(topic)
+
+        summary = self._summary_or_none()
+        if summary is not None:
+            yield from self._indexed(summary, keep, decode, progress)
+            return
+        scan = _Scan()
+        for m in self._linear(scan, want_messages=True, keep=keep, progress=progress):
+            yield _decoded(m) if decode else m
+        if self._scan is None:
+            self._scan = scan
+
+    def _indexed(self, summary, keep, decode, progress) -> Iterator[LogMessage]:
+        from mcap.reader import SeekingReader
+
+        channel_topics = {cid: ch.topic for cid, ch in summary.channels.items()}
+        wanted = [t for t in set(channel_topics.values()) if keep(t)]
+        if not wanted:
+            return
+        with open(self.path, "rb") as f:
+            reader = SeekingReader(f, validate_crcs=self.validate_crcs)
+            reader._summary = summary  # noqa: SLF001 - reuse the summary already read
+            last_report = 0
+            for _schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
+                m = LogMessage(channel.topic, msg.log_time, msg.data, msg.sequence, msg.publish_time)
+                if progress is not None:
+                    pos = f.tell()
+                    if pos != last_report:
+                        progress(pos)
+                        last_report = pos
+                yield _decoded(m) if decode else m
+
+    def _linear(
+        self,
+        scan: _Scan,
+        *,
+        want_messages: bool,
+        keep: Callable[[str], bool] = lambda t: True,
+        progress: Callable[[int], None] | None = None,
+    ) -> Iterator[LogMessage]:
+        """Walk the records; stop quietly at the first incomplete or corrupt one."""
+        size = os.path.getsize(self.path)
+        with open(self.path, "rb") as f:
+            stream = ReadDataStream(f)
+            try:
+                read_magic(stream)
+            except McapError as exc:
+                raise ValueError(f"{self.path} is not an MCAP file: {exc}") from None
+            pos = MAGIC_SIZE
+            while True:
+                head = f.read(9)
+                if len(head) < 9:
+                    scan.truncated_at = pos if scan.footer is None else None
+                    return
+                opcode = head[0]
+                length = int.from_bytes(head[1:], "little")
+                if pos + 9 + length > size:
+                    scan.truncated_at = pos
+                    return
+                body = f.read(length)
+                if len(body) < length:
+                    scan.truncated_at = pos
+                    return
+                try:
+                    records = self._records(opcode, body, length)
+                except Exception as exc:  # noqa: BLE001 - a damaged tail ends the scan
+                    scan.truncated_at = pos
+                    scan.error = f"{type(exc).__name__}: {exc}"
+                    return
+                pos += 9 + length
+                for record in records:
+                    if isinstance(record, Message):
+                        if not want_messages:
+                            continue
+                        ch = scan.channels.get(record.channel_id)
+                        if ch is None or not keep(ch.topic):
+                            continue
+                        yield LogMessage(
+                            ch.topic, record.log_time, record.data, record.sequence, record.publish_time
+                        )
+                    elif isinstance(record, Schema):
+                        scan.schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        scan.channels[record.id] = record
+                    elif isinstance(record, Metadata):
+                        scan.metadata.append((record.name, dict(record.metadata)))
+                    elif isinstance(record, Attachment):
+                        scan.attachments.append(
+                            LogAttachment(record.name, record.media_type, bytes(record.data), record.log_time)
+                        )
+                    elif isinstance(record, Header):
+                        scan.header = record
+                    elif isinstance(record, DataEnd):
+                        scan.data_end = True
+                    elif isinstance(record, Footer):
+                        scan.footer = record
+                        return
+                if progress is not None:
+                    progress(pos)
+
+    def _records(self, opcode: int, body: bytes, length: int) -> list:
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == Opcode.CHUNK:
+            chunk = Chunk.read(stream)
+            return breakup_chunk(chunk, validate_crc=self.validate_crcs)
+        if opcode == Opcode.MESSAGE:
+            return [Message.read(stream, length)]
+        readers = {
+            Opcode.SCHEMA: Schema.read,
+            Opcode.CHANNEL: Channel.read,
+            Opcode.METADATA: Metadata.read,
+            Opcode.ATTACHMENT: Attachment.read,
+            Opcode.HEADER: Header.read,
+            Opcode.DATA_END: DataEnd.read,
+            Opcode.FOOTER: Footer.read,
+        }
+        read = readers.get(opcode)
+        return [read(stream)] if read else []
+
+
+def _decoded(m: LogMessage) -> LogMessage:
+    return m._replace(data=json.loads(m.data))
+
+
+def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = None) -> list[LogMessage]:
+    """All (decoded) messages of ``path``, optionally only of ``topics``."""
+    return list(LogFile(path).messages(topics))

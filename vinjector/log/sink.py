@@ -1,0 +1,299 @@
+"""``McapSink``: turns plain records into JSON messages in an MCAP file (synchronous).
+
+The recorder's writer (thread or process) and the python-can writer both use it. Items are
+plain data (see ``normalize``), so they can cross a process boundary by pickle:
+
+- ``("frame", t_ns, direction, frame_dict)``
+- ``("command" | "result" | "status", t_ns, record)``
+- ``("shot", t_ns, injector, start_time_ns, shot_dict, trace_arrays_or_None, params)``
+  where ``params`` is ``None`` or ``(parameters_id, parameters_dict)`` when new
+- ``("metadata", t_ns, name, {str: str})``
+- ``("attachment", t_ns, name, bytes, media_type)``
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from typing import IO, Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from vinjector.log import schema as S
+
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
+_YEAR_NS = 365 * 24 * 3600 * 10**9
+
+
+def library_id() -> str:
+    from vinjector import __version__
+
+    return f"vinjector {__version__} (mcap-python {dist_version('mcap')})"
+
+
+def dist_version(name: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "?"
+
+
+class McapSink:
+    def __init__(
+        self,
+        output: str | os.PathLike | IO[bytes],
+        *,
+        chunk_size: int = 256 * 1024,
+        compression: str = "zstd",
+        trace_samples: bool = False,
+        library: str | None = None,
+    ) -> None:
+        if compression not in COMPRESSIONS:
+            raise ValueError(
+                f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}"
+            )
+        if isinstance(output, (str, os.PathLike)):
+            self._file: IO[bytes] = open(os.fspath(output), "wb")  # noqa: SIM115
+            self._owns_file = True
+        else:
+            self._file = output
+            self._owns_file = False
+        self.trace_samples = trace_samples
+        self._writer = Writer(
+            self._file, chunk_size=int(chunk_size), compression=COMPRESSIONS[compression]
+        )
+        self._writer.start(profile="", library=library or library_id())
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: Counter[int] = Counter()
+        self.written: Counter[str] = Counter()
+        self.messages = 0
+        self.finished = False
+
+    # ------------------------------------------------------------------ primitives
+
+    def channel(self, topic: str, schema: dict[str, Any]) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            title = schema["title"]
+            sid = self._schemas.get(title)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    name=title, encoding="jsonschema", data=json.dumps(schema).encode()
+                )
+                self._schemas[title] = sid
+            cid = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid
+            )
+            self._channels[topic] = cid
+        return cid
+
+    def add_raw(self, topic: str, schema: dict[str, Any], log_time: int, payload: bytes) -> None:
+        cid = self.channel(topic, schema)
+        seq = self._sequence[cid]
+        self._sequence[cid] = seq + 1
+        self._writer.add_message(
+            channel_id=cid, log_time=log_time, data=payload, publish_time=log_time, sequence=seq
+        )
+        self.messages += 1
+
+    def add(self, topic: str, schema: dict[str, Any], log_time: int, obj: Any) -> None:
+        self.add_raw(topic, schema, log_time, S.dumps(obj))
+
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        self._writer.add_metadata(name, {str(k): metadata_value(v) for k, v in data.items()})
+
+    def add_attachment(self, t: int, name: str, data: bytes, media_type: str) -> None:
+        self._writer.add_attachment(
+            create_time=t, log_time=t, name=name, media_type=media_type, data=data
+        )
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and flush the file (crash safety)."""
+        self._writer.flush()
+
+    def finish(self) -> None:
+        """Write the summary and indexes; close the file if we opened it."""
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            self._writer.finish()
+        finally:
+            if self._owns_file:
+                self._file.close()
+            else:
+                self._file.flush()
+
+    def abandon(self) -> None:
+        """Close without a summary (after a failure)."""
+        self.finished = True
+        if self._owns_file:
+            try:
+                self._file.close()
+            except OSError:
+                pass
+
+    # ------------------------------------------------------------------ items
+
+    def handle(self, item: tuple) -> None:
+        kind, t = item[0], item[1]
+        if kind == "frame":
+            topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
+            self.add(topic, S.FRAME_SCHEMA, t, item[3])
+        elif kind == "command":
+            self.add(record_topic(item[2], "command"), S.COMMAND_SCHEMA, t, item[2])
+        elif kind == "result":
+            self.add(record_topic(item[2], "result"), S.RESULT_SCHEMA, t, item[2])
+        elif kind == "status":
+            self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, t, item[2])
+        elif kind == "shot":
+            self._shot(*item[1:])
+        elif kind == "metadata":
+            self.add_metadata(item[2], item[3])
+        elif kind == "attachment":
+            self.add_attachment(t, item[2], item[3], item[4])
+        else:
+            raise ValueError(f"unknown item kind {kind!r}")
+        self.written[kind] += 1
+
+    def _shot(
+        self,
+        t_enqueue: int,
+        injector: int,
+        start_time_ns: int,
+        shot: dict[str, Any],
+        trace: dict[str, Any] | None,
+        params: tuple[int, dict[str, Any]] | None,
+    ) -> None:
+        # log time = start of energizing when it is on the wall clock; otherwise (a
+        # monotonic or run-relative clock) the time the shot was reported.
+        log_time = start_time_ns if abs(start_time_ns - t_enqueue) < _YEAR_NS else t_enqueue
+        if params is not None:
+            pid, values = params
+            self.add(
+                S.injector_topic(injector, "parameters"),
+                S.PARAMETERS_SCHEMA,
+                log_time,
+                {"injector": injector, "parameters_id": pid, "parameters": values},
+            )
+            name = S.parameters_metadata_name(injector) + ("" if pid == 1 else f".{pid}")
+            self.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+        self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
+        if trace is None:
+            return
+        if not isinstance(trace, dict):  # stacked (len(TRACE_SIGNALS), n) array
+            trace = dict(zip(S.TRACE_SIGNALS, trace))
+        t_si = trace.get("time_s")
+        n = len(t_si) if t_si is not None else 0
+        parts = [b'{"injector":%d,"start_time_ns":%d,"sample_count":%d' % (injector, start_time_ns, n)]
+        stored = {}
+        for name in S.TRACE_SIGNALS:
+            a = trace.get(name)
+            values = S.trace_to_stored(name, a) if a is not None and len(a) == n else [None] * n
+            stored[name] = values
+            parts.append(b',"%s":%s' % (S.TRACE_FIELDS[name][0].encode(), S.dumps(values)))
+        parts.append(b"}")
+        self.add_raw(S.injector_topic(injector, "trace"), S.TRACE_SCHEMA, log_time, b"".join(parts))
+        if self.trace_samples and n:
+            topic = S.injector_topic(injector, "trace_sample")
+            fields = [(S.TRACE_FIELDS[name][0], stored[name]) for name in S.TRACE_SIGNALS]
+            times = stored["time_s"]
+            for i in range(n):
+                sample = {"injector": injector, "start_time_ns": start_time_ns}
+                for f, values in fields:
+                    sample[f] = values[i]
+                self.add(topic, S.TRACE_SAMPLE_SCHEMA, log_time + (times[i] or 0), sample)
+
+
+# ---------------------------------------------------------------------- normalizing
+
+
+class ParamsTracker:
+    """Gives each distinct parameter set of an injector an id (1, 2, ...)."""
+
+    def __init__(self) -> None:
+        self._seen: dict[int, tuple[Any, int, Any]] = {}
+        self._next: Counter[int] = Counter()
+
+    def check(self, injector: int, params: Any) -> tuple[int | None, tuple[int, dict] | None]:
+        """-> (parameters_id, (id, dict) when new else None)."""
+        if params is None:
+            return None, None
+        seen = self._seen.get(injector)
+        if seen is not None and seen[0] is params:
+            return seen[1], None
+        values = S.jsonable(params.to_dict() if hasattr(params, "to_dict") else params)
+        if seen is not None and seen[2] == values:
+            self._seen[injector] = (params, seen[1], values)
+            return seen[1], None
+        self._next[injector] += 1
+        pid = self._next[injector]
+        self._seen[injector] = (params, pid, values)
+        return pid, (pid, values)
+
+
+def shot_item(
+    t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker
+) -> tuple:
+    """A ``ShotResult`` as a plain ``"shot"`` item."""
+    injector = int(injector)
+    start_time_ns = int(start_time_ns)
+    p = getattr(result, "params", None)
+    if p is None:
+        p = getattr(result, "parameters", None)
+    pid, new_params = params.check(injector, p)
+    inputs = S.jsonable(getattr(result, "inputs", None) or {})
+    trace_obj = getattr(result, "trace", None)
+    shot = {
+        "injector": injector,
+        "start_time_ns": start_time_ns,
+        "result": S.jsonable(result.to_dict()),
+        "inputs": inputs,
+        "parameters_id": pid,
+        "quantity_mg": _scaled(getattr(result, "quantity_mg", None), 1.0),
+        "hydraulic_delay_us": _scaled(getattr(result, "hydraulic_delay_s", None), 1e6),
+        "injection_duration_us": _scaled(getattr(result, "injection_duration_s", None), 1e6),
+        "energizing_time_us": _scaled(inputs.get("energizing_time_s"), 1e6),
+        "rail_pressure_bar": _scaled(inputs.get("rail_pressure_pa"), 1e-5),
+        "injected": _bool_or_none(getattr(result, "injected", None)),
+        "has_trace": trace_obj is not None,
+    }
+    trace = None
+    if trace_obj is not None:
+        trace = {name: getattr(trace_obj, name, None) for name in S.TRACE_SIGNALS}
+        arrays = list(trace.values())
+        if all(a is not None for a in arrays) and len({len(a) for a in arrays}) == 1:
+            trace = np.stack([np.asarray(a, dtype=float) for a in arrays])  # one pickle buffer
+    return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+
+
+def record_topic(rec: dict[str, Any], kind: str) -> str:
+    for key in ("cylinder", "injector", "Cylinder"):
+        value = rec.get(key)
+        if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 64:
+            return S.injector_topic(value, kind)
+    return S.TOPIC_COMMAND_UNASSIGNED if kind == "command" else S.TOPIC_RESULT_UNASSIGNED
+
+
+def _scaled(value: Any, factor: float) -> float | None:
+    if value is None or isinstance(value, bool):
+        return None
+    try:
+        v = float(value) * factor
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _bool_or_none(value: Any) -> bool | None:
+    return None if value is None else bool(value)
+
+
+def metadata_value(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(S.jsonable(value))
