@@ -249,7 +249,7 @@ class CountFramesStep(Step):
 class DeviceSpec:
     mode: str = "in-process"  # or "external"
     injectors: int = 4
-    timing: str = "immediate"
+    timing: str | None = None  # None: the device's default (realtime)
     params: Path | None = None
     tolerance: float | None = None
     seed: int | None = None

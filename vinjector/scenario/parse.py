@@ -98,12 +98,12 @@ def _suggest(word: str, options) -> str:
 
 def _type_name(value: Any) -> str:
     return {
-        bool: "boolean",
-        int: "integer",
-        float: "float",
-        str: "string",
-        list: "array",
-        dict: "table",
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
     }.get(type(value), type(value).__name__)
 
 
@@ -479,8 +479,8 @@ class _Parser:
         except _Skip:
             pass
         try:
-            spec.timing = self.get(table, path, "timing", str, "immediate")
-            if spec.timing not in ("immediate", "realtime"):
+            spec.timing = self.get(table, path, "timing", str, None)
+            if spec.timing is not None and spec.timing not in ("immediate", "realtime"):
                 self.mistake(path + ("timing",), f"unknown timing {spec.timing!r}",
                              _suggest(spec.timing, ["immediate", "realtime"]))
         except _Skip:

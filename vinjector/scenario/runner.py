@@ -1,0 +1,519 @@
+"""Play the ECU's part of a scenario on the bus and check what comes back.
+
+``run_scenario(scenario)`` starts the device the scenario names (in-process, on a private
+python-can ``virtual`` channel unless an interface is given) or uses one already on the bus
+(``external``), runs the steps in order and returns a ``ScenarioReport`` with one outcome
+per expectation. Commands within a step may overlap (engine cycles, streams); a step's
+replies are all in (or lost) before the next step starts. Every run also checks that each
+command was answered exactly once and that no result came that nobody asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import time
+from typing import Any, Callable
+
+import can
+
+from vinjector.scenario import dbc as names
+from vinjector.scenario.link import CyclicSender, Link, Pending, Wire
+from vinjector.scenario.model import (
+    CountFramesStep,
+    EngineCycleStep,
+    EngineStateStep,
+    ExpectMessageStep,
+    FaultStep,
+    InjectStep,
+    Matcher,
+    RawStep,
+    ReplyExpect,
+    Scenario,
+    Step,
+    StreamStep,
+    SweepStep,
+    WaitStep,
+    _fmt,
+)
+from vinjector.scenario.parse import physical_choices
+from vinjector.scenario.report import Outcome, ScenarioReport
+
+_channel_ids = itertools.count()
+
+
+class _Progress:
+    """A tqdm bar over the scenario's commands (and steps), or nothing."""
+
+    def __init__(self, scenario: Scenario, enabled: bool):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            total = scenario.planned_commands() + len(scenario.steps)
+            self.bar = tqdm(total=total, desc=scenario.name, unit="cmd", leave=False,
+                            dynamic_ncols=True, mininterval=0.2)
+
+    def update(self, n: int = 1) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def step(self, step: Step) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"step {step.index + 1} {step.label}", refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@contextlib.contextmanager
+def _in_process_device(scenario: Scenario, interface: str, channel: str, db, recorder):
+    """Start a ``vinjector.device.Device`` as the scenario's ``[device]`` asks."""
+    from vinjector.scenario.device import start_device
+
+    device = start_device(scenario.device, interface, channel, recorder)
+    try:
+        yield device
+    finally:
+        device.stop()
+
+
+class Runner:
+    def __init__(self, scenario: Scenario, link: Link, wire: Wire, progress: _Progress):
+        self.s = scenario
+        self.link = link
+        self.wire = wire
+        self.progress = progress
+        self.report = ScenarioReport(scenario.name, str(scenario.path or ""))
+        self.engine = CyclicSender(link, names.ENGINE_STATE,
+                                   (wire.by_name[names.ENGINE_STATE].cycle_time or 10) / 1000.0)
+        self.all_pending: list[Pending] = []
+        self.result_sigs = names.result_signals(wire.db)
+        self.n_halves = len(wire.result_msgs)
+
+    # -- helpers ---------------------------------------------------------------------
+
+    def lost_after(self, signals: dict[str, float]) -> float:
+        return self.s.defaults.deadline_s + signals.get("StartDelay", 0.0) * 1e-6
+
+    def command(self, signals, tag="", group=0) -> Pending:
+        p = self.link.send_command(signals, tag, group, self.lost_after(signals))
+        self.all_pending.append(p)
+        self.progress.update()
+        return p
+
+    def add(self, step: Step, expectation: str, expected: str, got: str, passed: bool,
+            line: int | None = None, detail: str = "", time_s: float = 0.0) -> None:
+        self.report.outcomes.append(Outcome(step.title, expectation, expected, got, passed,
+                                            line or step.line, detail, time_s))
+
+    def pulse_name(self, signals) -> str:
+        pt = signals.get("PulseType")
+        sig = self.result_sigs.get("PulseType")
+        return _fmt(pt, physical_choices(sig)) if sig is not None and pt is not None else ""
+
+    def check_replies(self, step: Step, pendings: list[Pending], expect: ReplyExpect,
+                      what: str = "", t_step: float = 0.0) -> None:
+        """One outcome per expectation over all ``pendings`` (plus the reply itself)."""
+        prefix = f"{what}: " if what else ""
+        n = len(pendings)
+        answered = [p for p in pendings if p.complete(self.n_halves)]
+        partial = [p for p in pendings if p.halves and not p.complete(self.n_halves)]
+        elapsed = time.perf_counter() - t_step if t_step else 0.0
+        if not expect.reply:
+            stray = [p for p in pendings if p.halves]
+            self.add(step, prefix + "no reply", "none", f"{len(stray)} replies" if stray
+                     else "none", not stray, expect.line, time_s=elapsed)
+            return
+        lat = [p.latency_s for p in answered if p.latency_s is not None]
+        got = f"{len(answered)}/{n}"
+        if lat:
+            got += f", max {max(lat) * 1e3:.1f} ms"
+        detail = ""
+        missing = [p for p in pendings if not p.complete(self.n_halves)]
+        if missing:
+            first = missing[0]
+            halves = ", ".join(sorted(first.halves)) or "nothing"
+            detail = (f"{len(missing)} of {n} not answered in time "
+                      f"(first: {first.tag or 'command'}, got {halves})")
+        if partial:
+            detail += f"; {len(partial)} got only part of the result"
+        if expect.deadline_s is not None:
+            late = [p for p in answered if p.latency_s > expect.deadline_s]
+            ok = not missing and not late
+            if late:
+                worst = max(late, key=lambda p: p.latency_s)
+                detail += (f"{'; ' if detail else ''}{len(late)} late, worst "
+                           f"{worst.latency_s * 1e3:.2f} ms ({worst.tag or 'command'})")
+            self.add(step, prefix + f"reply within {_ms(expect.deadline_s)}",
+                     f"{n}/{n} in {_ms(expect.deadline_s)}", got, ok, expect.line, detail,
+                     elapsed)
+        else:
+            self.add(step, prefix + "answered", f"{n}/{n}", got, not missing, expect.line,
+                     detail, elapsed)
+        for e in expect.expectations:
+            values = []
+            bad = []
+            for p in answered:
+                v = p.signals.get(e.signal)
+                values.append(v)
+                if not e.matcher.check(v):
+                    bad.append((p, v))
+            m = e.matcher
+            if not answered:
+                got, ok = "no reply", False
+            elif len(answered) == 1:
+                got, ok = m.format(values[0]), not bad
+            elif bad:
+                got, ok = f"{len(bad)}/{len(answered)} differ, first {m.format(bad[0][1])}", False
+            else:
+                nums = [v for v in values if isinstance(v, (int, float))]
+                if len(set(nums)) == 1:
+                    got = f"{len(answered)}× {m.format(nums[0])}"
+                else:
+                    got = f"{len(answered)}× in {_fmt(min(nums))}..{_fmt(max(nums))}"
+                ok = True
+            detail = ""
+            if bad:
+                detail = "; ".join(f"{p.tag or 'result'}: {e.signal} = {m.format(v)}"
+                                   for p, v in bad[:5])
+                if len(bad) > 5:
+                    detail += f"; ... {len(bad) - 5} more"
+            self.add(step, prefix + e.signal, m.describe(), got, ok, e.line, detail, elapsed)
+
+    def wait(self, pendings: list[Pending]) -> None:
+        self.link.wait_answered(pendings)
+        self.raise_link_errors()
+
+    def raise_link_errors(self) -> None:
+        for err in (self.link.error, self.engine.error):
+            if err is not None:
+                raise RuntimeError(f"bus error: {err}")
+
+    # -- steps -----------------------------------------------------------------------
+
+    def run(self) -> ScenarioReport:
+        t0 = time.perf_counter()
+        try:
+            for step in self.s.steps:
+                self.progress.step(step)
+                getattr(self, "do_" + step.kind)(step)
+                self.progress.update()
+                self.raise_link_errors()
+            self.final_checks()
+        except (can.CanError, RuntimeError, OSError, ValueError) as exc:
+            self.report.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.engine.stop()
+            self.report.duration_s = time.perf_counter() - t0
+            self.report.commands_sent = len(self.all_pending)
+            self.report.results_received = sum(bool(p.halves) for p in self.all_pending)
+        return self.report
+
+    def final_checks(self) -> None:
+        """Results that came for no outstanding command (duplicates, late ones, strays)."""
+        time.sleep(0.05)
+        stray = list(self.link.unmatched)
+        got = f"{len(stray)} result frames" if stray else "none"
+        detail = ""
+        if stray:
+            _, name, sigs = stray[0]
+            detail = f"first: {name} {_signals_text(sigs)}"
+        self.report.outcomes.append(Outcome("end", "no unrequested results", "none", got,
+                                            not stray, None, detail))
+
+    def do_engine_state(self, step: EngineStateStep) -> None:
+        if step.cyclic:
+            self.engine.update(step.signals, step.cycle_s)
+        else:
+            self.engine.stop()
+            self.engine.signals.update(step.signals)
+            self.engine.send_once()
+        time.sleep(step.settle_s)
+
+    def do_inject(self, step: InjectStep) -> None:
+        t = time.perf_counter()
+        pend = []
+        for k in range(step.repeat):
+            if k and step.interval_s:
+                _sleep_until(t + k * step.interval_s)
+            tag = f"#{k + 1}" if step.repeat > 1 else ""
+            pend.append(self.command(step.signals, tag))
+        self.wait(pend)
+        self.check_replies(step, pend, step.expect, t_step=t)
+
+    def do_engine_cycle(self, step: EngineCycleStep) -> None:
+        if step.set_engine_speed and self.engine.running:
+            self.engine.update({"EngineSpeed": step.speed_rpm})
+            time.sleep(self.s.defaults.settle_s)
+        slot_s = 120.0 / step.speed_rpm / len(step.firing_order)
+        t0 = time.perf_counter()
+        pend: list[Pending] = []
+        k = 0
+        for cycle in range(step.cycles):
+            for cyl in step.firing_order:
+                _sleep_until(t0 + k * slot_s)
+                k += 1
+                start = step.start_delay_us
+                prev_end = None
+                for j, pulse in enumerate(step.pattern):
+                    if prev_end is not None:
+                        start = prev_end + pulse.dwell_us
+                    else:
+                        start += pulse.dwell_us
+                    sig = dict(pulse.signals)
+                    sig["Cylinder"] = cyl
+                    sig["StartDelay"] = round(start)
+                    prev_end = start + sig.get("EnergizingTime", 0.0)
+                    tag = f"cycle {cycle + 1} cyl {cyl} {self.pulse_name(sig)}"
+                    pend.append(self.command(sig, tag, group=j))
+        self.wait(pend)
+        for j, pulse in enumerate(step.pattern):
+            group = [p for p in pend if p.group == j]
+            expect = step.expect.merged(pulse.expect)
+            self.check_replies(step, group, expect, self.pulse_name(pulse.signals), t0)
+
+    def do_sweep(self, step: SweepStep) -> None:
+        t0 = time.perf_counter()
+        pend = []
+        unit = {s.name: s for s in self.wire.by_name[step.message].signals}[step.signal].unit
+        for k, value in enumerate(step.values):
+            sig = dict(step.command)
+            if step.message == names.ENGINE_STATE:
+                if not self.engine.running:
+                    raise RuntimeError("a sweep over an engine-state signal needs an "
+                                       "engine_state step before it")
+                self.engine.update({step.signal: value})
+                time.sleep(step.settle_s)
+            else:
+                sig[step.signal] = value
+            p = self.command(sig, f"{step.signal} = {_fmt(value)} {unit or ''}".strip(), k)
+            self.wait([p])
+            pend.append(p)
+        self.check_replies(step, pend, step.expect, t_step=t0)
+        for field, direction in step.trend.items():
+            vals = [p.signals.get(field) if p.complete(self.n_halves) else None for p in pend]
+            ok = None not in vals and _trend_ok(vals, direction)
+            got = ", ".join("—" if v is None else _fmt(v) for v in vals)
+            detail = "" if ok else (f"{field} over {step.signal} "
+                                    f"{', '.join(_fmt(v) for v in step.values)}: {got}")
+            self.add(step, f"{field} {direction}", direction, got, ok,
+                     step.trend_lines.get(field), detail)
+
+    def do_wait(self, step: WaitStep) -> None:
+        time.sleep(step.duration_s)
+
+    def do_fault(self, step: FaultStep) -> None:
+        self.link.send_message(names.FAULT, step.signals)
+        time.sleep(step.settle_s)
+
+    def do_raw(self, step: RawStep) -> None:
+        msg, _ = self.raw_frame(step)
+        t = time.perf_counter()
+        if step.expect.reply:
+            p = self.link.send_expecting(msg, step.label, lost_after=self.lost_after({}))
+            self.all_pending.append(p)
+            self.progress.update()
+            self.wait([p])
+            self.check_replies(step, [p], step.expect, t_step=t)
+        else:
+            before = len(self.link.unmatched)
+            self.link.send_raw(msg)
+            self.progress.update()
+            window = step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
+            time.sleep(window)
+            stray = self.link.unmatched[before:]
+            detail = f"first: {stray[0][1]} {_signals_text(stray[0][2])}" if stray else ""
+            self.add(step, f"no reply in {_ms(window)}", "none",
+                     f"{len(stray)} result frames" if stray else "none", not stray,
+                     step.expect.line, detail)
+            # Those strays are accounted for here, not again at the end of the run.
+            del self.link.unmatched[before:]
+
+    def raw_frame(self, step: RawStep) -> tuple[can.Message, bool]:
+        if step.message is None:
+            data = step.data or b""
+            if step.dlc is not None:
+                data = (data + bytes(64))[: step.dlc]
+            msg = can.Message(arbitration_id=step.frame_id, data=data,
+                              is_extended_id=step.extended, is_remote_frame=step.remote,
+                              is_fd=step.fd, is_error_frame=step.error_frame,
+                              dlc=step.dlc if step.remote and step.dlc is not None else None)
+            return msg, step.expect.reply
+        name = step.message
+        spec = self.wire.codec.spec(name)
+        length = step.dlc if step.dlc is not None else spec.length
+        spoiled = (step.crc != "good" or length != spec.length or step.remote or step.fd
+                   or step.error_frame)
+        counter_seq = self.link.counter_for(name)
+        last = self.link.last_counter.get(name)
+        if step.counter == "next":
+            counter = counter_seq.peek() if spoiled else counter_seq.next()
+        elif step.counter == "repeat":
+            counter = last if last is not None else counter_seq.peek()
+        elif step.counter == "jump":
+            counter_seq.next()
+            counter = counter_seq.next()
+        else:
+            counter = int(step.counter)
+            if 0 <= counter <= 14 and not spoiled:
+                while counter_seq.peek() != (counter + 1) % 15:
+                    counter_seq.next()
+        if not spoiled:
+            self.link.last_counter[name] = counter
+        data = self.wire.encode(name, step.signals, counter, check=False)
+        if step.crc == "bad":
+            data = bytearray(data)
+            data[spec.crc_index] ^= 0xFF
+            data = bytes(data)
+        elif isinstance(step.crc, int):
+            data = bytearray(data)
+            data[spec.crc_index] = step.crc & 0xFF
+            data = bytes(data)
+        if length != spec.length:
+            data = (data + bytes(64))[:length]
+        msg = can.Message(arbitration_id=spec.frame_id, data=b"" if step.remote else data,
+                          is_extended_id=step.extended, is_remote_frame=step.remote,
+                          is_fd=step.fd, is_error_frame=step.error_frame,
+                          dlc=length if step.remote else None)
+        return msg, step.expect.reply
+
+    def do_stream(self, step: StreamStep) -> None:
+        t0 = time.perf_counter()
+        pend = []
+        period = 1.0 / step.rate_hz
+        cyls = step.cylinders
+        late_sends = 0
+        for k in range(step.count):
+            target = t0 + k * period
+            now = time.perf_counter()
+            if now < target:
+                _sleep_until(target)
+            elif now - target > 0.005:
+                late_sends += 1
+            sig = dict(step.signals)
+            sig["Cylinder"] = cyls[k % len(cyls)]
+            pend.append(self.command(sig, f"#{k + 1} cyl {sig['Cylinder']}"))
+            if k % 256 == 255:
+                self.raise_link_errors()
+        self.wait(pend)
+        span = pend[-1].t_sent - pend[0].t_sent if len(pend) > 1 else 0.0
+        achieved = (len(pend) - 1) / span if span > 0 else step.rate_hz
+        self.check_replies(step, pend, step.expect, t_step=t0)
+        ok = achieved >= 0.95 * step.rate_hz
+        self.add(step, "rate sent", f">= {_fmt(0.95 * step.rate_hz)}/s",
+                 f"{achieved:.0f}/s", ok, None,
+                 "" if ok else f"the runner could not keep up ({late_sends} sends >5 ms late)")
+
+    def do_expect_message(self, step: ExpectMessageStep) -> None:
+        frame_id = self.wire.by_name[step.message].frame_id
+        t = time.perf_counter()
+        f = self.link.next_frame(frame_id, t, step.within_s)
+        if f is None:
+            self.add(step, f"{step.message} within {_ms(step.within_s)}", "a frame", "none",
+                     False, None, f"no {step.message} frame in {_ms(step.within_s)}")
+            return
+        sigs = self.wire.decode(frame_id, f[2])
+        crc_ok = self.wire.good_crc(step.message, f[2]) == f[2][
+            self.wire.codec.spec(step.message).crc_index]
+        self.add(step, f"{step.message} E2E CRC", "valid", "valid" if crc_ok else "invalid",
+                 crc_ok)
+        for e in step.expectations:
+            v = sigs.get(e.signal)
+            self.add(step, f"{step.message}.{e.signal}", e.matcher.describe(),
+                     e.matcher.format(v), e.matcher.check(v), e.line)
+
+    def do_count_frames(self, step: CountFramesStep) -> None:
+        t = time.perf_counter()
+        time.sleep(step.during_s)
+        frames = self.link.frames_since(t, step.frame_id)
+        frames = [f for f in frames if f[0] <= t + step.during_s]
+        what = step.message or f"ID {step.frame_id:#x}"
+        self.add(step, f"{what} frames in {_ms(step.during_s)}", step.count.describe(),
+                 str(len(frames)), step.count.check(len(frames)))
+
+
+def _signals_text(sigs: dict) -> str:
+    return ", ".join(f"{k}={_fmt(v)}" for k, v in sigs.items() if k not in names.E2E_SIGNALS)
+
+
+def _ms(seconds: float) -> str:
+    if seconds >= 1:
+        return f"{seconds:g} s"
+    return f"{seconds * 1e3:g} ms"
+
+
+def _trend_ok(vals: list[float], direction: str) -> bool:
+    pairs = list(zip(vals, vals[1:]))
+    return {
+        "increasing": all(b > a for a, b in pairs),
+        "decreasing": all(b < a for a, b in pairs),
+        "non-decreasing": all(b >= a for a, b in pairs),
+        "non-increasing": all(b <= a for a, b in pairs),
+    }[direction]
+
+
+def _sleep_until(target: float) -> None:
+    while True:
+        delay = target - time.perf_counter()
+        if delay <= 0:
+            return
+        time.sleep(delay if delay > 0.002 else delay / 2 if delay > 0.0002 else 0)
+
+
+def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
+                 channel: str | None = None, recorder=None, progress: bool = False,
+                 bus_factory: Callable[..., can.BusABC] | None = None) -> ScenarioReport:
+    """Run ``scenario`` and return its report (never raises for a failed expectation).
+
+    In-process devices go on a private ``virtual`` channel unless ``interface``/``channel``
+    are given; an ``external`` device is reached through ``interface``/``channel`` or
+    python-can's own configuration. ``recorder`` (a ``vinjector.log`` recorder) is handed
+    to an in-process device, or gets the runner's frames for an external one.
+    """
+    if db is None:
+        db = names.load_database()
+    wire = Wire(db)
+    external = scenario.device.mode == "external"
+    kwargs: dict[str, Any] = {}
+    if interface is not None:
+        kwargs["interface"] = interface
+    if channel is not None:
+        kwargs["channel"] = channel
+    if not external and interface is None:
+        kwargs = {"interface": "virtual",
+                  "channel": channel or f"vinjector-scenario-{os.getpid()}-{next(_channel_ids)}"}
+    factory = bus_factory or can.Bus
+    report = ScenarioReport(scenario.name, str(scenario.path or ""))
+    bar = _Progress(scenario, progress)
+    with contextlib.ExitStack() as stack:
+        try:
+            if not external:
+                stack.enter_context(_in_process_device(
+                    scenario, kwargs.get("interface"), kwargs.get("channel"), db, recorder))
+            bus = factory(**kwargs)
+            stack.callback(bus.shutdown)
+        except Exception as exc:  # noqa: BLE001 - the report says why nothing ran
+            report.error = f"could not start: {type(exc).__name__}: {exc}"
+            bar.close()
+            return report
+        link = Link(bus, wire, recorder if external else None)
+        stack.callback(link.close)
+        if recorder is not None:
+            try:
+                recorder.metadata("vinjector.scenario", {
+                    "name": scenario.name, "description": scenario.description,
+                    "file": str(scenario.path or ""), "device": scenario.device.mode})
+                if scenario.path is not None and scenario.path.is_file():
+                    recorder.attachment(scenario.path.name, scenario.path.read_bytes(),
+                                        "application/toml")
+            except Exception:  # noqa: BLE001 - the log is secondary
+                pass
+        runner = Runner(scenario, link, wire, bar)
+        try:
+            report = runner.run()
+        finally:
+            bar.close()
+    return report
