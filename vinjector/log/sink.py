@@ -80,7 +80,7 @@ class McapSink:
     def channel(self, topic: str, schema: dict[str, Any]) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            title = schema["title"]
+            title = schema.get("title") or topic
             sid = self._schemas.get(title)
             if sid is None:
                 sid = self._writer.register_schema(
