@@ -1,0 +1,67 @@
+"""Small helpers shared by the subcommands: tables for people, JSON for machines."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from typing import Any, Iterable, Sequence
+
+from vinjector.units import parse_duration_s, parse_pressure_pa
+
+
+def duration_arg(text: str) -> float:
+    return parse_duration_s(text)
+
+
+def pressure_arg(text: str) -> float:
+    return parse_pressure_pa(text)
+
+
+def fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "-"
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def table(headers: Sequence[str], rows: Iterable[Sequence[Any]], digits: int = 3) -> str:
+    cells = [[fmt(v, digits) for v in row] for row in rows]
+    widths = [max([len(h)] + [len(r[k]) for r in cells]) for k, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
+    return "\n".join(lines)
+
+
+def print_json(data: Any) -> None:
+    json.dump(data, sys.stdout, indent=2, allow_nan=False, default=_default)
+    sys.stdout.write("\n")
+
+
+def _default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def add_params_argument(parser) -> None:
+    parser.add_argument("--params", metavar="FILE.toml",
+                        help="parameter set (default: the calibrated set shipped with vinjector)")
+
+
+def load_params(path: str | None):
+    from vinjector.physics import InjectorParameters, default_parameters
+
+    if path is None:
+        return default_parameters()
+    return InjectorParameters.from_toml(path, base=default_parameters())

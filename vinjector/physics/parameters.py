@@ -1,0 +1,323 @@
+"""The injector's parameter set: data with a unit in every name and a source for every value.
+
+The seed paper (Shamdani et al. 2006) prints its equations but no numbers, so each default
+carries where it came from:
+
+- ``paper``: read from the paper's text or figures;
+- ``source``: a public source (named in the text);
+- ``literature``: a typical value for Bosch-type solenoid injectors;
+- ``calibrated``: fitted to the paper's Table 1 (measured column) by ``vinjector calibrate``.
+
+The dataclass defaults are the uncalibrated starting set; ``default_parameters()`` returns
+the calibrated set shipped in ``vinjector/data/default_parameters.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+import numpy as np
+
+
+def _p(value: float, source: str, description: str, low: float, high: float) -> Any:
+    return field(
+        default=value,
+        metadata={"source": source, "description": description, "range": (low, high)},
+    )
+
+
+@dataclass(frozen=True)
+class InjectorParameters:
+    """Every number the model uses, in SI units (the unit is in the name).
+
+    Instances are immutable; use ``replace(name=value)`` for a modified copy.
+    """
+
+    # --- electrical drive and solenoid circuit (paper eqs. 2-5) ---
+    supply_voltage_v: float = _p(
+        15.0, "paper: 15 V DC control pulses", "drive voltage during energizing", 0.0, 400.0)
+    coil_resistance_20c_ohm: float = _p(
+        0.37, "source: typical Bosch CRI coil resistance at 20 C",
+        "coil resistance at 20 C (follows coil temperature)", 1e-3, 100.0)
+    series_resistance_ohm: float = _p(
+        0.83, "prototype: with the coil, the 1.2 ohm circuit total of parameters.md",
+        "driver and harness resistance in series with the coil (temperature independent)",
+        0.0, 100.0)
+    coil_temperature_coefficient_per_k: float = _p(
+        0.00393, "source: copper, R(T) = R20 (1 + 0.00393 (T - 20 C))",
+        "temperature coefficient of the coil resistance", 0.0, 0.01)
+    coil_temperature_c: float = _p(
+        20.0, "literature: bench test at room temperature",
+        "coil temperature (the paper's Ts)", -40.0, 200.0)
+    coil_inductance_h: float = _p(
+        0.30e-3, "literature: 0.2-0.4 mH", "coil inductance (constant, as the paper assumes)",
+        1e-6, 0.1)
+    force_constant_n_per_a: float = _p(
+        3.3, "prototype: reproduced Table 1 in a throw-away RK4 prototype (parameters.md)",
+        "solenoid force constant Kf at the closed (seated) armature position", 0.0, 100.0)
+    force_map_c1: float = _p(
+        0.25, "literature: force rises as the air gap closes",
+        "force map F(x, i) = Kf i (1 + c1 s + c2 s^2 + c3 s^3 + c4 s^4), s = x / stroke", -5, 5)
+    force_map_c2: float = _p(0.15, "literature", "force map coefficient c2", -5.0, 5.0)
+    force_map_c3: float = _p(0.05, "literature", "force map coefficient c3", -5.0, 5.0)
+    force_map_c4: float = _p(0.05, "literature", "force map coefficient c4", -5.0, 5.0)
+
+    # --- armature / solenoid plunger (paper eq. 6) ---
+    armature_mass_kg: float = _p(4e-3, "literature: 2-5 g", "armature mass m1", 1e-5, 1.0)
+    armature_stroke_m: float = _p(
+        0.5e-3, "paper: Fig. 4 (real Bosch strokes are 0.03-0.06 mm)",
+        "maximum armature lift xmax", 1e-6, 5e-3)
+    armature_spring_rate_n_per_m: float = _p(
+        20e3, "prototype: reproduced Table 1 in a throw-away RK4 prototype (parameters.md)", "armature spring rate k1", 0.0, 1e7)
+    armature_spring_preload_n: float = _p(
+        20.0, "prototype: reproduced Table 1 in a throw-away RK4 prototype (parameters.md)",
+        "armature spring force with the armature seated (k1 x0)", 0.0, 1e3)
+    armature_damping_n_s_per_m: float = _p(
+        0.16, "paper: friction coefficient 0.16, read as viscous N s/m",
+        "armature viscous friction f1", 0.0, 1e3)
+
+    # --- working chamber and its orifices (paper eq. 7) ---
+    inlet_orifice_diameter_m: float = _p(
+        0.22e-3, "prototype: parameters.md starting set (real 'Z' orifice 0.20-0.25 mm)",
+        "inlet orifice S0 (rail to working chamber)", 1e-5, 2e-3)
+    inlet_flow_coefficient: float = _p(0.6, "paper: 0.6 for all flows", "K0", 0.01, 1.0)
+    outlet_orifice_diameter_m: float = _p(
+        0.40e-3, "prototype: parameters.md starting set (real 'A' orifice 0.25-0.30 mm)",
+        "outlet orifice S1 (working chamber to return), opened by the armature", 1e-5, 2e-3)
+    outlet_flow_coefficient: float = _p(0.6, "paper: 0.6 for all flows", "K1", 0.01, 1.0)
+    valve_seat_diameter_m: float = _p(
+        0.30e-3, "literature: ball-valve seat of Bosch CRI control valves, 0.25-0.35 mm",
+        "seat the working-chamber pressure pushes the armature's valve ball off "
+        "(hydraulic force area)", 1e-5, 2e-3)
+    chamber_dead_volume_m3: float = _p(
+        20e-9, "literature: 10-30 mm^3", "working-chamber volume with the needle seated",
+        1e-10, 1e-5)
+    return_pressure_pa: float = _p(
+        1e5, "literature: return line at about atmospheric", "return pressure PR", 0.0, 1e7)
+
+    # --- needle and control piston (paper eq. 8) ---
+    needle_mass_kg: float = _p(
+        4e-3, "literature: 4-7 g", "needle plus control piston mass m2", 1e-5, 1.0)
+    control_piston_diameter_m: float = _p(
+        4.3e-3, "literature", "control piston diameter dp (its area S2 faces the working chamber)",
+        1e-4, 2e-2)
+    needle_guide_diameter_m: float = _p(
+        4.0e-3, "literature", "needle guide diameter (rail pressure acts on this area)",
+        1e-4, 2e-2)
+    needle_seat_diameter_m: float = _p(
+        2.0e-3, "literature", "needle seat diameter (sac pressure acts on this area)",
+        1e-4, 2e-2)
+    needle_seat_half_angle_deg: float = _p(
+        30.0, "literature: 60 degree seat cone", "half angle of the needle seat cone",
+        1.0, 89.0)
+    needle_spring_rate_n_per_m: float = _p(
+        40e3, "literature", "needle spring rate k2", 0.0, 1e7)
+    needle_spring_preload_n: float = _p(
+        30.0, "literature", "needle spring force with the needle seated (k2 y0)", 0.0, 1e3)
+    needle_stroke_m: float = _p(
+        0.22e-3, "paper: Fig. 6", "maximum needle lift Ymax", 1e-6, 2e-3)
+    needle_damping_n_s_per_m: float = _p(
+        0.16, "paper: friction coefficient 0.16, read as viscous N s/m",
+        "needle viscous friction f2", 0.0, 1e4)
+
+    # --- nozzle (paper eqs. 9-10) ---
+    nozzle_flow_coefficient: float = _p(0.6, "paper: 0.6 for all flows", "KI", 0.01, 1.0)
+    nozzle_hole_count: float = _p(6.0, "prototype: parameters.md starting set", "number of spray holes",
+                                  1.0, 20.0)
+    nozzle_hole_diameter_m: float = _p(
+        0.185e-3, "prototype: parameters.md starting set", "spray hole diameter", 1e-5, 1e-3)
+    nozzle_back_pressure_pa: float = _p(
+        1e5, "literature: bench injection into a vessel at atmospheric pressure",
+        "pressure the nozzle sprays into", 0.0, 2e7)
+
+    # --- fuel (diesel) ---
+    bulk_modulus_c0_pa: float = _p(
+        1572e6, "source: diesel table, CUMCM 2019 problem A",
+        "beta(P) = c0 + c1 P + c2 P^2", 1e8, 1e10)
+    bulk_modulus_c1: float = _p(3.077, "source: CUMCM 2019 problem A",
+                                "bulk modulus pressure coefficient (Pa/Pa)", 0.0, 50.0)
+    bulk_modulus_c2_per_pa: float = _p(0.02893e-6, "source: CUMCM 2019 problem A",
+                                       "bulk modulus quadratic coefficient (1/Pa)", 0.0, 1e-6)
+    density_c0_kg_per_m3: float = _p(
+        804.05, "source: 2nd-order fit of the CUMCM 2019 table (paper asks for 2nd order)",
+        "rho(P) = c0 + c1 P + c2 P^2 at the reference temperature", 500.0, 1200.0)
+    density_c1_kg_per_m3_pa: float = _p(0.5260e-6, "source: fit of CUMCM 2019 table",
+                                        "density pressure coefficient", 0.0, 1e-5)
+    density_c2_kg_per_m3_pa2: float = _p(-6.71e-4 * 1e-12, "source: fit of CUMCM 2019 table",
+                                         "density quadratic coefficient", -1e-15, 1e-15)
+    fuel_reference_temperature_c: float = _p(
+        40.0, "literature: ISO 4113 test oil is conditioned to 40 C on injector benches",
+        "temperature at which the density polynomial holds", -40.0, 150.0)
+    fuel_thermal_expansion_per_k: float = _p(
+        8.0e-4, "literature: diesel 7-9e-4 1/K",
+        "relative density change per kelvin away from the reference temperature", 0.0, 3e-3)
+
+    # --- numerics of the model (not physical properties) ---
+    orifice_transition_pressure_pa: float = _p(
+        1e5, "numerics: regularises the orifice law's infinite slope at zero pressure drop "
+        "(parameters.md pitfall 1)", "pressure drop below which orifice flow turns linear",
+        1.0, 1e7)
+
+    # ------------------------------------------------------------------------------
+    def replace(self, **changes: float) -> "InjectorParameters":
+        unknown = set(changes) - set(parameter_names())
+        if unknown:
+            raise ValueError(_unknown_message(sorted(unknown)))
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], base: "InjectorParameters | None" = None
+                  ) -> "InjectorParameters":
+        """A parameter set from ``name -> value``; names not given keep ``base``'s value."""
+        base = base if base is not None else cls()
+        unknown = sorted(set(values) - set(parameter_names()))
+        if unknown:
+            raise ValueError(_unknown_message(unknown))
+        converted = {}
+        for name, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"parameter {name} = {value!r} is not a number")
+            converted[name] = float(value)
+        params = dataclasses.replace(base, **converted)
+        params.validate()
+        return params
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            low, high = f.metadata["range"]
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"parameter {f.name} = {value!r} is not a finite number")
+            if not low <= value <= high:
+                raise ValueError(
+                    f"parameter {f.name} = {value:g} is outside the allowed range "
+                    f"[{low:g}, {high:g}]")
+        if self.needle_seat_diameter_m >= self.needle_guide_diameter_m:
+            raise ValueError(
+                f"needle_seat_diameter_m = {self.needle_seat_diameter_m:g} must be smaller "
+                f"than needle_guide_diameter_m = {self.needle_guide_diameter_m:g}")
+
+    # --- TOML ---------------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path: str | Path, base: "InjectorParameters | None" = None
+                  ) -> "InjectorParameters":
+        """Read ``[parameters]`` (``name = value``); ``[sources]`` is read and checked too."""
+        path = Path(path)
+        with path.open("rb") as fh:
+            try:
+                doc = tomllib.load(fh)
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        unknown_tables = sorted(set(doc) - {"meta", "parameters", "sources"})
+        if unknown_tables:
+            raise ValueError(
+                f"{path}: unknown table(s) {', '.join(unknown_tables)}; expected "
+                "[meta], [parameters], [sources]")
+        values = doc.get("parameters", {})
+        for table in ("parameters", "sources"):
+            unknown = sorted(set(doc.get(table, {})) - set(parameter_names()))
+            if unknown:
+                raise ValueError(f"{path}: [{table}] {_unknown_message(unknown)}")
+        try:
+            return cls.from_dict(values, base=base)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    def to_toml(self, path: str | Path, sources: dict[str, str] | None = None,
+                meta: dict[str, str] | None = None) -> None:
+        import tomli_w
+
+        doc: dict[str, Any] = {}
+        if meta:
+            doc["meta"] = dict(meta)
+        doc["parameters"] = self.to_dict()
+        all_sources = parameter_sources()
+        all_sources.update(sources or {})
+        doc["sources"] = all_sources
+        Path(path).write_text(tomli_w.dumps(doc))
+
+    # --- numeric form for the compiled model -------------------------------------
+    def to_array(self) -> np.ndarray:
+        return np.array([getattr(self, name) for name in parameter_names()], dtype=np.float64)
+
+
+def parameter_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(InjectorParameters)]
+
+
+def parameter_sources() -> dict[str, str]:
+    return {f.name: f.metadata["source"] for f in dataclasses.fields(InjectorParameters)}
+
+
+def parameter_info() -> dict[str, dict[str, Any]]:
+    """name -> {default, source, description, range} for documentation and tests."""
+    return {
+        f.name: {
+            "default": f.default,
+            "source": f.metadata["source"],
+            "description": f.metadata["description"],
+            "range": f.metadata["range"],
+        }
+        for f in dataclasses.fields(InjectorParameters)
+    }
+
+
+def _unknown_message(names: list[str]) -> str:
+    import difflib
+
+    parts = []
+    for name in names:
+        close = difflib.get_close_matches(name, parameter_names(), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        parts.append(f"{name!r}{hint}")
+    return f"unknown parameter name {', '.join(parts)}; see docs/parameters.md for the names"
+
+
+DEFAULT_PARAMETERS_FILE = "default_parameters.toml"
+
+
+def default_parameters() -> InjectorParameters:
+    """The calibrated default set (``vinjector/data/default_parameters.toml``).
+
+    Falls back to the uncalibrated starting set only when the data file is absent (which is
+    the case only while ``vinjector calibrate`` writes it for the first time).
+    """
+    global _DEFAULT_CACHE
+    if _DEFAULT_CACHE is None:
+        data = resources.files("vinjector") / "data" / DEFAULT_PARAMETERS_FILE
+        if data.is_file():
+            with resources.as_file(data) as path:
+                _DEFAULT_CACHE = InjectorParameters.from_toml(path)
+        else:
+            _DEFAULT_CACHE = InjectorParameters()
+    return _DEFAULT_CACHE
+
+
+def default_sources() -> dict[str, str]:
+    """Sources of the shipped default set, calibrated entries included."""
+    data = resources.files("vinjector") / "data" / DEFAULT_PARAMETERS_FILE
+    sources = parameter_sources()
+    if data.is_file():
+        with resources.as_file(data) as path, open(path, "rb") as fh:
+            sources.update(tomllib.load(fh).get("sources", {}))
+    return sources
+
+
+_DEFAULT_CACHE: InjectorParameters | None = None
+
+# Index of each parameter in the array handed to the compiled model.
+P = {name: index for index, name in enumerate(parameter_names())}

@@ -1,0 +1,104 @@
+"""The solver contract.
+
+A solver integrates the hybrid system of ``vinjector.physics.model`` for one shot:
+
+``solve(c, s0, modes0, t_stop, sample_interval_s) -> SolverOutput``
+
+- ``c``: derived constants (``model.derive_constants``); ``s0``/``modes0``: the state and
+  modes at the start of energizing (t = 0).
+- It integrates ``model.rhs`` between events; at a zero crossing of ``model.event_values``
+  (from > 0 to <= 0) it locates the crossing, calls ``model.apply_event`` then
+  ``model.resolve_resting`` and goes on from there. It steps exactly onto t = energizing
+  time and switches the PULSE mode off there.
+- It stops at ``t_stop`` or as soon as ``model.at_rest_after_pulse`` holds; past that point
+  the state is known in closed form (only the coil current decays, as exp(-R t / L)), and
+  the solver fills the rest of the trace and the final state at ``t_stop`` with it.
+- It records the first needle opening (start of injection), the last closing (end of
+  injection) and the peak injection rate, and samples the trace every
+  ``sample_interval_s`` from its dense output (none when it is 0).
+
+Both implementations obey the same contract, so their results differ only by the
+integration error; the test suite compares them over a grid of shots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Columns of a sampled trace.
+TRACE_COLUMNS = ("time_s", "voltage_v", "current_a", "armature_lift_m",
+                 "chamber_pressure_pa", "needle_lift_m", "injection_rate_kg_per_s",
+                 "quantity_kg")
+T_TIME, T_VOLTAGE, T_CURRENT, T_X, T_PW, T_Y, T_RATE, T_MASS = range(8)
+N_TRACE = 8
+
+
+@dataclass
+class SolverOutput:
+    end_time_s: float                 # when at rest (or t_stop if never)
+    at_rest: bool
+    start_of_injection_s: float       # nan when the needle never opened
+    end_of_injection_s: float         # nan when it never closed after opening
+    peak_rate_kg_per_s: float
+    state: np.ndarray                 # at t_stop
+    modes: np.ndarray                 # at t_stop
+    quantity_kg: float
+    trace: np.ndarray | None          # (n, N_TRACE) or None
+    steps: int
+    rejected_steps: int
+    events: int
+
+
+SOLVERS = ("fast", "reference")
+
+
+def get_solver(name: str):
+    if name == "fast":
+        from vinjector.physics.solvers.fast import solve
+    elif name == "reference":
+        from vinjector.physics.solvers.reference import solve
+    else:
+        raise ValueError(f"solver {name!r} is not one of {', '.join(SOLVERS)}")
+    return solve
+
+
+def fill_at_rest(trace: np.ndarray, start: int, t_rest: float, s_rest: np.ndarray,
+                 c: np.ndarray) -> None:
+    """Trace rows from ``start`` on, past the point of rest: the current decays, the rest
+    holds still (voltage is off: the pulse is over)."""
+    from vinjector.physics import model
+
+    if start >= len(trace):
+        return
+    t = trace[start:, T_TIME]
+    tau = c[model.C_L] / c[model.C_R]
+    trace[start:, T_VOLTAGE] = 0.0
+    trace[start:, T_CURRENT] = s_rest[model.I_CURRENT] * np.exp(-(t - t_rest) / tau)
+    trace[start:, T_X] = s_rest[model.I_X]
+    trace[start:, T_PW] = s_rest[model.I_PW]
+    trace[start:, T_Y] = s_rest[model.I_Y]
+    trace[start:, T_RATE] = 0.0
+    trace[start:, T_MASS] = s_rest[model.I_MASS]
+
+
+def state_after_rest(t_rest: float, s_rest: np.ndarray, t: float, c: np.ndarray) -> np.ndarray:
+    from vinjector.physics import model
+
+    s = s_rest.copy()
+    tau = c[model.C_L] / c[model.C_R]
+    s[model.I_CURRENT] = s_rest[model.I_CURRENT] * np.exp(-(t - t_rest) / tau)
+    return s
+
+
+# Error weights: absolute tolerances per state component (SI), for both solvers.
+ABS_TOL = np.array([
+    1e-5,     # current, A
+    1e-10,    # armature lift, m
+    1e-6,     # armature velocity, m/s
+    1.0,      # chamber pressure, Pa
+    1e-10,    # needle lift, m
+    1e-6,     # needle velocity, m/s
+    1e-12,    # injected mass, kg (1e-6 mg)
+])

@@ -1,0 +1,314 @@
+"""Fast solver: Dormand-Prince 5(4) with dense output and event location, compiled by numba.
+
+The end stops are modes (``model``), so the only stiffness left while the injector works is
+the working chamber's pressure time constant (tens of microseconds) and the needle on its
+hydraulic spring; an explicit method at that step size beats an implicit one, whose
+Jacobians and LU decompositions cost more than the extra steps. The closed injector's stiff
+refill tail is cut by the SETTLED mode.
+
+Events are found by sign change of ``model.event_values`` over an accepted step and located
+on the step's 4th-order continuous extension by the Illinois method.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from scipy.integrate._ivp.rk import RK45
+
+from vinjector.physics import model
+from vinjector.physics.solvers import base
+from vinjector.physics.solvers.base import N_TRACE, SolverOutput
+
+# Butcher tableau and dense-output matrix of Dormand-Prince 5(4), as scipy defines them.
+_A = np.ascontiguousarray(RK45.A, dtype=np.float64)
+_B = np.ascontiguousarray(RK45.B, dtype=np.float64)
+_C = np.ascontiguousarray(RK45.C, dtype=np.float64)
+_E = np.ascontiguousarray(RK45.E, dtype=np.float64)
+_P = np.ascontiguousarray(RK45.P, dtype=np.float64)
+
+RTOL = 1e-6
+MAX_STEP_S = 50e-6      # keeps a step from jumping over a brief touch of a stop
+MAX_STEPS = 200_000
+
+N_SUMMARY = 9
+(S_T_END, S_SOI, S_EOI, S_PEAK, S_STEPS, S_REJECTED, S_EVENTS, S_AT_REST,
+ S_SAMPLES) = range(N_SUMMARY)
+
+
+@njit(cache=True)
+def _dense(s0, h, Q, theta, out):
+    t1 = theta
+    t2 = t1 * theta
+    t3 = t2 * theta
+    t4 = t3 * theta
+    for j in range(s0.shape[0]):
+        out[j] = s0[j] + h * (Q[j, 0] * t1 + Q[j, 1] * t2 + Q[j, 2] * t3 + Q[j, 3] * t4)
+
+
+@njit(cache=True)
+def _sample_row(trace, row, t, s, modes, c, pulse_on):
+    trace[row, 0] = t
+    trace[row, 1] = c[model.C_VOLTAGE] if pulse_on else 0.0
+    trace[row, 2] = s[model.I_CURRENT]
+    trace[row, 3] = s[model.I_X]
+    trace[row, 4] = s[model.I_PW]
+    trace[row, 5] = s[model.I_Y]
+    trace[row, 6] = model.injection_rate_kg_per_s(s, c)
+    trace[row, 7] = s[model.I_MASS]
+
+
+@njit(cache=True)
+def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E, P, max_steps,
+               s_out, modes_out, summary):
+    n = s0.shape[0]
+    n_stages = 7
+    s = s0.copy()
+    modes = modes0.copy()
+    K = np.zeros((n_stages, n))
+    s_new = np.empty(n)
+    tmp = np.empty(n)
+    s_ev = np.empty(n)
+    Q = np.empty((n, 4))
+    g_old = np.empty(model.N_EVENTS)
+    g_new = np.empty(model.N_EVENTS)
+    g_tmp = np.empty(model.N_EVENTS)
+    et = c[model.C_ET]
+
+    t = 0.0
+    soi = math.nan
+    eoi = math.nan
+    peak = model.injection_rate_kg_per_s(s, c)
+    steps = 0
+    rejected = 0
+    events = 0
+    n_rows = trace.shape[0]
+    row = 0
+    sampling = sample_dt > 0.0
+    if sampling and n_rows > 0:
+        _sample_row(trace, 0, 0.0, s, modes, c, modes[model.M_PULSE] == 1)
+        row = 1
+
+    change = model.resolve_resting(s, modes, c)
+    if change > 0:
+        soi = 0.0
+    flight_max = s[model.I_Y]
+    model.rhs(t, s, modes, c, K[0])
+    model.event_values(s, modes, c, g_old)
+    h = 1e-6
+    at_rest = False
+
+    while steps < max_steps:
+        if model.at_rest_after_pulse(modes):
+            at_rest = True
+            break
+        if t >= t_stop:
+            break
+        t_target = t_stop
+        if modes[model.M_PULSE] == 1 and et < t_stop:
+            t_target = et
+        if h > MAX_STEP_S:
+            h = MAX_STEP_S
+        hit_target = False
+        if t + h >= t_target:
+            h = t_target - t
+            hit_target = True
+        if h <= 0.0:
+            # Already on the breakpoint: switch the pulse off.
+            modes[model.M_PULSE] = 0
+            model.rhs(t, s, modes, c, K[0])
+            h = 1e-6
+            continue
+
+        # --- one Dormand-Prince step ---
+        for stage in range(1, 6):
+            for j in range(n):
+                acc = 0.0
+                for q in range(stage):
+                    acc += A[stage, q] * K[q, j]
+                tmp[j] = s[j] + h * acc
+            model.rhs(t + Cn[stage] * h, tmp, modes, c, K[stage])
+        for j in range(n):
+            acc = 0.0
+            for q in range(6):
+                acc += B[q] * K[q, j]
+            s_new[j] = s[j] + h * acc
+        model.rhs(t + h, s_new, modes, c, K[6])
+        err = 0.0
+        for j in range(n):
+            acc = 0.0
+            for q in range(n_stages):
+                acc += E[q] * K[q, j]
+            scale = atol[j] + rtol * max(abs(s[j]), abs(s_new[j]))
+            r = h * acc / scale
+            err += r * r
+        err = math.sqrt(err / n)
+        steps += 1
+
+        if err > 1.0:
+            rejected += 1
+            h *= max(0.2, 0.9 * err ** -0.2)
+            continue
+
+        # --- accepted: dense output, events ---
+        for j in range(n):
+            for m in range(4):
+                acc = 0.0
+                for q in range(n_stages):
+                    acc += K[q, j] * P[q, m]
+                Q[j, m] = acc
+        model.event_values(s_new, modes, c, g_new)
+        theta_ev = 2.0
+        kind = -1
+        restick = False
+        for e in range(model.N_EVENTS):
+            if g_old[e] == 0.0 and g_new[e] < 0.0 and e != model.EV_SETTLE:
+                # A body released from a stop went straight back into it: its force did
+                # not really point away (round-off at equilibrium). It stays on the stop.
+                theta_ev = 0.0
+                kind = e
+                restick = True
+                break
+            if g_old[e] > 0.0 and g_new[e] <= 0.0:
+                # Illinois on theta in [0, 1]
+                a, fa = 0.0, g_old[e]
+                b, fb = 1.0, g_new[e]
+                side = 0
+                for _ in range(60):
+                    x = (a * fb - b * fa) / (fb - fa)
+                    _dense(s, h, Q, x, s_ev)
+                    model.event_values(s_ev, modes, c, g_tmp)
+                    fx = g_tmp[e]
+                    if fx > 0.0:
+                        a, fa = x, fx
+                        if side == -1:
+                            fb *= 0.5
+                        side = -1
+                    else:
+                        b, fb = x, fx
+                        if side == 1:
+                            fa *= 0.5
+                        side = 1
+                    if (b - a) * h < 1e-12:
+                        break
+                if b < theta_ev:
+                    theta_ev = b
+                    kind = e
+
+        t_end_step = t + h
+        if kind >= 0:
+            t_end_step = t + theta_ev * h
+        # samples inside the (possibly shortened) step
+        if sampling:
+            while row < n_rows:
+                ts = row * sample_dt
+                if ts > t_end_step:
+                    break
+                theta = (ts - t) / h
+                _dense(s, h, Q, theta, s_ev)
+                pulse_on = modes[model.M_PULSE] == 1 and ts < et
+                _sample_row(trace, row, ts, s_ev, modes, c, pulse_on)
+                row += 1
+
+        if kind >= 0:
+            _dense(s, h, Q, theta_ev, s_ev)
+            t = t_end_step
+            for j in range(n):
+                s[j] = s_ev[j]
+            events += 1
+            was_free_arm = modes[model.M_ARM] == model.FREE
+            was_free_needle = modes[model.M_NEEDLE] == model.FREE
+            change = model.apply_event(kind, s, modes, c)
+            if not restick:
+                change += model.resolve_resting(s, modes, c)
+            if change > 0 and math.isnan(soi):
+                soi = t
+            if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:
+                eoi = t
+            model.rhs(t, s, modes, c, K[0])
+            model.event_values(s, modes, c, g_old)
+            rate = model.injection_rate_kg_per_s(s, c)
+            if rate > peak:
+                peak = rate
+            if not was_free_needle and modes[model.M_NEEDLE] == model.FREE:
+                flight_max = s[model.I_Y]
+            released = ((not was_free_arm and modes[model.M_ARM] == model.FREE)
+                        or (not was_free_needle and modes[model.M_NEEDLE] == model.FREE))
+            if released:
+                # Start tiny: a body just off its stop must see its gap open (g > 0)
+                # before a step can be long enough to carry it back.
+                h = 1e-9
+            else:
+                h = max(theta_ev * h, 1e-9)
+            continue
+
+        t = t_end_step
+        for j in range(n):
+            s[j] = s_new[j]
+            K[0, j] = K[6, j]
+        for e in range(model.N_EVENTS):
+            g_old[e] = g_new[e]
+        rate = model.injection_rate_kg_per_s(s, c)
+        if rate > peak:
+            peak = rate
+        if modes[model.M_NEEDLE] == model.FREE and s[model.I_Y] > flight_max:
+            flight_max = s[model.I_Y]
+        if hit_target and modes[model.M_PULSE] == 1 and t >= et:
+            modes[model.M_PULSE] = 0
+            model.rhs(t, s, modes, c, K[0])
+            model.event_values(s, modes, c, g_old)
+        factor = 10.0 if err == 0.0 else min(10.0, max(0.2, 0.9 * err ** -0.2))
+        h *= factor
+
+    for j in range(n):
+        s_out[j] = s[j]
+    for j in range(modes.shape[0]):
+        modes_out[j] = modes[j]
+    summary[S_T_END] = t
+    summary[S_SOI] = soi
+    summary[S_EOI] = eoi
+    summary[S_PEAK] = peak
+    summary[S_STEPS] = steps
+    summary[S_REJECTED] = rejected
+    summary[S_EVENTS] = events
+    summary[S_AT_REST] = 1.0 if at_rest else 0.0
+    summary[S_SAMPLES] = row
+
+
+def trace_rows(t_stop: float, sample_interval_s: float) -> int:
+    if sample_interval_s <= 0.0:
+        return 0
+    return int(math.floor(t_stop / sample_interval_s + 1e-9)) + 1
+
+
+def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
+          sample_interval_s: float = 0.0, rtol: float = RTOL,
+          max_steps: int = MAX_STEPS) -> SolverOutput:
+    rows = trace_rows(t_stop, sample_interval_s)
+    trace = np.zeros((rows, N_TRACE))
+    s_out = np.empty(model.N_STATE)
+    modes_out = np.empty(model.N_MODES, dtype=np.int64)
+    summary = np.empty(N_SUMMARY)
+    _integrate(c, np.asarray(s0, dtype=np.float64), np.asarray(modes0, dtype=np.int64),
+               float(t_stop), float(sample_interval_s), trace, rtol, base.ABS_TOL,
+               _A, _B, _C, _E, _P, max_steps, s_out, modes_out, summary)
+    t_end = summary[S_T_END]
+    at_rest = bool(summary[S_AT_REST])
+    filled = int(summary[S_SAMPLES])
+    state = s_out
+    if at_rest:
+        if rows:
+            trace[filled:, 0] = np.arange(filled, rows) * sample_interval_s
+            base.fill_at_rest(trace, filled, t_end, s_out, c)
+        state = base.state_after_rest(t_end, s_out, max(t_stop, t_end), c)
+    if int(summary[S_STEPS]) >= max_steps:
+        raise RuntimeError(f"fast solver took more than {MAX_STEPS} steps for one shot")
+    return SolverOutput(
+        end_time_s=float(t_end), at_rest=at_rest,
+        start_of_injection_s=float(summary[S_SOI]), end_of_injection_s=float(summary[S_EOI]),
+        peak_rate_kg_per_s=float(summary[S_PEAK]), state=state, modes=modes_out,
+        quantity_kg=float(s_out[model.I_MASS]), trace=trace if rows else None,
+        steps=int(summary[S_STEPS]), rejected_steps=int(summary[S_REJECTED]),
+        events=int(summary[S_EVENTS]))
