@@ -133,8 +133,9 @@ class Device:
     - ``recorder``: a ``vinjector.log.Recorder`` (default: the no-op base); the device calls
       ``frame`` for every frame received and sent, ``command`` for every command frame,
       ``result`` for every result pair sent, ``shot`` for every simulation, ``status`` for
-      every status pair, and ``metadata``/``attachment`` once at start. The device does not
-      close it.
+      every status pair, and at start ``metadata("vinjector.device", ...)``,
+      ``metadata("injector.N.parameters", ...)`` per injector and ``attachment`` of the
+      DBC. The device does not close it.
     - ``trace_interval_s``: sample interval of the shot traces handed to
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
     - ``queue_limit``: commands waiting for simulation before OVERLOAD (default 32);
@@ -327,7 +328,7 @@ class Device:
 
         rec = self.recorder
         cfg = {k: str(v) for k, v in self.bus_config.items() if v is not None}
-        rec.metadata("vinjector", {
+        rec.metadata("vinjector.device", {
             "version": __version__,
             "command_line": " ".join(sys.argv),
             "interface": str(self.bus_config.get("interface")),
@@ -342,7 +343,7 @@ class Device:
             "dbc": self.dbc_path or "vinjector.dbc (packaged)",
         })
         for number, params in enumerate(self.parameters, start=1):
-            rec.metadata(f"parameters/injector{number}",
+            rec.metadata(f"injector.{number}.parameters",
                          {k: repr(v) for k, v in params.to_dict().items()})
         path = self.dbc_path
         if path is None:

@@ -1,0 +1,160 @@
+"""``vinjector serve``: run the virtual injector device on a CAN bus.
+
+Defaults follow python-can's configuration (``can.rc``, ``CAN_INTERFACE``, ``CAN_CHANNEL``,
+``CAN_CONFIG``, ``~/.canrc``); with nothing configured the device runs on the in-process
+``virtual`` bus. ``--demo`` starts the device together with a built-in ECU on a private
+virtual bus, runs a short engine sequence, prints the results and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+import uuid
+from typing import Any
+
+from vinjector.errors import UsageError
+from vinjector.units import parse_duration_s, parse_fraction
+
+log = logging.getLogger("vinjector.serve")
+
+
+def _bus_option(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"bus option {text!r} is not KEY=VALUE (e.g. port=43113)")
+    import can
+
+    return key.strip(), can.util.cast_from_string(value.strip())
+
+
+def _trace_interval(text: str) -> float:
+    if str(text).strip() in ("0", "off", "none"):
+        return 0.0
+    return parse_duration_s(text)
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve", help="run the virtual injector on a CAN bus",
+        description="Run the virtual injector device on a CAN bus: decode ECU_InjectionCmd, "
+                    "simulate each shot, answer with VINJ_InjectionResult. Stops cleanly on "
+                    "SIGINT/SIGTERM. Try `vinjector serve --demo` first.")
+    p.add_argument("--interface", default=None,
+                   help="python-can interface (virtual, socketcan, udp_multicast, ...); "
+                        "default: python-can's configuration, else virtual")
+    p.add_argument("--channel", default=None, help="channel, e.g. vcan0 (default: configured)")
+    p.add_argument("--bus-option", action="append", type=_bus_option, default=[],
+                   metavar="KEY=VALUE",
+                   help="extra python-can bus argument, repeatable (e.g. port=43113, fd=True)")
+    p.add_argument("--dbc", default=None, help="DBC file (default: the packaged vinjector.dbc)")
+    p.add_argument("--injectors", type=int, default=4, help="number of cylinders 1..8 (default 4)")
+    p.add_argument("--params", default=None, metavar="FILE.toml",
+                   help="injector parameters ([parameters] table; default: calibrated set)")
+    p.add_argument("--tolerance", type=parse_fraction, default=0.0,
+                   help="seeded scatter of the manufacturing parameters per injector, e.g. 2%%")
+    p.add_argument("--seed", type=int, default=0, help="seed of the tolerance scatter (default 0)")
+    p.add_argument("--timing", choices=("realtime", "immediate"), default="realtime",
+                   help="realtime: answer when the simulated injection has ended (default); "
+                        "immediate: as soon as computed")
+    p.add_argument("--queue-limit", type=int, default=32,
+                   help="commands waiting for simulation before OVERLOAD (default 32)")
+    p.add_argument("--log", default=None, metavar="RUN.mcap", help="record the run to MCAP")
+    p.add_argument("--trace-interval", type=_trace_interval, default=None, metavar="DURATION",
+                   help="sample interval of the shot traces in the log (default 10us with "
+                        "--log; 0 = no traces)")
+    p.add_argument("--duration", type=parse_duration_s, default=None,
+                   help="stop after this long (e.g. 30s; default: until SIGINT/SIGTERM)")
+    p.add_argument("--demo", action="store_true",
+                   help="run a built-in ECU against the device on a private virtual bus, "
+                        "print the results and exit")
+    p.add_argument("--json", action="store_true", help="with --demo: print JSON, not a table")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    p.set_defaults(func=run)
+
+
+def _make_recorder(args):
+    if not args.log:
+        from vinjector.log.recorder import Recorder
+
+        return Recorder()
+    try:
+        from vinjector.log.mcap_recorder import McapRecorder
+    except ImportError as exc:
+        raise UsageError(f"--log {args.log}: MCAP logging is not available ({exc})") from None
+    return McapRecorder(args.log)
+
+
+def _device_kwargs(args, recorder) -> dict[str, Any]:
+    trace = args.trace_interval
+    if trace is None:
+        trace = 10e-6 if args.log else 0.0
+    return dict(dbc=args.dbc, injectors=args.injectors, params=args.params,
+                tolerance=args.tolerance, seed=args.seed, timing=args.timing,
+                recorder=recorder, trace_interval_s=trace or None,
+                queue_limit=args.queue_limit)
+
+
+def run(args) -> int:
+    logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.json and not args.demo:
+        raise UsageError("--json goes with --demo")
+    if args.demo:
+        return _run_demo(args)
+    from vinjector.device import Device
+
+    recorder = _make_recorder(args)
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        received.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        device = Device(interface=args.interface, channel=args.channel,
+                        bus_kwargs=dict(args.bus_option), **_device_kwargs(args, recorder))
+        device.start()
+        print(f"vinjector serve: {device.describe()}; stop with Ctrl-C", file=sys.stderr,
+              flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set():
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                break
+            stop.wait(0.2 if left is None else min(0.2, left))
+        device.stop()
+        st = device.stats()
+        print(f"vinjector serve: stopped ({'signal ' + str(received[0]) if received else 'done'})"
+              f"; {st.commands_received} commands, {st.shots_simulated} shots, "
+              f"{st.commands_rejected} rejected, {st.overruns} overload, "
+              f"{st.frames_ignored} frames ignored, worst latency "
+              f"{st.worst_latency_s * 1e3:.2f} ms", file=sys.stderr, flush=True)
+    finally:
+        recorder.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
+
+
+def _run_demo(args) -> int:
+    from vinjector.device.demo import format_table, run_demo
+
+    recorder = _make_recorder(args)
+    try:
+        report = run_demo(recorder=recorder, **{k: v for k, v in _device_kwargs(
+            args, recorder).items() if k != "recorder"})
+    finally:
+        recorder.close()
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(format_table(report))
+    return 0 if report["ok"] else 1

@@ -1,0 +1,523 @@
+"""The ECU's side of the wire, for tests: ``EcuClient``.
+
+Sends ``ECU_EngineState`` (once, or cyclically every 10 ms), ``ECU_InjectionCmd`` and
+``TEST_FaultControl`` with their E2E counter and CRC filled in, raw frames for bad-input
+tests, and collects the device's ``VINJ_InjectionResult``/``VINJ_InjectionResult2`` pairs
+(as ``InjectionResult``) and ``VINJ_Status``/``VINJ_Status2`` pairs (as
+``DeviceStatusReport``), checking their CRC and counters.
+
+Stable API (the scenario runner builds on it)::
+
+    with EcuClient(interface="virtual", channel="x") as ecu:
+        ecu.send_engine_state(rail_pressure_bar=500)           # or start_engine_state(...)
+        cmd = ecu.send_command(cylinder=1, pulse_type="MAIN", energizing_time_us=800)
+        result = ecu.await_result(cmd, timeout=1.0)             # InjectionResult
+        result = ecu.inject(1, "MAIN", 800)                     # send + await
+        ecu.send_fault(2, "COIL_OPEN"); ecu.clear_faults()
+        ecu.send_raw(0x100, b"\\x00" * 5)                       # -> PendingCommand
+        status = ecu.await_status(timeout=0.5)                  # DeviceStatusReport
+
+Results are paired with commands by ``CmdCounter`` (the command's 4-bit alive counter):
+a result goes to the oldest command still waiting with that counter. With more than 15
+commands in flight whose results come back out of order (``realtime`` timing with mixed
+start delays), pairing is ambiguous.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import can
+
+from vinjector.device.bus import bus_config, open_bus
+from vinjector.wire import (
+    ENGINE_STATE,
+    FAULT_CONTROL,
+    INJECTION_CMD,
+    RESULT,
+    RESULT2,
+    STATUS,
+    STATUS2,
+    AliveCounter,
+    Codec,
+    CounterChecker,
+    CounterStatus,
+    Status,
+    WireError,
+)
+
+ENGINE_STATE_PERIOD_S = 0.010
+
+
+@dataclass
+class InjectionResult:
+    """One command's answer: both result frames merged.
+
+    ``signals`` holds every signal of both frames by DBC name (choice names as str);
+    ``status`` is a ``Status``; times are None when the device sent NOT_INJECTED.
+    ``latency_s`` is from sending the command to receiving the second frame (ECU clock).
+    """
+
+    cylinder: int
+    pulse_type: str | int
+    cmd_counter: int
+    status: Status
+    quantity_mg: float
+    hydraulic_delay_us: int | None
+    injection_duration_us: int | None
+    signals: dict[str, Any]
+    received_time: float
+    latency_s: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == Status.OK
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"cylinder": self.cylinder, "pulse_type": self.pulse_type,
+                "cmd_counter": self.cmd_counter, "status": self.status.name,
+                "quantity_mg": self.quantity_mg, "hydraulic_delay_us": self.hydraulic_delay_us,
+                "injection_duration_us": self.injection_duration_us,
+                "latency_s": self.latency_s}
+
+
+@dataclass
+class DeviceStatusReport:
+    """One ``VINJ_Status`` + ``VINJ_Status2`` pair; ``signals`` has both by DBC name."""
+
+    signals: dict[str, Any]
+    received_time: float
+
+    def __getitem__(self, name: str) -> Any:
+        return self.signals[name]
+
+    @property
+    def device_state(self) -> str:
+        return self.signals["DeviceState"]
+
+    @property
+    def shots_simulated(self) -> int:
+        return self.signals["ShotsSimulated"]
+
+    @property
+    def commands_rejected(self) -> int:
+        return self.signals["CommandsRejected"]
+
+    @property
+    def overruns(self) -> int:
+        return self.signals["Overruns"]
+
+    @property
+    def worst_latency_us(self) -> int:
+        return self.signals["WorstLatency"]
+
+    @property
+    def frames_ignored(self) -> int:
+        return self.signals["FramesIgnored"]
+
+
+@dataclass
+class PendingCommand:
+    """A command sent and not yet answered; ``await_result(handle)`` waits for it."""
+
+    counter: int
+    signals: dict[str, Any]
+    sent_time: float
+    data: bytes
+    result: InjectionResult | None = None
+    event: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    @property
+    def done(self) -> bool:
+        return self.event.is_set()
+
+
+class EcuClient:
+    """An ECU-side test helper on a python-can bus.
+
+    ``bus`` (not shut down by the client) or ``interface``/``channel``/``bus_kwargs`` with
+    python-can's configuration as defaults (nothing configured: the in-process ``virtual``
+    bus, channel ``"vinjector"``, which is also the device's default). ``dbc`` as for the
+    device. ``start()`` starts the receiver thread (the context manager does it).
+    """
+
+    def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
+                 channel: Any = None, bus_kwargs: dict[str, Any] | None = None,
+                 dbc: Any = None, codec: Codec | None = None) -> None:
+        self.codec = codec if codec is not None else Codec(dbc)
+        self._bus_given = bus
+        self.bus_config = (bus_config(interface, channel, **(bus_kwargs or {}))
+                           if bus is None else {})
+        self.bus = bus
+        self._counters = {name: AliveCounter() for name in (INJECTION_CMD, ENGINE_STATE,
+                                                            FAULT_CONTROL)}
+        self._checkers = {name: CounterChecker() for name in (RESULT, RESULT2, STATUS, STATUS2)}
+        spec = self.codec.spec
+        self._rx_names = {spec(n).frame_id: n for n in (RESULT, RESULT2, STATUS, STATUS2)}
+        self._cmd_id = spec(INJECTION_CMD).frame_id
+        self._lock = threading.Condition()
+        self._send_lock = threading.Lock()
+        self._pending: collections.deque[PendingCommand] = collections.deque()
+        self._half: dict[tuple[str, int], collections.deque] = collections.defaultdict(
+            collections.deque)
+        self._half_status: dict[str, Any] | None = None
+        self.results: list[InjectionResult] = []
+        """Every complete result received, in arrival order."""
+        self.unmatched: list[InjectionResult] = []
+        """Results that no sent command was waiting for."""
+        self.statuses: list[DeviceStatusReport] = []
+        """Every status pair received (the last 1000)."""
+        self.e2e_errors: list[str] = []
+        """Problems found in the device's frames (bad CRC, counter jumps, bad values)."""
+        self.frames_received = 0
+        self._engine_signals: dict[str, Any] | None = None
+        self._engine_thread: threading.Thread | None = None
+        self._engine_stop = threading.Event()
+        self._rx_thread: threading.Thread | None = None
+        self._rx_stop = threading.Event()
+        self.on_frame: Callable[[can.Message], None] | None = None
+        """Called (on the receiver thread) with every frame received, if set."""
+
+    # ---- life cycle --------------------------------------------------------------------
+    def __enter__(self) -> "EcuClient":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> "EcuClient":
+        if self.bus is None:
+            self.bus = open_bus(**self.bus_config)
+        if self._rx_thread is None:
+            self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-ecu-rx",
+                                               daemon=True)
+            self._rx_thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the cyclic engine state and the receiver; shut the bus down if the client
+        opened it."""
+        self.stop_engine_state()
+        self._rx_stop.set()
+        if self._rx_thread is not None:
+            self._rx_thread.join(2.0)
+            self._rx_thread = None
+        if self._bus_given is None and self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+    # ---- sending -----------------------------------------------------------------------
+    def _send_frame(self, msg: can.Message) -> None:
+        for attempt in range(20):
+            try:
+                self.bus.send(msg, timeout=0.1)
+                return
+            except can.CanError:
+                if attempt == 19:
+                    raise
+                time.sleep(0.001)
+
+    def send_signals(self, message: str, signals: dict[str, Any], *, counter: int | None = None,
+                     crc: int | None = None, check: bool = True,
+                     advance_counter: bool | None = None) -> bytes:
+        """Send ``message`` (a DBC name) with ``signals`` by name; the alive counter and CRC
+        are filled in. ``counter`` forces a counter value (the client's own sequence then
+        continues from it), ``crc`` a CRC byte, ``check=False`` allows out-of-range values.
+        A frame sent with a forced wrong CRC does not use up a counter value unless
+        ``advance_counter=True`` (the device discards such a frame, counter and all).
+        Returns the data bytes."""
+        alive = self._counters[message]
+        with self._send_lock:
+            value = alive.peek() if counter is None else counter
+            data = self.codec.encode(message, signals, value, check=check, crc=crc)
+            if advance_counter is None:
+                advance_counter = crc is None or self.codec.crc_ok(self.codec.spec(message), data)
+            if advance_counter:
+                self._counters[message] = AliveCounter(value)
+                self._counters[message].next()
+            self._send_frame(can.Message(arbitration_id=self.codec.frame_id(message),
+                                         data=data, is_extended_id=False))
+        return data
+
+    def send_engine_state(self, rail_pressure_bar: float, engine_speed_rpm: float = 800.0,
+                          fuel_temperature_c: float | str | None = None,
+                          supply_voltage_v: float | str | None = None, **kwargs: Any) -> bytes:
+        """Send one ``ECU_EngineState``. None for fuel temperature / supply voltage sends
+        NOT_AVAILABLE / DEFAULT (the injector's own values). ``kwargs`` as for
+        ``send_signals``."""
+        signals = self._engine_state_signals(rail_pressure_bar, engine_speed_rpm,
+                                             fuel_temperature_c, supply_voltage_v)
+        return self.send_signals(ENGINE_STATE, signals, **kwargs)
+
+    @staticmethod
+    def _engine_state_signals(rail, speed, fuel, volts) -> dict[str, Any]:
+        return {"RailPressure": rail, "EngineSpeed": speed,
+                "FuelTemperature": "NOT_AVAILABLE" if fuel is None else fuel,
+                "SupplyVoltage": "DEFAULT" if volts is None else volts}
+
+    def start_engine_state(self, rail_pressure_bar: float, engine_speed_rpm: float = 800.0,
+                           fuel_temperature_c: float | str | None = None,
+                           supply_voltage_v: float | str | None = None,
+                           period_s: float = ENGINE_STATE_PERIOD_S) -> None:
+        """Send ``ECU_EngineState`` now and then every ``period_s`` (10 ms, the DBC's cycle
+        time) from a thread, until ``stop_engine_state()``; ``update_engine_state(...)``
+        changes the values sent. The first frame is sent before this returns."""
+        self._engine_signals = self._engine_state_signals(
+            rail_pressure_bar, engine_speed_rpm, fuel_temperature_c, supply_voltage_v)
+        self.send_signals(ENGINE_STATE, self._engine_signals)
+        if self._engine_thread is not None:
+            return
+        self._engine_stop.clear()
+
+        def loop() -> None:
+            next_t = time.perf_counter() + period_s
+            while not self._engine_stop.wait(max(0.0, next_t - time.perf_counter())):
+                next_t += period_s
+                try:
+                    self.send_signals(ENGINE_STATE, dict(self._engine_signals))
+                except Exception:  # noqa: BLE001 - bus closing
+                    if self._engine_stop.is_set():
+                        return
+                    raise
+
+        self._engine_thread = threading.Thread(target=loop, name="vinjector-ecu-engine",
+                                               daemon=True)
+        self._engine_thread.start()
+
+    def update_engine_state(self, rail_pressure_bar: float | None = None,
+                            engine_speed_rpm: float | None = None,
+                            fuel_temperature_c: float | str | None = ...,
+                            supply_voltage_v: float | str | None = ...) -> None:
+        """Change what the cyclic engine state sends (and send it once now)."""
+        if self._engine_signals is None:
+            raise RuntimeError("start_engine_state() first")
+        s = dict(self._engine_signals)
+        if rail_pressure_bar is not None:
+            s["RailPressure"] = rail_pressure_bar
+        if engine_speed_rpm is not None:
+            s["EngineSpeed"] = engine_speed_rpm
+        if fuel_temperature_c is not ...:
+            s["FuelTemperature"] = ("NOT_AVAILABLE" if fuel_temperature_c is None
+                                    else fuel_temperature_c)
+        if supply_voltage_v is not ...:
+            s["SupplyVoltage"] = "DEFAULT" if supply_voltage_v is None else supply_voltage_v
+        self.codec.encode(ENGINE_STATE, s, 0)   # check before the thread sends it
+        self._engine_signals = s
+        self.send_signals(ENGINE_STATE, s)
+
+    def stop_engine_state(self) -> None:
+        self._engine_stop.set()
+        if self._engine_thread is not None:
+            self._engine_thread.join(1.0)
+            self._engine_thread = None
+
+    def send_command(self, cylinder: int, pulse_type: str | int = "MAIN",
+                     energizing_time_us: float = 500, start_delay_us: float = 0, *,
+                     counter: int | None = None, crc: int | None = None,
+                     check: bool = True) -> PendingCommand:
+        """Send one ``ECU_InjectionCmd``; returns the handle to ``await_result``.
+        ``counter``/``crc``/``check`` as for ``send_signals`` (for bad-input tests)."""
+        signals = {"Cylinder": cylinder, "PulseType": pulse_type,
+                   "EnergizingTime": energizing_time_us, "StartDelay": start_delay_us}
+        return self._send_tracked(lambda: self.send_signals(
+            INJECTION_CMD, signals, counter=counter, crc=crc, check=check), signals)
+
+    def _send_tracked(self, send: Callable[[], bytes], signals: dict[str, Any]) -> PendingCommand:
+        with self._lock:
+            data = send()
+            handle = PendingCommand(counter=data[1] & 0x0F if len(data) > 1 else 0,
+                                    signals=signals, sent_time=time.perf_counter(), data=data)
+            self._pending.append(handle)
+        return handle
+
+    def inject(self, cylinder: int, pulse_type: str | int = "MAIN",
+               energizing_time_us: float = 500, start_delay_us: float = 0,
+               timeout: float = 2.0) -> InjectionResult:
+        """``send_command`` then ``await_result``."""
+        return self.await_result(self.send_command(cylinder, pulse_type, energizing_time_us,
+                                                   start_delay_us), timeout)
+
+    def send_raw(self, arbitration_id: int, data: bytes = b"", *, is_extended_id: bool = False,
+                 is_remote_frame: bool = False, is_fd: bool = False,
+                 is_error_frame: bool = False, dlc: int | None = None,
+                 expect_result: bool | None = None) -> PendingCommand | None:
+        """Send any frame as it is (no E2E). If it goes to ``ECU_InjectionCmd``'s ID (11-bit,
+        not an error frame) a handle is returned that awaits the device's answer, whose
+        CmdCounter is the low nibble of byte 1 (0 if absent)."""
+        msg = can.Message(arbitration_id=arbitration_id, data=bytes(data),
+                          is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
+                          is_fd=is_fd, is_error_frame=is_error_frame,
+                          dlc=dlc if dlc is not None else len(data))
+        if expect_result is None:
+            expect_result = (arbitration_id == self._cmd_id and not is_extended_id
+                             and not is_error_frame)
+        if not expect_result:
+            with self._send_lock:
+                self._send_frame(msg)
+            return None
+
+        def send() -> bytes:
+            with self._send_lock:
+                self._send_frame(msg)
+            return bytes(data) if not is_remote_frame else b""
+
+        return self._send_tracked(send, {"raw": bytes(data).hex()})
+
+    def send_fault(self, cylinder: int | str, fault: str | int = "NONE",
+                   flow_loss_pct: float = 0.0, coil_temperature_c: float | None = None,
+                   settle_s: float = 0.0) -> bytes:
+        """Send ``TEST_FaultControl``: ``fault`` one of NONE, COIL_OPEN, COIL_SHORT,
+        NEEDLE_STUCK_CLOSED, NEEDLE_STUCK_OPEN, NOZZLE_COKING (with ``flow_loss_pct``);
+        ``coil_temperature_c`` overrides the coil temperature (None = no override);
+        ``cylinder`` 1..8 or ``"ALL"``/0. The device applies it to the commands it receives
+        after it (frames are handled in order, so no wait is needed on one bus)."""
+        data = self.send_signals(FAULT_CONTROL, {
+            "Cylinder": cylinder, "FaultType": fault, "FlowLoss": flow_loss_pct,
+            "CoilTemperature": "NO_OVERRIDE" if coil_temperature_c is None
+            else coil_temperature_c})
+        if settle_s:
+            time.sleep(settle_s)
+        return data
+
+    def clear_faults(self) -> bytes:
+        return self.send_fault("ALL", "NONE")
+
+    # ---- receiving ---------------------------------------------------------------------
+    def await_result(self, handle: PendingCommand | int, timeout: float = 2.0) -> InjectionResult:
+        """The result for ``handle`` (from ``send_command``/``send_raw``), or for the oldest
+        waiting command with this counter if an int is given. Raises ``TimeoutError``."""
+        if isinstance(handle, int):
+            with self._lock:
+                matches = [p for p in self._pending if p.counter == handle]
+                done = [r for r in self.unmatched if r.cmd_counter == handle]
+                if not matches and done:
+                    self.unmatched.remove(done[0])
+                    return done[0]
+            if not matches:
+                raise ValueError(f"no command with counter {handle} is waiting")
+            handle = matches[0]
+        if not handle.event.wait(timeout):
+            with self._lock:
+                if handle in self._pending:
+                    self._pending.remove(handle)
+            raise TimeoutError(f"no VINJ_InjectionResult for ECU_InjectionCmd counter "
+                               f"{handle.counter} ({handle.signals}) within {timeout:g} s")
+        return handle.result
+
+    def await_status(self, timeout: float = 1.0,
+                     predicate: Callable[[DeviceStatusReport], bool] | None = None
+                     ) -> DeviceStatusReport:
+        """The next status pair received after this call (matching ``predicate`` if given).
+        Raises ``TimeoutError``."""
+        deadline = time.perf_counter() + timeout
+        with self._lock:
+            seen = len(self.statuses)
+            while True:
+                for report in self.statuses[seen:]:
+                    if predicate is None or predicate(report):
+                        return report
+                seen = len(self.statuses)
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    raise TimeoutError(f"no matching VINJ_Status within {timeout:g} s")
+                self._lock.wait(left)
+
+    @property
+    def latest_status(self) -> DeviceStatusReport | None:
+        return self.statuses[-1] if self.statuses else None
+
+    def wait_for(self, predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
+        """Wait until ``predicate()`` (checked whenever a frame arrives) is true."""
+        deadline = time.perf_counter() + timeout
+        with self._lock:
+            while not predicate():
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    return False
+                self._lock.wait(min(left, 0.05))
+        return True
+
+    def _rx_loop(self) -> None:
+        while not self._rx_stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except Exception:  # noqa: BLE001 - bus shut down
+                if self._rx_stop.is_set():
+                    return
+                time.sleep(0.01)
+                continue
+            if msg is None:
+                continue
+            now = time.perf_counter()
+            if self.on_frame is not None:
+                self.on_frame(msg)
+            name = self._rx_names.get(msg.arbitration_id)
+            if name is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                continue        # our own frames echoed (udp_multicast) and others
+            self.frames_received += 1
+            data = bytes(msg.data)
+            try:
+                values = self.codec.decode(name, data)
+            except WireError as exc:
+                with self._lock:
+                    self.e2e_errors.append(str(exc))
+                continue
+            if self._checkers[name].check(values["Counter"]) is CounterStatus.BAD_COUNTER:
+                with self._lock:
+                    self.e2e_errors.append(f"{name}.Counter = {values['Counter']} after "
+                                           f"{self._checkers[name].last}")
+            with self._lock:
+                if name in (RESULT, RESULT2):
+                    self._on_result_part(name, values, now)
+                else:
+                    self._on_status_part(name, values, now)
+                self._lock.notify_all()
+
+    def _on_result_part(self, name: str, values: dict[str, Any], now: float) -> None:
+        other = RESULT2 if name == RESULT else RESULT
+        key = values["CmdCounter"]
+        waiting = self._half[(other, key)]
+        if not waiting:
+            self._half[(name, key)].append(values)
+            return
+        first = waiting.popleft()
+        merged = {**first, **values} if name == RESULT2 else {**values, **first}
+        for k in ("CRC", "Counter"):
+            merged.pop(k, None)
+        status = merged["Status"]
+        hd = merged["HydraulicDelay"]
+        duration = merged["InjectionDuration"]
+        result = InjectionResult(
+            cylinder=merged["Cylinder"], pulse_type=merged["PulseType"], cmd_counter=key,
+            status=Status[status] if isinstance(status, str) else Status(status),
+            quantity_mg=float(merged["Quantity"]),
+            hydraulic_delay_us=None if isinstance(hd, str) else hd,
+            injection_duration_us=None if isinstance(duration, str) else duration,
+            signals=merged, received_time=now)
+        self.results.append(result)
+        for handle in self._pending:
+            if handle.counter == key:
+                self._pending.remove(handle)
+                result.latency_s = now - handle.sent_time
+                handle.result = result
+                handle.event.set()
+                return
+        self.unmatched.append(result)
+
+    def _on_status_part(self, name: str, values: dict[str, Any], now: float) -> None:
+        if name == STATUS:
+            self._half_status = values
+            return
+        if self._half_status is None:
+            return
+        merged = {**self._half_status, **values}
+        self._half_status = None
+        for k in ("CRC", "Counter"):
+            merged.pop(k, None)
+        self.statuses.append(DeviceStatusReport(signals=merged, received_time=now))
+        if len(self.statuses) > 1000:
+            del self.statuses[:-1000]

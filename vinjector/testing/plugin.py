@@ -1,0 +1,93 @@
+"""vinjector's pytest plugin (registered through the ``pytest11`` entry point).
+
+Fixtures:
+
+- ``vinjector_device``: a started ``vinjector.device.Device``; by default on python-can's
+  in-process ``virtual`` bus on a channel of its own (one per test), timing ``immediate``.
+  Configure it per test with the marker ``@pytest.mark.vinjector(injectors=6,
+  timing="realtime", tolerance=0.02, ...)`` (any ``Device`` keyword) or by overriding the
+  fixture ``vinjector_device_options`` (a dict of ``Device`` keywords).
+- ``ecu``: a started ``vinjector.testing.EcuClient`` on the same bus as the device.
+- ``vinjector_bus_config``: the ``interface``/``channel``/``bus_kwargs`` both use.
+
+Options: ``--vinjector-interface`` / ``--vinjector-channel`` put device and ECU on a real
+bus (``socketcan`` / ``vcan0``); ``--vinjector-external`` starts no device (one is already
+on that bus: ``vinjector_device`` is then None).
+"""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+import pytest
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("vinjector", "vinjector virtual injector")
+    group.addoption("--vinjector-interface", default=None,
+                    help="python-can interface for the vinjector fixtures (default: virtual, "
+                         "in-process)")
+    group.addoption("--vinjector-channel", default=None,
+                    help="python-can channel for the vinjector fixtures (e.g. vcan0)")
+    group.addoption("--vinjector-external", action="store_true", default=False,
+                    help="do not start a device: talk to one already on the bus")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "vinjector(**options): keyword arguments for the vinjector_device fixture's "
+        "Device (injectors, timing, tolerance, seed, params, queue_limit, ...)")
+
+
+@pytest.fixture
+def vinjector_bus_config(request: pytest.FixtureRequest) -> dict[str, Any]:
+    """``interface``, ``channel`` and ``bus_kwargs`` for the device and the ECU."""
+    interface = request.config.getoption("--vinjector-interface")
+    channel = request.config.getoption("--vinjector-channel")
+    if interface is None and channel is None:
+        # A channel per test: tests (and xdist workers) do not hear each other.
+        return {"interface": "virtual", "channel": f"vinjector-{uuid.uuid4().hex[:12]}",
+                "bus_kwargs": {}}
+    return {"interface": interface, "channel": channel, "bus_kwargs": {}}
+
+
+@pytest.fixture
+def vinjector_device_options() -> dict[str, Any]:
+    """Override to set ``Device`` keywords for every test of a module or directory."""
+    return {"timing": "immediate"}
+
+
+@pytest.fixture
+def vinjector_device(request: pytest.FixtureRequest, vinjector_bus_config: dict[str, Any],
+                     vinjector_device_options: dict[str, Any]):
+    """A running ``Device`` (None with ``--vinjector-external``)."""
+    if request.config.getoption("--vinjector-external"):
+        yield None
+        return
+    from vinjector.device import Device
+
+    options = dict(vinjector_device_options)
+    marker = request.node.get_closest_marker("vinjector")
+    if marker is not None:
+        options.update(marker.kwargs)
+    device = Device(**vinjector_bus_config, **options)
+    device.start()
+    try:
+        yield device
+    finally:
+        device.stop()
+
+
+@pytest.fixture
+def ecu(vinjector_device, vinjector_bus_config: dict[str, Any]):
+    """An ``EcuClient`` on the device's bus (started; closed after the test)."""
+    from vinjector.testing.ecu import EcuClient
+
+    dbc = getattr(vinjector_device, "dbc_path", None)
+    client = EcuClient(**vinjector_bus_config, dbc=dbc)
+    client.start()
+    try:
+        yield client
+    finally:
+        client.close()
