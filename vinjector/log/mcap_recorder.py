@@ -66,6 +66,8 @@ class McapRecorder(Recorder):
         (1,000 commands/s, ~5 items per command) even if the writer stood still.
     :param trace_samples: also write every trace sample as its own message on
         ``/injector/N/trace_sample`` (time-series plots of traces in Foxglove; large).
+    :param trace_interval_s: the trace sample interval the device should use for the shots
+        it reports here (the device reads ``recorder.trace_interval_s``); None: no traces.
     :param writer: ``"process"`` (default) or ``"thread"``.
     :param compression: ``"zstd"`` (default), ``"lz4"`` or ``""``.
     :param run_metadata: extra entries for the ``vinjector`` metadata record.
@@ -79,6 +81,7 @@ class McapRecorder(Recorder):
         flush_interval_s: float = 0.5,
         queue_size: int = 200_000,
         trace_samples: bool = False,
+        trace_interval_s: float | None = 10e-6,
         writer: str = "process",
         compression: str = "zstd",
         run_metadata: dict[str, Any] | None = None,
@@ -95,6 +98,7 @@ class McapRecorder(Recorder):
         self.flush_interval_s = float(flush_interval_s)
         self.queue_size = int(queue_size)
         self.trace_samples = bool(trace_samples)
+        self.trace_interval_s = trace_interval_s
         self.writer = writer
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._sent: Counter[str] = Counter()
@@ -251,7 +255,12 @@ class McapRecorder(Recorder):
         if kind == _SHOT:
             return shot_item(t, item[2], item[3], item[4], self._params)
         if kind in (_COMMAND, _RESULT, _STATUS):
-            return (_KIND_NAMES[kind], t, S.jsonable(item[2]))
+            rec = S.jsonable(item[2])
+            # the device's own wall-clock time of the event, where it gives one
+            own = rec.get("time_ns")
+            if isinstance(own, int) and not isinstance(own, bool) and abs(own - t) < 60 * 10**9:
+                t = own
+            return (_KIND_NAMES[kind], t, rec)
         if kind == _METADATA:
             return ("metadata", t, item[2], {str(k): metadata_value(v) for k, v in item[3].items()})
         if kind == _ATTACHMENT:
