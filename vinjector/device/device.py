@@ -234,6 +234,7 @@ class Device:
         self._t0_perf = 0.0
         self._t0_wall_ns = 0
         self._drain_deadline = 0.0
+        self._reset_pending: set[int] = set()
 
     # ---- life cycle --------------------------------------------------------------------
     def __enter__(self) -> "Device":
@@ -591,9 +592,14 @@ class Device:
             log.debug("TEST_FaultControl discarded: %s", problem[1])
             return
         targets = range(self.injector_count) if cylinder == "ALL" else [cylinder - 1]
-        for index in targets:
-            self._faults[index] = fault
-            self._fault_types[index] = kind
+        with self._queue_cv:
+            for index in targets:
+                if self._faults[index] != fault:
+                    # A changed fault is a bench intervention: the injector starts from rest
+                    # (a needle that was stuck open does not keep flowing once cleared).
+                    self._reset_pending.add(index)
+                self._faults[index] = fault
+                self._fault_types[index] = kind
         log.info("fault on cylinder %s: %s", cylinder, fault)
 
     def _on_command(self, msg: can.Message, rx_time: float) -> None:
@@ -687,6 +693,11 @@ class Device:
     def _simulate(self, job: _Job) -> None:
         index = job.cylinder - 1
         engine = job.engine
+        if self._reset_pending:
+            with self._queue_cv:
+                if index in self._reset_pending and job.fault is self._faults[index]:
+                    self._reset_pending.discard(index)
+                    self._injectors[index].reset()
         try:
             shot = self._injectors[index].fire(
                 job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,

@@ -1,0 +1,234 @@
+"""The device end to end on python-can's in-process virtual bus (through the plugin's
+fixtures)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from vinj_device_helpers import ListRecorder
+
+import vinjector
+from vinjector.device import Device
+from vinjector.testing import EcuClient
+from vinjector.wire import Status
+
+REST_S = 0.03   # longer than any of these shots takes to come to rest
+
+
+def expected_fields(ref):
+    q = round(ref.quantity_mg, 2)
+    hd = None if ref.hydraulic_delay_s is None else round(ref.hydraulic_delay_s * 1e6)
+    dur = None if ref.injection_duration_s is None else round(ref.injection_duration_s * 1e6)
+    return q, hd, dur
+
+
+def test_results_match_simulate_shot(vinjector_device, ecu):
+    ecu.start_engine_state(rail_pressure_bar=500)
+    cases = [(1, 700), (2, 1000), (3, 2000), (4, 4000), (1, 1500), (2, 800)]
+    for index, (cyl, et) in enumerate(cases):
+        if index == 4:
+            time.sleep(REST_S)     # cylinders 1 and 2 at rest again
+        result = ecu.inject(cyl, "MAIN", et)
+        ref = vinjector.simulate_shot(et * 1e-6, 500e5, vinjector_device.parameters[cyl - 1])
+        q, hd, dur = expected_fields(ref)
+        assert result.status == Status.OK
+        assert result.cylinder == cyl and result.pulse_type == "MAIN"
+        assert result.quantity_mg == pytest.approx(q, abs=0.006)
+        assert result.hydraulic_delay_us == hd
+        assert result.injection_duration_us == dur
+    assert ecu.e2e_errors == []
+
+
+def test_engine_state_inputs_reach_the_model(vinjector_device, ecu):
+    ecu.send_engine_state(rail_pressure_bar=1000, fuel_temperature_c=80, supply_voltage_v=24)
+    result = ecu.inject(1, "MAIN", 900)
+    ref = vinjector.simulate_shot(900e-6, 1000e5, vinjector_device.parameters[0],
+                                  fuel_temperature_c=80, supply_voltage_v=24)
+    assert result.quantity_mg == pytest.approx(round(ref.quantity_mg, 2), abs=0.006)
+    default = vinjector.simulate_shot(900e-6, 1000e5, vinjector_device.parameters[0])
+    assert abs(ref.quantity_mg - default.quantity_mg) > 0.05   # the inputs matter
+
+
+def test_pilot_main_continues_from_the_injector_state():
+    rec = ListRecorder()
+    with Device(interface="virtual", channel="pilot-main", timing="immediate",
+                recorder=rec) as dev, EcuClient(interface="virtual", channel="pilot-main") as ecu:
+        ecu.send_engine_state(1200)
+        pilot = ecu.send_command(1, "PILOT1", 495, 0)
+        main = ecu.send_command(1, "MAIN", 700, 800)      # starts while the pilot still moves
+        r_pilot, r_main = ecu.await_result(pilot), ecu.await_result(main)
+        assert r_pilot.status == r_main.status == Status.OK
+        time.sleep(0.05)
+    (_, _, shot_pilot), (_, _, shot_main) = rec.shots
+    assert shot_pilot.inputs["initial_state"] is None
+    assert shot_main.inputs["initial_state"] is not None            # not reset
+    # The logged inputs reproduce the shot exactly.
+    again = vinjector.simulate_shot(params=dev.parameters[0], **shot_main.inputs)
+    assert again.quantity_mg == shot_main.quantity_mg
+    assert r_main.quantity_mg == pytest.approx(round(shot_main.quantity_mg, 2), abs=0.006)
+    alone = vinjector.simulate_shot(700e-6, 1200e5, dev.parameters[0])
+    assert shot_main.quantity_mg != pytest.approx(alone.quantity_mg, rel=1e-6)
+
+
+def test_same_inputs_same_outputs_and_seeded_scatter():
+    a = Device(interface="virtual", channel="s1", tolerance=0.02, seed=7)
+    b = Device(interface="virtual", channel="s2", tolerance=0.02, seed=7)
+    c = Device(interface="virtual", channel="s3", tolerance=0.02, seed=8)
+    d = Device(interface="virtual", channel="s4")
+    assert [p.to_dict() for p in a.parameters] == [p.to_dict() for p in b.parameters]
+    assert a.parameters[0] != a.parameters[1]
+    assert a.parameters[0] != c.parameters[0]
+    assert d.parameters[0] == d.parameters[3]
+    q = [vinjector.simulate_shot(1e-3, 800e5, p).quantity_mg for p in a.parameters]
+    assert len(set(q)) == len(q)
+    assert max(q) / min(q) < 1.3
+
+
+def test_status_is_cyclic_with_counters(vinjector_device, ecu):
+    first = ecu.await_status(timeout=0.5)
+    assert first.device_state == "NO_ENGINE_STATE"
+    assert first["TimingMode"] == "IMMEDIATE"
+    ecu.send_engine_state(800)
+    for _ in range(3):
+        ecu.inject(2, "MAIN", 800)
+        time.sleep(REST_S)
+    t0 = time.perf_counter()
+    reports = [ecu.await_status(timeout=0.5) for _ in range(3)]
+    period = (reports[-1].received_time - reports[0].received_time) / 2
+    assert 0.07 < period < 0.13
+    assert time.perf_counter() - t0 < 0.5
+    last = reports[-1]
+    assert last.device_state == "READY"
+    assert last.shots_simulated == 3 and last.commands_rejected == 0
+    assert 0 < last.worst_latency_us < 65535
+    assert ecu.e2e_errors == []
+
+
+@pytest.mark.vinjector(timing="realtime")
+def test_realtime_sends_the_result_when_the_injection_has_ended(vinjector_device, ecu):
+    ecu.send_engine_state(500)
+    delay_us = 20_000
+    result = ecu.inject(1, "MAIN", 1000, start_delay_us=delay_us)
+    ref = vinjector.simulate_shot(1000e-6, 500e5, vinjector_device.parameters[0])
+    due = delay_us * 1e-6 + ref.end_of_injection_s
+    assert result.status == Status.OK
+    assert due <= result.latency_s < due + 0.015
+    rejected = ecu.inject(5, "MAIN", 1000, start_delay_us=delay_us)   # answered at once
+    assert rejected.status == Status.OUT_OF_RANGE and rejected.latency_s < 0.015
+
+
+@pytest.mark.parametrize("fault, kwargs, status, compare", [
+    ("COIL_OPEN", {}, Status.INJECTOR_FAULT, "zero"),
+    ("COIL_SHORT", {}, Status.INJECTOR_FAULT, "zero"),
+    ("NEEDLE_STUCK_CLOSED", {}, Status.INJECTOR_FAULT, "zero"),
+    ("NEEDLE_STUCK_OPEN", {}, Status.INJECTOR_FAULT, "more"),
+    ("NOZZLE_COKING", {"flow_loss_pct": 30}, Status.OK, "less"),
+    ("NONE", {"coil_temperature_c": 150}, Status.OK, "differs"),
+])
+def test_fault_injection(vinjector_device, ecu, fault, kwargs, status, compare):
+    ecu.send_engine_state(800)
+    normal = ecu.inject(3, "MAIN", 1200)
+    time.sleep(REST_S)
+    ecu.send_fault(3, fault, **kwargs)
+    faulty = ecu.inject(3, "MAIN", 1200)
+    other = ecu.inject(2, "MAIN", 1200)          # other cylinders are not affected
+    assert normal.status == Status.OK and other.status == Status.OK
+    assert other.quantity_mg == normal.quantity_mg
+    assert faulty.status == status
+    if compare == "zero":
+        assert faulty.quantity_mg == 0.0
+    elif compare == "more":
+        assert faulty.quantity_mg > normal.quantity_mg
+    elif compare == "less":
+        assert 0 < faulty.quantity_mg < normal.quantity_mg
+    else:
+        assert faulty.quantity_mg != normal.quantity_mg
+    time.sleep(REST_S)
+    ecu.clear_faults()
+    again = ecu.inject(3, "MAIN", 1200)
+    assert again.status == Status.OK and again.quantity_mg == normal.quantity_mg
+    assert vinjector_device.faults() == [None] * 4
+
+
+def test_fault_for_all_cylinders(vinjector_device, ecu):
+    ecu.send_engine_state(800)
+    ecu.send_fault("ALL", "COIL_OPEN")
+    assert {ecu.inject(c, "MAIN", 800).status for c in (1, 2, 3, 4)} == {Status.INJECTOR_FAULT}
+
+
+def test_recorder_sees_everything():
+    rec = ListRecorder()
+    with Device(interface="virtual", channel="rec", timing="immediate", recorder=rec,
+                injectors=2) as dev, EcuClient(interface="virtual", channel="rec") as ecu:
+        ecu.send_engine_state(600)
+        ecu.inject(1, "MAIN", 800)
+        ecu.inject(5, "MAIN", 800)       # rejected: the device has 2 injectors
+        ecu.await_status()
+    assert rec.metadatas["vinjector.device"]["injectors"] == "2"
+    assert rec.metadatas["vinjector.device"]["timing"] == "immediate"
+    assert set(rec.metadatas) >= {"injector.1.parameters", "injector.2.parameters"}
+    assert float(rec.metadatas["injector.1.parameters"]["nozzle_hole_diameter_m"]) == \
+        dev.parameters[0].nozzle_hole_diameter_m
+    assert rec.attachments[0][0] == "vinjector.dbc" and b"ECU_InjectionCmd" in rec.attachments[0][1]
+    assert [c["status"] for c in rec.commands] == ["ACCEPTED", "OUT_OF_RANGE"]
+    assert "allowed range 1..2" in rec.commands[1]["reason"]
+    assert [r["status"] for r in rec.results] == ["OK", "OUT_OF_RANGE"]
+    assert rec.results[0]["shot"]["quantity_mg"] > 0
+    assert len(rec.shots) == 1 and rec.shots[0][0] == 1
+    assert rec.statuses and rec.statuses[-1]["ShotsSimulated"] == 1
+    rx = [m for d, m in rec.frames if d == "rx"]
+    tx = [m for d, m in rec.frames if d == "tx"]
+    assert len(rx) == 3                                      # engine state + 2 commands
+    assert sum(m.arbitration_id in (0x180, 0x181) for m in tx) == 4
+    assert not rec.closed                                    # the owner closes it
+
+
+def test_every_command_answered_exactly_once_under_overload():
+    with Device(interface="virtual", channel="overload", timing="immediate",
+                queue_limit=2) as dev, EcuClient(interface="virtual", channel="overload") as ecu:
+        ecu.send_engine_state(1500)
+        handles = [ecu.send_command(1 + i % 4, "MAIN", 3000) for i in range(60)]
+        results = [ecu.await_result(h, timeout=10) for h in handles]
+        time.sleep(0.1)
+        statuses = [r.status for r in results]
+        assert Status.OVERLOAD in statuses and Status.OK in statuses
+        assert set(statuses) <= {Status.OK, Status.OVERLOAD}
+        assert len(ecu.results) == 60 and ecu.unmatched == []        # once each, no more
+        stats = dev.stats()
+        assert stats.overruns == statuses.count(Status.OVERLOAD)
+        assert stats.shots_simulated == statuses.count(Status.OK)
+        report = ecu.await_status()
+        assert report.overruns == stats.overruns
+        assert report.commands_rejected == stats.overruns
+        # and it keeps serving
+        assert ecu.inject(2, "MAIN", 800).status == Status.OK
+
+
+def test_stop_answers_queued_commands():
+    dev = Device(interface="virtual", channel="stopq", timing="realtime")
+    dev.start()
+    with EcuClient(interface="virtual", channel="stopq") as ecu:
+        ecu.send_engine_state(800)
+        time.sleep(0.01)
+        handles = [ecu.send_command(1 + i % 4, "MAIN", 800, start_delay_us=900_000)
+                   for i in range(8)]
+        time.sleep(0.05)
+        t0 = time.perf_counter()
+        dev.stop()
+        assert time.perf_counter() - t0 < 2.0
+        results = [ecu.await_result(h, timeout=2) for h in handles]
+    assert all(r.status in (Status.OK, Status.OVERLOAD) for r in results)
+    assert dev.stats().results_sent == 8
+    dev.stop()      # idempotent
+
+
+def test_usage_errors_name_the_value():
+    with pytest.raises(ValueError, match="timing = 'fast' is not one of: realtime, immediate"):
+        Device(timing="fast")
+    with pytest.raises(ValueError, match="injectors = 9 is outside the allowed range 1..8"):
+        Device(injectors=9)
+    with pytest.raises(ValueError, match="tolerance = 0.5 is outside"):
+        Device(tolerance=0.5)
+    with pytest.raises(ValueError, match="CAN interface 'nosuch' is not one of"):
+        Device(interface="nosuch")
