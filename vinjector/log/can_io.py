@@ -31,7 +31,7 @@ from can.typechecking import StringPathLike
 
 from vinjector.log import schema as S
 from vinjector.log.reader import LogFile
-from vinjector.log.sink import McapSink
+from vinjector.log.sink import McapSink, copy_log
 
 
 class McapWriter(BinaryIOMessageWriter):
@@ -75,7 +75,7 @@ class McapWriter(BinaryIOMessageWriter):
         self._stopped = False
         if previous is not None:
             try:
-                _copy_log(previous, self._sink)
+                copy_log(previous, self._sink, skip_metadata={S.METADATA_RUN})
             finally:
                 os.unlink(previous)
 
@@ -146,20 +146,3 @@ class McapReader(BinaryIOMessageReader):
 
 def _is_frame_schema(schema: Any) -> bool:
     return schema is not None and schema.name == S.FRAME_SCHEMA["title"]
-
-
-def _copy_log(path: str, sink: McapSink) -> None:
-    """Copy the messages, metadata and attachments of ``path`` into ``sink``."""
-    log = LogFile(path)
-    scan = log.scan()
-    schema_of_topic = {}
-    for ch in scan.channels.values():
-        sch = scan.schemas.get(ch.schema_id)
-        schema_of_topic[ch.topic] = json.loads(sch.data) if sch is not None else {"title": ""}
-    for name, data in scan.metadata:
-        if name != S.METADATA_RUN:
-            sink.add_metadata(name, data)
-    for a in scan.attachments:
-        sink.add_attachment(a.log_time_ns, a.name, a.data, a.media_type)
-    for m in log.messages(decode=False):
-        sink.add_raw(m.topic, schema_of_topic[m.topic], m.log_time_ns, m.data)

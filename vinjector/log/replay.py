@@ -297,7 +297,7 @@ def play(
     *,
     speed: float = 1.0,
     as_fast_as_possible: bool = False,
-    spin_s: float = 0.002,
+    spin_s: float = 0.0005,
     on_sent: Callable[[int, float], None] | None = None,
 ) -> PlayReport:
     """Send ``frames`` with their recorded spacing divided by ``speed``.

@@ -297,3 +297,37 @@ def _bool_or_none(value: Any) -> bool | None:
 
 def metadata_value(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(S.jsonable(value))
+
+
+def copy_log(
+    path: str | os.PathLike,
+    sink: McapSink,
+    *,
+    skip_metadata: set[str] = frozenset(),
+    metadata: Any = None,
+) -> None:
+    """Copy the messages, metadata and attachments of the MCAP file ``path`` into ``sink``.
+
+    ``metadata(name, data) -> data | None`` may change or drop (None) metadata records on
+    the way (used to make altered copies of a log).
+    """
+    from vinjector.log.reader import LogFile
+
+    log = LogFile(path)
+    scan = log.scan()
+    schema_of_topic = {}
+    for ch in scan.channels.values():
+        sch = scan.schemas.get(ch.schema_id)
+        schema_of_topic[ch.topic] = json.loads(sch.data) if sch is not None and sch.data else {}
+    for name, data in scan.metadata:
+        if name in skip_metadata:
+            continue
+        if metadata is not None:
+            data = metadata(name, data)
+            if data is None:
+                continue
+        sink.add_metadata(name, data)
+    for a in scan.attachments:
+        sink.add_attachment(a.log_time_ns, a.name, a.data, a.media_type)
+    for m in log.messages(decode=False):
+        sink.add_raw(m.topic, schema_of_topic[m.topic], m.log_time_ns, m.data)

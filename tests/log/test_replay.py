@@ -1,0 +1,186 @@
+"""vinjector replay --verify and --to-bus."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import can
+import pytest
+
+from vinjector.cli import main
+from vinjector.log import schema as S
+from vinjector.log.reader import LogFile
+from vinjector.log.replay import play, recorded_frames, verify
+from vinjector.log.sink import McapSink, copy_log
+
+
+def _altered_copy(src, dst, injector=2, name="nozzle_hole_diameter_m", factor=1.05):
+    def edit(rec_name, data):
+        if rec_name == f"injector.{injector}.parameters":
+            data = dict(data)
+            data[name] = repr(float(data[name]) * factor)
+        return data
+
+    sink = McapSink(dst)
+    copy_log(src, sink, metadata=edit)
+    sink.finish()
+    return dst
+
+
+def test_verify_clean_on_fresh_device_log(device_log, capsys):
+    assert main(["replay", str(device_log), "--verify"]) == 0
+    out = capsys.readouterr().out
+    assert "16 shots re-run" in out and "0 mismatching" in out and "OK" in out
+    report = verify(device_log)
+    assert report.ok and report.shots == 16 and report.shots_with_trace == 16
+    assert set(report.per_injector) == {1, 2, 3, 4}
+    assert report.parameters_source[1] == "metadata injector.1.parameters"
+
+
+def test_verify_fails_on_altered_parameters(device_log, tmp_path, capsys):
+    altered = _altered_copy(device_log, tmp_path / "altered.mcap")
+    assert main(["replay", str(altered), "--verify"]) == 1
+    out = capsys.readouterr().out
+    assert "MISMATCH" in out and "FAILED" in out
+    report = verify(altered)
+    assert report.mismatching_shots == 4  # the four shots of injector 2, nothing else
+    assert {m.injector for m in report.mismatches} == {2}
+    assert any(m.what == "quantity_mg" for m in report.mismatches)
+
+
+def test_verify_fails_on_altered_result(device_log, tmp_path):
+    """A logged result that the model does not reproduce (edited quantity)."""
+    src = LogFile(device_log)
+    dst = tmp_path / "edited.mcap"
+    sink = McapSink(dst)
+    for name, data in src.metadata_records:
+        sink.add_metadata(name, data)
+    edited = False
+    for m in src.messages():
+        data = m.data
+        if m.topic == "/injector/3/shot" and not edited:
+            data["result"]["quantity_mg"] += 1e-9
+            edited = True
+        sink.add(m.topic, src.schema_for(m.topic) or {}, m.log_time_ns, data)
+    sink.finish()
+    report = verify(dst)
+    assert not report.ok and report.mismatching_shots == 1
+    assert report.mismatches[0].what == "quantity_mg" and report.mismatches[0].injector == 3
+    assert verify(dst, rtol=1e-6).ok
+
+
+def test_verify_without_parameters_fails(device_log, tmp_path):
+    dst = tmp_path / "noparams.mcap"
+    sink = McapSink(dst)
+    copy_log(device_log, sink, metadata=lambda n, d: None if n.endswith(".parameters") else d)
+    sink.finish()
+    report = verify(dst)
+    assert not report.ok
+    assert "no usable parameters" in report.mismatches[0].describe()
+
+
+def _receive_while(bus_channel, action):
+    got = []
+    with can.Bus(interface="virtual", channel=bus_channel) as rx:
+        done = threading.Event()
+
+        def loop():
+            while not done.is_set():
+                msg = rx.recv(0.05)
+                if msg is not None:
+                    got.append(msg)
+
+        t = threading.Thread(target=loop)
+        t.start()
+        try:
+            action()
+            time.sleep(0.1)
+        finally:
+            done.set()
+            t.join()
+    return got
+
+
+def _timing_errors(got, frames):
+    t0 = got[0].timestamp
+    return [abs((m.timestamp - t0) - f.offset_s) for m, f in zip(got, frames)]
+
+
+# Timing tests on a shared machine: a run may be descheduled for tens of ms by unrelated
+# load; the player is correct when one of a few runs keeps within 1 ms.
+ATTEMPTS = 5
+
+
+def test_to_bus_timing_within_1ms(device_log):
+    frames = recorded_frames(device_log)
+    rx_topic = [m.data for m in LogFile(device_log).messages(S.TOPIC_RX)]
+    assert len(frames) == len(rx_topic) > 20  # every ECU->device frame, nothing else
+    assert {f.message.arbitration_id for f in frames} <= {0x100, 0x110, 0x300}
+
+    def action():
+        with can.Bus(interface="virtual", channel="replay-timing") as tx:
+            play(frames, tx)
+
+    worst = []
+    for _ in range(ATTEMPTS):
+        got = _receive_while("replay-timing", action)
+        assert [m.arbitration_id for m in got] == [f.message.arbitration_id for f in frames]
+        assert [bytes(m.data) for m in got] == [bytes(f.message.data) for f in frames]
+        worst.append(max(_timing_errors(got, frames)))
+        if worst[-1] < 1e-3:
+            break
+    assert min(worst) < 1e-3, f"worst timing error per run (ms): {[round(w * 1e3, 3) for w in worst]}"
+
+
+def test_to_bus_cli_speed_and_python_can_formats(tmp_path, capsys):
+    """A candump .log / .asc / .blf with both directions: only ECU frames are played,
+    at --speed 2 half the spacing."""
+    base = 1700000000.0
+    recorded = []
+    for i in range(10):
+        recorded.append(can.Message(timestamp=base + i * 0.02, arbitration_id=0x110, data=bytes(8)))
+        recorded.append(can.Message(timestamp=base + i * 0.02 + 0.005, arbitration_id=0x180, data=bytes(8)))
+    for suffix in (".log", ".asc", ".blf"):
+        path = tmp_path / f"rec{suffix}"
+        with can.Logger(path) as w:
+            for m in recorded:
+                w(m)
+        frames = recorded_frames(path)
+        assert [f.message.arbitration_id for f in frames] == [0x110] * 10, suffix
+        channel = f"replay-{suffix[1:]}"
+
+        def action():
+            rc = main(["replay", str(path), "--to-bus", "--interface", "virtual",
+                       "--channel", channel, "--speed", "2"])
+            assert rc == 0
+
+        worst = []
+        for _ in range(ATTEMPTS):
+            got = _receive_while(channel, action)
+            assert len(got) == 10, suffix
+            spacing = [(b.timestamp - a.timestamp) for a, b in zip(got, got[1:])]
+            worst.append(max(abs(s - 0.01) for s in spacing))
+            if worst[-1] < 1e-3:
+                break
+        assert min(worst) < 1e-3, (suffix, worst)
+    assert "sent 10 frames" in capsys.readouterr().out
+
+
+def test_to_bus_as_fast_as_possible(device_log):
+    frames = recorded_frames(device_log)
+    got = _receive_while("replay-fast", lambda: main(
+        ["replay", str(device_log), "--to-bus", "--interface", "virtual", "--channel", "replay-fast",
+         "--as-fast-as-possible"]))
+    assert len(got) == len(frames)
+    assert got[-1].timestamp - got[0].timestamp < frames[-1].offset_s
+
+
+def test_replay_usage_errors(device_log, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["replay", str(device_log)])  # neither --verify nor --to-bus
+    assert main(["replay", str(device_log), "--to-bus", "--speed", "0"]) == 2
+    assert main(["replay", str(tmp_path / "missing.mcap"), "--verify"]) == 2
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
+    assert main(["replay", str(tmp_path / "junk.mcap"), "--verify"]) == 2
