@@ -23,10 +23,17 @@ SUBCOMMANDS = [
 ]
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors in one line (and exit status 2): what was wrong, not the whole usage."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vinjector import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="vinjector",
         description="A virtual common-rail diesel injector on CAN for testing ECU software.",
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -11,11 +12,17 @@ from vinjector.units import parse_duration_s, parse_pressure_pa
 
 
 def duration_arg(text: str) -> float:
-    return parse_duration_s(text)
+    try:
+        return parse_duration_s(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def pressure_arg(text: str) -> float:
-    return parse_pressure_pa(text)
+    try:
+        return parse_pressure_pa(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def fmt(value: Any, digits: int = 3) -> str:

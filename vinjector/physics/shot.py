@@ -36,7 +36,7 @@ def _check(name: str, value: Any, bounds: tuple[float, float], unit: str,
     if not ok:
         bracket = "(" if low_open else "["
         raise ModelRangeError(
-            f"{name} = {value!r} {unit} is outside the model's range "
+            f"{name} = {x:g} {unit} is outside the model's range "
             f"{bracket}{low:g}, {high:g}] {unit}")
     return x
 

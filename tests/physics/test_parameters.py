@@ -1,0 +1,59 @@
+"""Parameters are data: every value has a unit in its name, a source and a range, is
+documented, and round-trips through TOML."""
+
+import re
+from pathlib import Path
+
+from vinjector import InjectorParameters, default_parameters
+from vinjector.physics.parameters import default_sources, parameter_info
+
+UNIT_SUFFIXES = ("_v", "_ohm", "_per_k", "_c", "_h", "_n_per_a", "_kg", "_m", "_n_per_m",
+                 "_n", "_n_s_per_m", "_m3", "_pa", "_deg", "_kg_per_m3", "_kg_per_m3_pa",
+                 "_kg_per_m3_pa2", "_per_pa", "_coefficient", "_count", "_c1", "_c2", "_c3",
+                 "_c4", "bulk_modulus_c1")
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
+
+
+def test_every_parameter_has_a_source_a_description_and_a_range():
+    for name, info in parameter_info().items():
+        assert info["source"].split(":")[0] in {"paper", "source", "literature", "prototype",
+                                                 "numerics"}, name
+        assert info["description"], name
+        low, high = info["range"]
+        assert low <= info["default"] <= high, name
+
+
+def test_every_name_carries_its_unit():
+    for name in parameter_info():
+        assert name.endswith(UNIT_SUFFIXES), f"{name} has no unit suffix"
+
+
+def test_every_parameter_is_documented():
+    text = DOCS.read_text()
+    documented = set(re.findall(r"^\| `([a-z0-9_]+)` \|", text, flags=re.M))
+    assert documented == set(parameter_info()), (
+        f"undocumented: {sorted(set(parameter_info()) - documented)}; "
+        f"stale: {sorted(documented - set(parameter_info()))}")
+
+
+def test_default_set_is_calibrated_and_says_so():
+    sources = default_sources()
+    calibrated = [n for n, s in sources.items() if s.startswith("calibrated")]
+    assert set(calibrated) == {"nozzle_hole_diameter_m", "inlet_orifice_diameter_m",
+                               "outlet_orifice_diameter_m", "armature_spring_preload_n"}
+    assert default_parameters() != InjectorParameters()
+
+
+def test_toml_round_trip(tmp_path):
+    p = default_parameters().replace(coil_temperature_c=87.5)
+    path = tmp_path / "p.toml"
+    p.to_toml(path, sources={"coil_temperature_c": "test"})
+    assert InjectorParameters.from_toml(path) == p
+
+
+def test_partial_toml_keeps_the_rest(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[parameters]\ncoil_temperature_c = 90.0\n")
+    p = InjectorParameters.from_toml(path, base=default_parameters())
+    assert p.coil_temperature_c == 90.0
+    assert p.nozzle_hole_diameter_m == default_parameters().nozzle_hole_diameter_m
