@@ -1,0 +1,54 @@
+"""vinjector report: statistics and the self-contained HTML page."""
+
+from __future__ import annotations
+
+import json
+import re
+
+from vinjector.cli import main
+from vinjector.log.report import analyse
+
+
+def test_report_text_and_json(device_log, capsys):
+    assert main(["report", str(device_log)]) == 0
+    out = capsys.readouterr().out
+    assert "rejected commands by reason" in out and "OUT_OF_RANGE" in out
+    assert "latency (us): p50" in out
+    rows = [line.split() for line in out.splitlines() if re.match(r"\s+[1-4]\s+4\s", line)]
+    assert [r[0] for r in rows] == ["1", "2", "3", "4"]  # 4 shots per injector
+
+    assert main(["report", str(device_log), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["complete"] is True
+    assert {k: v["shots"] for k, v in data["injectors"].items()} == {"1": 4, "2": 4, "3": 4, "4": 4}
+    assert data["injectors"]["1"]["commands"] == {"ACCEPTED": 4, "OUT_OF_RANGE": 1}
+    assert data["rejected"][0]["status"] == "OUT_OF_RANGE" and data["rejected"][0]["count"] == 1
+    assert data["latency_us"]["count"] == 17
+    assert data["injectors"]["1"]["quantity_mg"]["max"] > data["injectors"]["1"]["quantity_mg"]["min"] > 0
+
+
+def test_report_html_is_self_contained(device_log, tmp_path, capsys):
+    page = tmp_path / "r.html"
+    assert main(["report", str(device_log), "--html", str(page)]) == 0
+    text = page.read_text()
+    assert text.startswith("<!DOCTYPE html>")
+    images = re.findall(r"src='data:image/png;base64,([A-Za-z0-9+/=]+)'", text)
+    assert len(images) == 4 + 3  # trace overlays per injector, quantity/time, quantity/ET, latency
+    assert "http://" not in text and "https://" not in text and "<script" not in text
+    for title in ("Injector 1: traces", "Quantity over time", "Latency histogram"):
+        assert title in text
+
+
+def test_report_on_truncated_file(device_log, tmp_path):
+    cut = tmp_path / "cut.mcap"
+    data = device_log.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.9)])
+    rep = analyse(cut)
+    assert not rep.complete
+    assert rep.messages > 0
+
+
+def test_report_progress_bar(device_log, tmp_path, capsys):
+    assert main(["report", str(device_log), "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "report" in err  # tqdm's bar on stderr

@@ -1,0 +1,442 @@
+"""Review a log without Foxglove: statistics per injector, rejections, latency, and a
+self-contained HTML page with plots (``vinjector report``)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+import os
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from vinjector.log import schema as S
+from vinjector.log.reader import LogFile
+
+MAX_TRACES_PER_INJECTOR = 8
+ACCEPTED = {"ACCEPTED", "OK"}
+
+
+@dataclass
+class InjectorSummary:
+    injector: int
+    shots: int = 0
+    times_ns: list[int] = field(default_factory=list)
+    quantity_mg: list[float] = field(default_factory=list)
+    energizing_time_us: list[float] = field(default_factory=list)
+    rail_pressure_bar: list[float] = field(default_factory=list)
+    hydraulic_delay_us: list[float] = field(default_factory=list)
+    injection_duration_us: list[float] = field(default_factory=list)
+    not_injected: int = 0
+    commands: Counter = field(default_factory=Counter)  # status -> count
+    results: Counter = field(default_factory=Counter)
+    latency_us: list[float] = field(default_factory=list)
+    traces: list[tuple[str, dict[str, np.ndarray]]] = field(default_factory=list)
+    _trace_keys: set = field(default_factory=set)
+
+
+@dataclass
+class LogReport:
+    path: str
+    complete: bool
+    file_size: int
+    messages: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    injectors: dict[int, InjectorSummary] = field(default_factory=dict)
+    rejected: Counter = field(default_factory=Counter)  # (status, reason) -> count
+    latency_us: list[float] = field(default_factory=list)
+    frames_rx: int = 0
+    frames_tx: int = 0
+    status_messages: int = 0
+    last_status: dict[str, Any] | None = None
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    log_stats: dict[str, Any] | None = None
+
+    def injector(self, n: int) -> InjectorSummary:
+        if n not in self.injectors:
+            self.injectors[n] = InjectorSummary(n)
+        return self.injectors[n]
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_ns is None or self.last_ns is None:
+            return 0.0
+        return (self.last_ns - self.first_ns) / 1e9
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "file": self.path,
+            "complete": self.complete,
+            "file_size_bytes": self.file_size,
+            "messages": self.messages,
+            "duration_s": self.duration_s,
+            "frames_rx": self.frames_rx,
+            "frames_tx": self.frames_tx,
+            "injectors": {
+                str(n): {
+                    "shots": s.shots,
+                    "not_injected": s.not_injected,
+                    "quantity_mg": stats(s.quantity_mg),
+                    "hydraulic_delay_us": stats(s.hydraulic_delay_us),
+                    "injection_duration_us": stats(s.injection_duration_us),
+                    "commands": dict(s.commands),
+                    "results": dict(s.results),
+                    "latency_us": percentiles(s.latency_us),
+                }
+                for n, s in sorted(self.injectors.items())
+            },
+            "rejected": [
+                {"status": st, "reason": reason, "count": c}
+                for (st, reason), c in self.rejected.most_common()
+            ],
+            "latency_us": percentiles(self.latency_us),
+            "last_status": self.last_status,
+            "log_stats": self.log_stats,
+        }
+
+
+def stats(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "std": float(a.std()), "min": float(a.min()), "max": float(a.max())}
+
+
+def percentiles(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.asarray(values, dtype=float)
+    p50, p90, p99 = np.percentile(a, [50, 90, 99])
+    return {"count": int(a.size), "p50": float(p50), "p90": float(p90), "p99": float(p99), "max": float(a.max())}
+
+
+def _num(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v) if math.isfinite(v) else None
+
+
+def _trace_label(shot: dict[str, Any]) -> str:
+    et = shot.get("energizing_time_us")
+    p = shot.get("rail_pressure_bar")
+    parts = []
+    if et is not None:
+        parts.append(f"ET {et:.0f} us")
+    if p is not None:
+        parts.append(f"{p:.0f} bar")
+    return ", ".join(parts) or "shot"
+
+
+def analyse(path: str | os.PathLike, progress: Callable[[int], None] | None = None) -> LogReport:
+    """One pass over the log."""
+    log = LogFile(path)
+    rep = LogReport(os.fspath(path), log.complete, os.path.getsize(path))
+    rep.metadata = log.metadata
+    waiting_traces: dict[tuple[int, int], str] = {}  # shot key -> label, trace wanted
+    early_traces: dict[tuple[int, int], dict] = {}
+    for m in log.messages(progress=progress):
+        rep.messages += 1
+        if rep.first_ns is None or m.log_time_ns < rep.first_ns:
+            rep.first_ns = m.log_time_ns
+        if rep.last_ns is None or m.log_time_ns > rep.last_ns:
+            rep.last_ns = m.log_time_ns
+        topic, d = m.topic, m.data
+        if topic == S.TOPIC_RX:
+            rep.frames_rx += 1
+            continue
+        if topic == S.TOPIC_TX:
+            rep.frames_tx += 1
+            continue
+        if topic == S.TOPIC_STATUS:
+            rep.status_messages += 1
+            rep.last_status = d
+            continue
+        if topic == S.TOPIC_LOG_STATS:
+            rep.log_stats = d
+            continue
+        if topic in (S.TOPIC_COMMAND_UNASSIGNED, S.TOPIC_RESULT_UNASSIGNED):
+            if topic == S.TOPIC_COMMAND_UNASSIGNED:
+                st = str(d.get("status", "?"))
+                if st not in ACCEPTED:
+                    rep.rejected[(st, str(d.get("reason") or ""))] += 1
+            else:
+                lat = _num(d.get("latency_us"))
+                if lat is not None:
+                    rep.latency_us.append(lat)
+            continue
+        parsed = S.parse_injector_topic(topic)
+        if parsed is None:
+            continue
+        n, kind = parsed
+        inj = rep.injector(n)
+        if kind == "shot":
+            inj.shots += 1
+            inj.times_ns.append(m.log_time_ns)
+            q = _num(d.get("quantity_mg"))
+            inj.quantity_mg.append(q if q is not None else math.nan)
+            inj.energizing_time_us.append(_num(d.get("energizing_time_us")) or math.nan)
+            inj.rail_pressure_bar.append(_num(d.get("rail_pressure_bar")) or math.nan)
+            if d.get("injected") is False:
+                inj.not_injected += 1
+            for key, out in (("hydraulic_delay_us", inj.hydraulic_delay_us),
+                             ("injection_duration_us", inj.injection_duration_us)):
+                v = _num(d.get(key))
+                if v is not None:
+                    out.append(v)
+            if d.get("has_trace") and len(inj.traces) + len(
+                [k for k in waiting_traces if k[0] == n]
+            ) < MAX_TRACES_PER_INJECTOR:
+                label = _trace_label(d)
+                tkey = (round(d.get("energizing_time_us") or 0), round(d.get("rail_pressure_bar") or 0))
+                if tkey not in inj._trace_keys:
+                    inj._trace_keys.add(tkey)
+                    key = (n, d["start_time_ns"])
+                    if key in early_traces:
+                        inj.traces.append((label, S.trace_from_stored(early_traces.pop(key))))
+                    else:
+                        waiting_traces[key] = label
+        elif kind == "trace":
+            key = (n, d.get("start_time_ns"))
+            if key in waiting_traces:
+                inj.traces.append((waiting_traces.pop(key), S.trace_from_stored(d)))
+            elif len(early_traces) < 64:
+                early_traces[key] = d  # a trace seen before its shot (same log time)
+        elif kind == "command":
+            st = str(d.get("status", "?"))
+            inj.commands[st] += 1
+            if st not in ACCEPTED:
+                rep.rejected[(st, str(d.get("reason") or ""))] += 1
+        elif kind == "result":
+            inj.results[str(d.get("status", "?"))] += 1
+            lat = _num(d.get("latency_us"))
+            if lat is not None:
+                inj.latency_us.append(lat)
+                rep.latency_us.append(lat)
+    return rep
+
+
+# ----------------------------------------------------------------------------- text
+
+
+def _table(headers: list[str], rows: list[list[Any]]) -> str:
+    def fmt(v: Any) -> str:
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3f}"
+        return str(v)
+
+    cells = [[fmt(v) for v in r] for r in rows]
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)), "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
+    return "\n".join(lines)
+
+
+def injector_rows(rep: LogReport) -> list[list[Any]]:
+    rows = []
+    for n, s in sorted(rep.injectors.items()):
+        q = stats([v for v in s.quantity_mg if not math.isnan(v)]) or {}
+        hd = stats(s.hydraulic_delay_us) or {}
+        lat = percentiles(s.latency_us) or {}
+        rejected = sum(c for st, c in s.commands.items() if st not in ACCEPTED)
+        rows.append([n, s.shots, s.not_injected, q.get("mean"), q.get("std"), q.get("min"), q.get("max"),
+                     hd.get("mean"), sum(s.commands.values()), rejected, lat.get("p99")])
+    return rows
+
+
+INJECTOR_HEADERS = ["injector", "shots", "not inj.", "q mean mg", "q std mg", "q min mg", "q max mg",
+                    "HD mean us", "commands", "rejected", "lat p99 us"]
+
+
+def rejected_rows(rep: LogReport, examples: int = 3) -> list[list[Any]]:
+    by_status: dict[str, list[tuple[str, int]]] = defaultdict(list)
+    for (st, reason), c in rep.rejected.items():
+        by_status[st].append((reason, c))
+    rows = []
+    for st, reasons in sorted(by_status.items(), key=lambda kv: -sum(c for _, c in kv[1])):
+        reasons.sort(key=lambda rc: -rc[1])
+        total = sum(c for _, c in reasons)
+        shown = "; ".join(f"{r or '(no reason)'} x{c}" for r, c in reasons[:examples])
+        if len(reasons) > examples:
+            shown += f"; ... {len(reasons) - examples} more reasons"
+        rows.append([st, total, shown])
+    return rows
+
+
+def format_text(rep: LogReport) -> str:
+    out = [
+        f"{rep.path}: {rep.messages} messages, {rep.duration_s:.3f} s, {rep.file_size / 1e6:.2f} MB"
+        + ("" if rep.complete else " (no summary: writer did not finish; read linearly)"),
+        f"frames: {rep.frames_rx} received, {rep.frames_tx} sent; status messages: {rep.status_messages}",
+        "",
+        _table(INJECTOR_HEADERS, injector_rows(rep)) if rep.injectors else "no injector data",
+        "",
+    ]
+    rej = rejected_rows(rep)
+    out.append("rejected commands by reason:")
+    out.append(_table(["status", "count", "reasons"], rej) if rej else "  none")
+    out.append("")
+    lat = percentiles(rep.latency_us)
+    if lat:
+        out.append(
+            f"command-to-result latency (us): p50 {lat['p50']:.1f}  p90 {lat['p90']:.1f}  "
+            f"p99 {lat['p99']:.1f}  max {lat['max']:.1f}  (n={lat['count']})"
+        )
+    else:
+        out.append("command-to-result latency: no results with latency in the log")
+    if rep.log_stats and rep.log_stats.get("dropped_total"):
+        out.append(f"WARNING: the recorder dropped {rep.log_stats['dropped_total']} items: "
+                   f"{rep.log_stats.get('dropped')}")
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- HTML
+
+TRACE_PANELS = (  # (SI signal, label, scale to plotted unit)
+    ("voltage_v", "voltage [V]", 1.0),
+    ("current_a", "current [A]", 1.0),
+    ("armature_lift_m", "armature lift [um]", 1e6),
+    ("chamber_pressure_pa", "control chamber pressure [bar]", 1e-5),
+    ("needle_lift_m", "needle lift [um]", 1e6),
+    ("injection_rate_kg_per_s", "injection rate [mg/ms]", 1e3),
+    ("quantity_kg", "injected quantity [mg]", 1e6),
+)
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def figures(rep: LogReport) -> list[tuple[str, str]]:
+    """(title, base64 PNG) of every plot."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    out: list[tuple[str, str]] = []
+    for n, s in sorted(rep.injectors.items()):
+        if not s.traces:
+            continue
+        fig, axes = plt.subplots(4, 2, figsize=(11, 11), sharex=True)
+        flat = axes.ravel()
+        for ax, (name, label, scale) in zip(flat, TRACE_PANELS):
+            for tlabel, arrays in s.traces:
+                ax.plot(arrays["time_s"] * 1e3, arrays[name] * scale, lw=1.1, label=tlabel)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        handles, labels = flat[0].get_legend_handles_labels()
+        flat[-1].axis("off")
+        flat[-1].legend(handles, labels, loc="center", title=f"injector {n}")
+        for ax in axes[-1]:
+            ax.set_xlabel("time from start of energizing [ms]")
+        axes[-1][1].tick_params(labelbottom=True)
+        fig.suptitle(f"Injector {n}: shot traces ({len(s.traces)} operating points)")
+        fig.tight_layout()
+        out.append((f"Injector {n}: traces", _png(fig)))
+
+    if any(s.shots for s in rep.injectors.values()):
+        fig, ax = plt.subplots(figsize=(11, 4))
+        t0 = rep.first_ns or 0
+        for n, s in sorted(rep.injectors.items()):
+            if s.shots:
+                ax.plot((np.asarray(s.times_ns) - t0) / 1e9, s.quantity_mg, ".", ms=4, label=f"injector {n}")
+        ax.set_xlabel("time in log [s]")
+        ax.set_ylabel("injected quantity [mg]")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        out.append(("Quantity over time", _png(fig)))
+
+        fig, ax = plt.subplots(figsize=(11, 4))
+        for n, s in sorted(rep.injectors.items()):
+            if s.shots:
+                sc = ax.scatter(s.energizing_time_us, s.quantity_mg, c=s.rail_pressure_bar, s=12,
+                                cmap="viridis", marker="os^vD<>p"[(n - 1) % 8], label=f"injector {n}")
+        if "sc" in locals():
+            fig.colorbar(sc, ax=ax, label="rail pressure [bar]")
+        ax.set_xlabel("energizing time [us]")
+        ax.set_ylabel("injected quantity [mg]")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        out.append(("Quantity over energizing time", _png(fig)))
+
+    if rep.latency_us:
+        fig, ax = plt.subplots(figsize=(11, 4))
+        lat = np.asarray(rep.latency_us)
+        ax.hist(lat, bins=min(100, max(10, lat.size // 20)), color="tab:blue")
+        p = percentiles(rep.latency_us)
+        for key, style in (("p50", "--"), ("p99", ":")):
+            ax.axvline(p[key], color="k", ls=style, label=f"{key} {p[key]:.0f} us")
+        ax.set_xlabel("command-to-result latency [us]")
+        ax.set_ylabel("results")
+        ax.set_yscale("log")
+        ax.legend()
+        out.append(("Latency histogram", _png(fig)))
+    return out
+
+
+def _html_table(headers: list[str], rows: list[list[Any]]) -> str:
+    def cell(v: Any) -> str:
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "-"
+        return f"{v:.3f}" if isinstance(v, float) else html.escape(str(v))
+
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def format_html(rep: LogReport) -> str:
+    from vinjector import __version__
+
+    meta_rows = []
+    for name in ("vinjector", "vinjector.device"):
+        for k, v in rep.metadata.get(name, {}).items():
+            if k in ("argv",):
+                continue
+            meta_rows.append([name, k, v if len(v) < 200 else v[:200] + "..."])
+    lat = percentiles(rep.latency_us)
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>vinjector report: {html.escape(os.path.basename(rep.path))}</title>",
+        "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
+        "text-align:right}th{background:#eee}td:last-child{text-align:left}"
+        "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}.warn{color:#b00}</style></head><body>",
+        f"<h1>vinjector report: {html.escape(os.path.basename(rep.path))}</h1>",
+        f"<p>{rep.messages} messages over {rep.duration_s:.3f} s, {rep.file_size / 1e6:.2f} MB; "
+        f"{rep.frames_rx} frames received, {rep.frames_tx} sent."
+        + ("" if rep.complete else " <span class='warn'>The file has no summary (the writer did not "
+           "finish); it was read linearly.</span>") + "</p>",
+        "<h2>Injectors</h2>",
+        _html_table(INJECTOR_HEADERS, injector_rows(rep)) if rep.injectors else "<p>No injector data.</p>",
+        "<h2>Rejected commands</h2>",
+        _html_table(["status", "count", "reasons"], rejected_rows(rep)) if rep.rejected else "<p>None.</p>",
+        "<h2>Latency</h2>",
+        _html_table(["count", "p50 us", "p90 us", "p99 us", "max us"],
+                    [[lat["count"], lat["p50"], lat["p90"], lat["p99"], lat["max"]]]) if lat
+        else "<p>No results with latency.</p>",
+    ]
+    if rep.log_stats and rep.log_stats.get("dropped_total"):
+        parts.append(f"<p class='warn'>The recorder dropped {rep.log_stats['dropped_total']} items: "
+                     f"{html.escape(str(rep.log_stats.get('dropped')))}</p>")
+    parts.append("<h2>Plots</h2>")
+    for title, png in figures(rep):
+        parts.append(f"<h3>{html.escape(title)}</h3><img alt='{html.escape(title)}' "
+                     f"src='data:image/png;base64,{png}'>")
+    if meta_rows:
+        parts += ["<h2>Run</h2>", _html_table(["record", "key", "value"], meta_rows)]
+    parts.append(f"<p><small>vinjector {__version__}</small></p></body></html>")
+    return "\n".join(parts)
