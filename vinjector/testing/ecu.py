@@ -17,10 +17,12 @@ Stable API (the scenario runner builds on it)::
         ecu.send_raw(0x100, b"\\x00" * 5)                       # -> PendingCommand
         status = ecu.await_status(timeout=0.5)                  # DeviceStatusReport
 
-Results are paired with commands by ``CmdCounter`` (the command's 4-bit alive counter):
-a result goes to the oldest command still waiting with that counter. With more than 15
-commands in flight whose results come back out of order (``realtime`` timing with mixed
-start delays), pairing is ambiguous.
+Results are paired with commands by their echo: a result goes to the oldest command still
+waiting with the same ``CmdCounter`` (the command's 4-bit alive counter), ``Cylinder`` and
+``PulseType`` (failing that, the same counter). With more than 15 commands in flight to the
+same cylinder and pulse type whose results come back out of order (OVERLOAD answers
+overtaking queued commands, ``realtime`` timing with mixed start delays), pairing is
+ambiguous.
 """
 
 from __future__ import annotations
@@ -128,6 +130,9 @@ class PendingCommand:
     signals: dict[str, Any]
     sent_time: float
     data: bytes
+    cylinder: int = 0
+    """Raw Cylinder and PulseType of the frame sent (what the device echoes)."""
+    pulse_type: int = 0
     result: InjectionResult | None = None
     event: threading.Event = field(default_factory=threading.Event, repr=False)
 
@@ -329,8 +334,10 @@ class EcuClient:
     def _send_tracked(self, send: Callable[[], bytes], signals: dict[str, Any]) -> PendingCommand:
         with self._lock:
             data = send()
-            handle = PendingCommand(counter=data[1] & 0x0F if len(data) > 1 else 0,
-                                    signals=signals, sent_time=time.perf_counter(), data=data)
+            raw = self.codec.raw(INJECTION_CMD, data)
+            handle = PendingCommand(counter=raw["Counter"], signals=signals,
+                                    sent_time=time.perf_counter(), data=data,
+                                    cylinder=raw["Cylinder"], pulse_type=raw["PulseType"])
             self._pending.append(handle)
         return handle
 
@@ -499,7 +506,17 @@ class EcuClient:
             injection_duration_us=None if isinstance(duration, str) else duration,
             signals=merged, received_time=now)
         self.results.append(result)
-        for handle in self._pending:
+        cyl_raw = self.codec.spec(RESULT).signals["Cylinder"].raw_by_name.get(
+            result.cylinder, result.cylinder)
+        pulse_raw = self.codec.spec(RESULT).signals["PulseType"].raw_by_name.get(
+            result.pulse_type, result.pulse_type)
+        # The oldest command with the same echo (counter, cylinder, pulse type); failing
+        # that, the oldest with the same counter.
+        match = next((h for h in self._pending if h.counter == key and h.cylinder == cyl_raw
+                      and h.pulse_type == pulse_raw), None)
+        if match is None:
+            match = next((h for h in self._pending if h.counter == key), None)
+        for handle in ([match] if match is not None else []):
             if handle.counter == key:
                 self._pending.remove(handle)
                 result.latency_s = now - handle.sent_time

@@ -1,0 +1,76 @@
+"""The pytest plugin: fixtures, marker and options, as a user's test suite sees them."""
+
+from __future__ import annotations
+
+import pytest
+
+from vinjector.device import Device
+from vinjector.wire import Status
+
+pytest_plugins = ["pytester"]
+
+
+def test_plugin_is_registered(pytestconfig):
+    assert pytestconfig.pluginmanager.has_plugin("vinjector")
+
+
+def test_fixtures_talk_to_each_other(vinjector_device, ecu):
+    assert vinjector_device.timing == "immediate"
+    assert vinjector_device.bus_config["interface"] == "virtual"
+    ecu.send_engine_state(500)
+    assert ecu.inject(1, "MAIN", 900).status == Status.OK
+
+
+@pytest.mark.vinjector(injectors=2, timing="realtime", tolerance=0.01, seed=3)
+def test_marker_configures_the_device(vinjector_device, ecu):
+    assert vinjector_device.injector_count == 2
+    assert vinjector_device.timing == "realtime"
+    assert vinjector_device.parameters[0] != vinjector_device.parameters[1]
+    ecu.send_engine_state(500)
+    assert ecu.inject(3, "MAIN", 900).status == Status.OUT_OF_RANGE
+
+
+USER_TESTS = """
+import pytest
+from vinjector.wire import Status
+
+def test_user(vinjector_device, ecu):
+    assert vinjector_device.bus_config["channel"] == "user-channel"
+    ecu.send_engine_state(800)
+    assert ecu.inject(2, "MAIN", 1000).status == Status.OK
+
+@pytest.fixture
+def vinjector_device_options():
+    return {"timing": "immediate", "injectors": 6}
+
+def test_options_override(vinjector_device):
+    assert vinjector_device.injector_count == 6
+"""
+
+
+def test_options_put_the_fixtures_on_a_given_bus(pytester):
+    pytester.makepyfile(USER_TESTS)
+    result = pytester.runpytest("--vinjector-interface", "virtual",
+                                "--vinjector-channel", "user-channel", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)
+
+
+EXTERNAL_TESTS = """
+from vinjector.wire import Status
+
+def test_external(vinjector_device, ecu):
+    assert vinjector_device is None
+    ecu.send_engine_state(800)
+    result = ecu.inject(1, "MAIN", 1000)
+    assert result.status == Status.OK and result.quantity_mg > 0
+"""
+
+
+def test_external_device(pytester):
+    pytester.makepyfile(EXTERNAL_TESTS)
+    with Device(interface="virtual", channel="external-dev", timing="immediate") as dev:
+        result = pytester.runpytest("--vinjector-external", "--vinjector-interface", "virtual",
+                                    "--vinjector-channel", "external-dev",
+                                    "-p", "no:cacheprovider")
+        assert dev.stats().shots_simulated == 1
+    result.assert_outcomes(passed=1)
