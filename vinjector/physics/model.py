@@ -9,12 +9,16 @@ Modes (the end stops as modes of their own, not stiff springs):
   lift stop); a resting body has zero velocity and leaves its stop when its net force turns
   away from it. Impacts are inelastic. While both bodies rest on their seats the chamber
   refills from the rail; once P_L - P_W is below ``SETTLE_PRESSURE_PA`` it is taken as
-  equal to P_L (SETTLED), which removes the one stiff component of a closed injector.
+  equal to P_L (SETTLED), which removes the one stiff component of a closed injector. The
+  same holds whenever both bodies rest on stops (an open injector on its plateau): the
+  chamber then relaxes, with a time constant of microseconds, to the pressure where inflow
+  equals outflow, and once within ``SETTLE_PRESSURE_PA`` of it is held there until a body
+  moves again.
 
 Events are zero crossings, from positive to non-positive, of ``event_values``:
   0: armature  FREE: min(x, x_max - x); SEAT: -F(x=0); TOP: F(x=x_max)
   1: needle    same with y and Y_max
-  2: settling  (P_L - P_W) - SETTLE_PRESSURE_PA while both bodies are seated
+  2: settling  |P_eq - P_W| - SETTLE_PRESSURE_PA while both bodies rest on stops
 The pulse edge (t = energizing time) is a breakpoint every solver must step onto exactly;
 there it switches the PULSE mode off.
 
@@ -24,6 +28,7 @@ the contract in ``solvers/base.py``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -69,19 +74,33 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
                      nozzle_flow_loss_fraction: float = 0.0) -> np.ndarray:
     """Areas, resistances and the like, computed once per shot (not once per step)."""
     p = params
-    c = np.zeros(N_CONSTANTS)
+    c = _parameter_constants(p, nozzle_flow_loss_fraction).copy()
     c[C_VOLTAGE] = 0.0 if coil_open else supply_voltage_v
     c[C_ET] = energizing_time_s
     coil = 0.0 if coil_short else p.coil_resistance_20c_ohm
     c[C_R] = solenoid.coil_resistance_ohm(coil, p.series_resistance_ohm,
                                           p.coil_temperature_coefficient_per_k,
                                           coil_temperature_c)
+    c[C_PL] = rail_pressure_pa
+    c[C_RHO_T] = 1.0 - p.fuel_thermal_expansion_per_k * (fuel_temperature_c
+                                                         - p.fuel_reference_temperature_c)
+    c[C_LOCK] = float(needle_lock)
+    # A shorted winding carries current but makes no flux across the gap.
+    c[C_FORCE_SCALE] = 0.0 if coil_short else 1.0
+    c[C_RHO_RAIL] = fuel.density_kg_per_m3(rail_pressure_pa, c[C_RHO0], c[C_RHO1], c[C_RHO2],
+                                           c[C_RHO_T])
+    return c
+
+
+@functools.lru_cache(maxsize=128)
+def _parameter_constants(p: InjectorParameters, nozzle_flow_loss_fraction: float
+                         ) -> np.ndarray:
+    """The part of the constants that depends on the parameter set only."""
+    c = np.zeros(N_CONSTANTS)
     c[C_L] = p.coil_inductance_h
     c[C_KF0] = p.force_constant_n_per_a
     c[C_F1], c[C_F2], c[C_F3], c[C_F4] = (p.force_map_c1, p.force_map_c2, p.force_map_c3,
                                           p.force_map_c4)
-    # A shorted winding carries current but makes no flux across the gap.
-    c[C_FORCE_SCALE] = 0.0 if coil_short else 1.0
     c[C_M1] = p.armature_mass_kg
     c[C_XMAX] = p.armature_stroke_m
     c[C_K1] = p.armature_spring_rate_n_per_m
@@ -92,7 +111,6 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     c[C_A1] = p.outlet_flow_coefficient * math.pi / 4 * p.outlet_orifice_diameter_m ** 2
     c[C_V0] = p.chamber_dead_volume_m3
     c[C_PR] = p.return_pressure_pa
-    c[C_PL] = rail_pressure_pa
     c[C_PB] = p.nozzle_back_pressure_pa
     c[C_M2] = p.needle_mass_kg
     c[C_AP] = math.pi / 4 * p.control_piston_diameter_m ** 2
@@ -109,12 +127,8 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     c[C_B0], c[C_B1], c[C_B2] = p.bulk_modulus_c0_pa, p.bulk_modulus_c1, p.bulk_modulus_c2_per_pa
     c[C_RHO0], c[C_RHO1], c[C_RHO2] = (p.density_c0_kg_per_m3, p.density_c1_kg_per_m3_pa,
                                        p.density_c2_kg_per_m3_pa2)
-    c[C_RHO_T] = 1.0 - p.fuel_thermal_expansion_per_k * (fuel_temperature_c
-                                                         - p.fuel_reference_temperature_c)
     c[C_DPT] = p.orifice_transition_pressure_pa
-    c[C_LOCK] = float(needle_lock)
-    c[C_RHO_RAIL] = fuel.density_kg_per_m3(rail_pressure_pa, c[C_RHO0], c[C_RHO1], c[C_RHO2],
-                                           c[C_RHO_T])
+    c.setflags(write=False)
     return c
 
 
@@ -161,6 +175,40 @@ def injection_rate_kg_per_s(s, c):
 
 
 @njit(cache=True)
+def chamber_net_mass_flow(pw, armature_lift_m, rho_w, c):
+    """Inlet minus outlet mass flow of the working chamber (eq. 7's Q_in - Q_out)."""
+    pl = c[C_PL]
+    rho_in = c[C_RHO_RAIL] if pl >= pw else rho_w
+    m_in = chamber.orifice_mass_flow_kg_per_s(c[C_A0], rho_in, pl - pw, c[C_DPT])
+    lift = armature_lift_m
+    if lift < 0.0:
+        lift = 0.0
+    open_area = c[C_A1] * lift / c[C_XMAX]
+    rho_out = rho_w if pw >= c[C_PR] else density(c[C_PR], c)
+    m_out = chamber.orifice_mass_flow_kg_per_s(open_area, rho_out, pw - c[C_PR], c[C_DPT])
+    return m_in - m_out
+
+
+@njit(cache=True)
+def equilibrium_chamber_pressure_pa(armature_lift_m, c):
+    """Where inflow equals outflow with the armature held at this lift (bisection: the net
+    flow falls monotonically with the chamber pressure)."""
+    if armature_lift_m <= 0.0:
+        return c[C_PL]
+    low = min(c[C_PR], c[C_PL])
+    high = c[C_PL]
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        if chamber_net_mass_flow(mid, armature_lift_m, density(mid, c), c) > 0.0:
+            low = mid
+        else:
+            high = mid
+        if high - low < 1e-3:
+            break
+    return 0.5 * (low + high)
+
+
+@njit(cache=True)
 def rhs(t, s, modes, c, ds):
     """ds = d s / dt in the given modes (eqs. 5-10)."""
     # Solenoid circuit (eq. 5): the back e.m.f. uses the same K_f(x) as the force.
@@ -189,19 +237,11 @@ def rhs(t, s, modes, c, ds):
         ds[I_PW] = 0.0
     else:
         pw = s[I_PW]
-        pl = c[C_PL]
         rho_w = density(pw, c)
-        rho_in = c[C_RHO_RAIL] if pl >= pw else rho_w
-        m_in = chamber.orifice_mass_flow_kg_per_s(c[C_A0], rho_in, pl - pw, c[C_DPT])
-        lift = s[I_X]
-        if lift < 0.0:
-            lift = 0.0
-        open_area = c[C_A1] * lift / c[C_XMAX]
-        rho_out = rho_w if pw >= c[C_PR] else density(c[C_PR], c)
-        m_out = chamber.orifice_mass_flow_kg_per_s(open_area, rho_out, pw - c[C_PR], c[C_DPT])
+        m_net = chamber_net_mass_flow(pw, s[I_X], rho_w, c)
         beta = fuel.bulk_modulus_pa(pw, c[C_B0], c[C_B1], c[C_B2])
         volume = chamber.chamber_volume_m3(c[C_V0], c[C_AP], s[I_Y])
-        ds[I_PW] = chamber.pressure_derivative_pa_per_s(beta, rho_w, volume, m_in, m_out,
+        ds[I_PW] = chamber.pressure_derivative_pa_per_s(beta, rho_w, volume, m_net, 0.0,
                                                         c[C_AP], vy)
     # Nozzle (eqs. 9-10)
     ds[I_MASS] = injection_rate_kg_per_s(s, c)
@@ -232,8 +272,9 @@ def event_values(s, modes, c, g):
         g[EV_NEEDLE] = _body_event(modes[M_NEEDLE], s[I_Y], c[C_YMAX],
                                    needle_force_n(s, c, 0.0) if modes[M_NEEDLE] != FREE
                                    else 0.0)
-    if modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT and modes[M_SETTLED] == 0:
-        g[EV_SETTLE] = (c[C_PL] - s[I_PW]) - SETTLE_PRESSURE_PA
+    if modes[M_ARM] != FREE and modes[M_NEEDLE] != FREE and modes[M_SETTLED] == 0:
+        g[EV_SETTLE] = (abs(equilibrium_chamber_pressure_pa(s[I_X], c) - s[I_PW])
+                        - SETTLE_PRESSURE_PA)
     else:
         g[EV_SETTLE] = 1.0
 
@@ -271,7 +312,7 @@ def apply_event(kind, s, modes, c):
             modes[M_NEEDLE] = FREE
             modes[M_SETTLED] = 0
     else:
-        s[I_PW] = c[C_PL]
+        s[I_PW] = equilibrium_chamber_pressure_pa(s[I_X], c)
         modes[M_SETTLED] = 1
     return change
 
@@ -301,6 +342,17 @@ def at_rest_after_pulse(modes):
     """Nothing can move again: pulse over, both bodies seated, chamber refilled."""
     return (modes[M_PULSE] == 0 and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT
             and modes[M_SETTLED] == 1)
+
+
+MAX_STEP_MOVING_S = 50e-6     # keeps a step from jumping over a brief touch of a stop
+MAX_STEP_RESTING_S = 1e-3     # both bodies on stops, chamber held: only the current moves
+
+
+@njit(cache=True)
+def max_step_s(modes):
+    if modes[M_ARM] != FREE and modes[M_NEEDLE] != FREE and modes[M_SETTLED] == 1:
+        return MAX_STEP_RESTING_S
+    return MAX_STEP_MOVING_S
 
 
 def rest_state(rail_pressure_pa: float) -> np.ndarray:

@@ -98,7 +98,10 @@ def simulate_shot(
     modes0 = np.array([state.armature_mode, state.needle_mode, int(state.chamber_settled),
                        1 if et > 0.0 else 0], dtype=np.int64)
     if modes0[model.M_SETTLED]:
-        s0[model.I_PW] = pl      # a refilled chamber follows the rail
+        if modes0[model.M_ARM] == model.SEAT:
+            s0[model.I_PW] = pl      # a refilled chamber follows the rail
+        else:
+            modes0[model.M_SETTLED] = 0   # an open one relaxes to its new balance
     if f.coil_open:
         s0[model.I_CURRENT] = 0.0
     if lock == model.LOCK_CLOSED:

@@ -30,7 +30,6 @@ _E = np.ascontiguousarray(RK45.E, dtype=np.float64)
 _P = np.ascontiguousarray(RK45.P, dtype=np.float64)
 
 RTOL = 1e-6
-MAX_STEP_S = 50e-6      # keeps a step from jumping over a brief touch of a stop
 MAX_STEPS = 200_000
 
 N_SUMMARY = 9
@@ -109,8 +108,9 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
         t_target = t_stop
         if modes[model.M_PULSE] == 1 and et < t_stop:
             t_target = et
-        if h > MAX_STEP_S:
-            h = MAX_STEP_S
+        h_cap = model.max_step_s(modes)
+        if h > h_cap:
+            h = h_cap
         hit_target = False
         if t + h >= t_target:
             h = t_target - t
@@ -152,14 +152,19 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             h *= max(0.2, 0.9 * err ** -0.2)
             continue
 
-        # --- accepted: dense output, events ---
-        for j in range(n):
-            for m in range(4):
-                acc = 0.0
-                for q in range(n_stages):
-                    acc += K[q, j] * P[q, m]
-                Q[j, m] = acc
+        # --- accepted: events, dense output where needed ---
         model.event_values(s_new, modes, c, g_new)
+        need_dense = sampling and row < n_rows and row * sample_dt <= t + h
+        for e in range(model.N_EVENTS):
+            if g_old[e] >= 0.0 and g_new[e] <= 0.0:
+                need_dense = True
+        if need_dense:
+            for j in range(n):
+                for m in range(4):
+                    acc = 0.0
+                    for q in range(n_stages):
+                        acc += K[q, j] * P[q, m]
+                    Q[j, m] = acc
         theta_ev = 2.0
         kind = -1
         restick = False

@@ -93,7 +93,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         g_start = g.copy()
         sol = solve_ivp(fun, (t, t_end), s, method=METHOD, rtol=rtol, atol=atol,
                         dense_output=True, events=events, first_step=first_step,
-                        max_step=base_max_step(t_end - t))
+                        max_step=model.max_step_s(modes))
         if sol.status < 0:
             raise RuntimeError(f"reference solver failed at t = {t:g} s: {sol.message}")
         steps += sol.t.size - 1
@@ -162,10 +162,3 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         end_of_injection_s=float(eoi), peak_rate_kg_per_s=float(peak), state=state,
         modes=modes.copy(), quantity_kg=float(s[model.I_MASS]),
         trace=trace if rows else None, steps=steps, rejected_steps=0, events=events_count)
-
-
-def base_max_step(span: float) -> float:
-    # Same bound as the fast solver, so that neither steps over a brief touch of a stop.
-    from vinjector.physics.solvers.fast import MAX_STEP_S
-
-    return min(MAX_STEP_S, span) if span > 0 else np.inf
