@@ -187,19 +187,12 @@ class McapSink:
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
         if trace is None:
             return
-        if not isinstance(trace, dict):  # stacked (len(TRACE_SIGNALS), n) array
-            trace = dict(zip(S.TRACE_SIGNALS, trace))
-        t_si = trace.get("time_s")
-        n = len(t_si) if t_si is not None else 0
-        parts = [b'{"injector":%d,"start_time_ns":%d,"sample_count":%d' % (injector, start_time_ns, n)]
-        stored = {}
+        stored = _stored_trace(trace)
+        n = len(stored["time_s"])
+        message = {"injector": injector, "start_time_ns": start_time_ns, "sample_count": n}
         for name in S.TRACE_SIGNALS:
-            a = trace.get(name)
-            values = S.trace_to_stored(name, a) if a is not None and len(a) == n else [None] * n
-            stored[name] = values
-            parts.append(b',"%s":%s' % (S.TRACE_FIELDS[name][0].encode(), S.dumps(values)))
-        parts.append(b"}")
-        self.add_raw(S.injector_topic(injector, "trace"), S.TRACE_SCHEMA, log_time, b"".join(parts))
+            message[S.TRACE_FIELDS[name][0]] = stored[name]
+        self.add(S.injector_topic(injector, "trace"), S.TRACE_SCHEMA, log_time, message)
         if self.trace_samples and n:
             topic = S.injector_topic(injector, "trace_sample")
             fields = [(S.TRACE_FIELDS[name][0], stored[name]) for name in S.TRACE_SIGNALS]
@@ -209,6 +202,25 @@ class McapSink:
                 for f, values in fields:
                     sample[f] = values[i]
                 self.add(topic, S.TRACE_SAMPLE_SCHEMA, log_time + (times[i] or 0), sample)
+
+
+_SCALES = np.array([S.TRACE_FIELDS[name][1] for name in S.TRACE_SIGNALS])[:, None]
+
+
+def _stored_trace(trace: Any) -> dict[str, list]:
+    """SI trace (stacked array or dict of arrays) -> stored integer lists by SI name."""
+    if not isinstance(trace, dict):
+        a = np.asarray(trace, dtype=float) * _SCALES  # one vectorised pass for all signals
+        if np.isfinite(a).all():
+            return dict(zip(S.TRACE_SIGNALS, np.rint(a).astype(np.int64).tolist()))
+        trace = dict(zip(S.TRACE_SIGNALS, trace))
+    t = trace.get("time_s")
+    n = len(t) if t is not None else 0
+    return {
+        name: S.trace_to_stored(name, trace[name])
+        if trace.get(name) is not None and len(trace[name]) == n else [None] * n
+        for name in S.TRACE_SIGNALS
+    }
 
 
 # ---------------------------------------------------------------------- normalizing
