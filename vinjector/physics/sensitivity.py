@@ -4,7 +4,9 @@ S = (dY / Y) / (dX / X), by central differences of +-``STEP`` around the paper's
 500 bar shot (the pulse of its Figs. 3-8; the paper does not say which pulse it used).
 Inputs as the paper defines them:
 
-- ``k1``: armature (solenoid) spring rate; ``k2``: needle spring rate;
+- ``k1``: armature (solenoid) spring, ``k2``: needle spring. In the paper's eqs. 6 and 8 a
+  spring force is k (x0 + x) with a fixed pre-compression x0, so the preload k x0 scales with
+  the rate: both are scaled;
 - ``dp``: control piston diameter, "a complex parameter": the piston area follows it, and so
   do the needle-and-piston mass and the working-chamber volume (both taken proportional to
   dp^2, the chamber being a bore of the piston's diameter);
@@ -29,11 +31,13 @@ KELVIN = 273.15
 
 def perturbed(params: InjectorParameters, name: str, factor: float) -> InjectorParameters:
     if name == "k1":
-        return params.replace(armature_spring_rate_n_per_m=params.armature_spring_rate_n_per_m
-                              * factor)
+        return params.replace(
+            armature_spring_rate_n_per_m=params.armature_spring_rate_n_per_m * factor,
+            armature_spring_preload_n=params.armature_spring_preload_n * factor)
     if name == "k2":
-        return params.replace(needle_spring_rate_n_per_m=params.needle_spring_rate_n_per_m
-                              * factor)
+        return params.replace(
+            needle_spring_rate_n_per_m=params.needle_spring_rate_n_per_m * factor,
+            needle_spring_preload_n=params.needle_spring_preload_n * factor)
     if name == "dp":
         return params.replace(
             control_piston_diameter_m=params.control_piston_diameter_m * factor,
