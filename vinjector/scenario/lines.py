@@ -59,6 +59,13 @@ class LineMap:
             else:
                 return
 
+    def _guard(self) -> None:
+        """Stop on text that is not TOML after all (end of text inside a value, or no
+        progress): the map keeps what it found so far."""
+        if self._pos >= len(self._text) or self._pos == getattr(self, "_last_guard", -1):
+            raise ValueError("unexpected text")
+        self._last_guard = self._pos
+
     def _record(self, path: Path, line: int) -> None:
         self.lines.setdefault(path, line)
 
@@ -69,6 +76,7 @@ class LineMap:
             if self._pos >= len(self._text):
                 return
             line = self._line
+            self._guard()
             if self._peek(2) == "[[":
                 self._advance(2)
                 key = self._key_path()
@@ -164,6 +172,7 @@ class LineMap:
             self._advance()
             while True:
                 self._skip_ws(False)
+                self._guard()
                 if self._peek() == "}":
                     self._advance()
                     return
@@ -176,6 +185,7 @@ class LineMap:
             index = 0
             while True:
                 self._skip_ws(True)
+                self._guard()
                 if self._peek() == "]":
                     self._advance()
                     return

@@ -14,6 +14,8 @@ from typing import Any
 
 
 def _fmt(value: Any, choices: dict | None = None) -> str:
+    if isinstance(value, Ref):
+        return str(value)
     if choices and isinstance(value, (int, float)):
         for k, name in choices.items():
             if abs(k - value) < 1e-6:
@@ -23,6 +25,17 @@ def _fmt(value: Any, choices: dict | None = None) -> str:
             return str(int(value))
         return f"{value:.6g}"
     return str(value)
+
+
+@dataclass(frozen=True)
+class Ref:
+    """``"@label*factor"``: the same signal in the reply to the earlier step ``label``."""
+
+    label: str
+    factor: float = 1.0
+
+    def __str__(self) -> str:
+        return f"@{self.label}" + (f"×{self.factor:g}" if self.factor != 1.0 else "")
 
 
 @dataclass
@@ -38,6 +51,22 @@ class Matcher:
     abs: float | None = None
     unit: str = ""
     choices: dict | None = None
+    at_least: float | None = None  # share of the replies that must match (None: all)
+
+    @property
+    def has_refs(self) -> bool:
+        return any(isinstance(v, Ref) for v in (self.value, self.minimum, self.maximum))
+
+    def resolve(self, lookup) -> "Matcher":
+        """A copy with every ``Ref`` replaced by ``lookup(label) * factor``; ``lookup``
+        raises ``KeyError`` when the referenced step has no value."""
+        import dataclasses
+
+        def r(v):
+            return lookup(v.label) * v.factor if isinstance(v, Ref) else v
+
+        return dataclasses.replace(self, value=r(self.value), minimum=r(self.minimum),
+                                   maximum=r(self.maximum))
 
     def check(self, got: Any) -> bool:
         if got is None:
@@ -65,6 +94,12 @@ class Matcher:
         return tol
 
     def describe(self) -> str:
+        text = self._describe()
+        if self.at_least is not None:
+            text += f" for ≥ {self.at_least * 100:g} %"
+        return text
+
+    def _describe(self) -> str:
         u = f" {self.unit}" if self.unit else ""
         if self.kind == "exact":
             return f"{_fmt(self.value, self.choices)}{u}"

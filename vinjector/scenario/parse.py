@@ -32,6 +32,7 @@ from vinjector.scenario.model import (
     Matcher,
     Pulse,
     RawStep,
+    Ref,
     ReplyExpect,
     Scenario,
     StreamStep,
@@ -122,8 +123,9 @@ class _Parser:
         self.base_dir = base_dir
         self.mistakes: list[Mistake] = []
         self.text = text
-        self.lines = LineMap(text)
+        self.lines = LineMap("")  # filled once tomllib has accepted the text
         self.doc: dict = {}
+        self.ref_labels: dict[str, int] = {}
 
     # -- reporting -------------------------------------------------------------------
 
@@ -301,23 +303,54 @@ class _Parser:
         unit = sig.unit or ""
         choices = physical_choices(sig) or None
 
-        def val(v, p):
+        def val(v, p, refs=True):
+            if isinstance(v, str) and v.startswith("@"):
+                if not refs:
+                    self.mistake(p, f"a reference {v!r} is not allowed here",
+                                 "references work in exact values, approx, min and max")
+                    return None
+                return self.reference(v, p)
             return self.signal_value(sig, v, p, check_range=False)
 
         if not isinstance(spec, dict):
             v = val(spec, path)
             return None if v is None else Matcher("exact", value=v, unit=unit, choices=choices)
-        keys = set(spec)
-        allowed = ("approx", "rel", "abs", "min", "max", "one_of")
+        allowed = ("equals", "approx", "rel", "abs", "min", "max", "one_of", "at_least")
         self.check_keys(spec, path, allowed, f"the expectation on {sig.name}")
-        if keys - set(allowed):
+        if set(spec) - set(allowed):
             return None
+        if "at_least" in spec:
+            # The share of the replies that must match (default: all of them).
+            share = self._fraction(spec["at_least"], path + ("at_least",))
+            if share is None:
+                return None
+            if not 0 < share <= 1:
+                self.mistake(path + ("at_least",), f"at_least = {share:g} is not in (0, 100 %]",
+                             'e.g. `at_least = "99%"`')
+                return None
+            rest = {k: v for k, v in spec.items() if k != "at_least"}
+            if not rest:
+                self.mistake(path, "`at_least` alone says nothing to match",
+                             '`{ equals = "OK", at_least = "99%" }`')
+                return None
+            m = self.matcher(sig, rest, path)
+            if m is not None:
+                m.at_least = share
+            return m
+        if "equals" in spec:
+            if len(spec) != 1:
+                self.mistake(path, "`equals` goes alone (with `at_least` at most)",
+                             '`{ equals = "OK", at_least = "99%" }`')
+                return None
+            v = val(spec["equals"], path + ("equals",))
+            return None if v is None else Matcher("exact", value=v, unit=unit, choices=choices)
+        keys = set(spec)
         if "one_of" in spec:
             if keys != {"one_of"} or not isinstance(spec["one_of"], list) or not spec["one_of"]:
                 self.mistake(path + ("one_of",), "`one_of` takes a non-empty array, alone",
                              'e.g. `{ one_of = ["OK", "OVERLOAD"] }`')
                 return None
-            vals = [val(v, path + ("one_of", i)) for i, v in enumerate(spec["one_of"])]
+            vals = [val(v, path + ("one_of", i), False) for i, v in enumerate(spec["one_of"])]
             if None in vals:
                 return None
             return Matcher("one_of", values=tuple(vals), unit=unit, choices=choices)
@@ -331,7 +364,7 @@ class _Parser:
             if "rel" in spec:
                 rel = self._fraction(spec["rel"], path + ("rel",))
             if "abs" in spec:
-                abs_ = val(spec["abs"], path + ("abs",))
+                abs_ = val(spec["abs"], path + ("abs",), False)
             if v is None or ("rel" in spec and rel is None) or ("abs" in spec and abs_ is None):
                 return None
             return Matcher("approx", value=v, rel=rel, abs=abs_, unit=unit)
@@ -347,10 +380,28 @@ class _Parser:
         hi = val(spec["max"], path + ("max",)) if "max" in spec else None
         if ("min" in spec and lo is None) or ("max" in spec and hi is None):
             return None
-        if lo is not None and hi is not None and lo > hi:
+        if isinstance(lo, float) and isinstance(hi, float) and lo > hi:
             self.mistake(path, f"min {lo:g} > max {hi:g}", "swap them")
             return None
         return Matcher("range", minimum=lo, maximum=hi, unit=unit)
+
+    def reference(self, text: str, path):
+        """``"@label"`` or ``"@label*0.8"``: the value of the same signal in the reply to an
+        earlier step with that label (one that gets exactly one reply)."""
+        match = re.match(r"^@(.+?)(?:\s*\*\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?))?$",
+                         text.strip())
+        if not match:
+            self.mistake(path, f"reference {text!r} is not @label or @label*factor",
+                         '`max = "@baseline*0.9"`')
+            return None
+        label, factor = match.group(1).strip(), match.group(2)
+        if label not in self.ref_labels:
+            self.mistake(path, f"reference to unknown step label {label!r}",
+                         (_suggest(label, self.ref_labels) if self.ref_labels else
+                          "no earlier single-command step has a label") +
+                         "; a reference names an earlier `inject` (repeat = 1) or `raw` step")
+            return None
+        return Ref(label, float(factor) if factor else 1.0)
 
     def _fraction(self, value, path) -> float | None:
         if isinstance(value, str) and value.strip().endswith("%"):
@@ -421,8 +472,10 @@ class _Parser:
             match = re.search(r"line (\d+)", str(exc))
             self.mistakes.append(Mistake(self.source, int(match.group(1)) if match else None,
                                          f"not valid TOML: {exc}",
-                                         "check quotes, brackets and `key = value` syntax"))
+                                         "check quotes, brackets and `key = value` syntax; an inline table "
+                                         "`{ ... }` must stay on one line"))
             return None
+        self.lines = LineMap(self.text)
         doc = self.doc
         self.check_keys(doc, (), ("scenario", "device", "defaults", "steps"), "the file")
         head = doc.get("scenario", {})
@@ -552,7 +605,13 @@ class _Parser:
         try:
             step = getattr(self, "step_" + kind)(i, line, label or kind, raw, path)
         except _Skip:
-            return None
+            step = None
+        # Later steps may refer to this one's single reply by its label.
+        if label and (kind == "raw" or (kind == "inject" and raw.get("repeat", 1) == 1)):
+            if label in self.ref_labels:
+                self.mistake(path + ("label",), f"label {label!r} is used twice",
+                             "references need unique labels")
+            self.ref_labels[label] = i
         return step if len(self.mistakes) == before else None
 
     # -- one method per kind ---------------------------------------------------------

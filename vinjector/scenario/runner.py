@@ -90,6 +90,7 @@ class Runner:
         self.engine = CyclicSender(link, names.ENGINE_STATE,
                                    (wire.by_name[names.ENGINE_STATE].cycle_time or 10) / 1000.0)
         self.all_pending: list[Pending] = []
+        self.replies: dict[str, Pending] = {}  # label -> the single reply of that step
         self.result_sigs = names.result_signals(wire.db)
         self.n_halves = len(wire.result_msgs)
 
@@ -156,16 +157,26 @@ class Runner:
         for e in expect.expectations:
             values = []
             bad = []
+            m = self.resolve(step, e, prefix, elapsed)
+            if m is None:
+                continue
             for p in answered:
                 v = p.signals.get(e.signal)
                 values.append(v)
-                if not e.matcher.check(v):
+                if not m.check(v):
                     bad.append((p, v))
-            m = e.matcher
+            share_ok = True
+            if m.at_least is not None and answered:
+                share_ok = (len(answered) - len(bad)) >= m.at_least * n - 1e-9
             if not answered:
                 got, ok = "no reply", False
             elif len(answered) == 1:
                 got, ok = m.format(values[0]), not bad
+            elif bad and m.at_least is not None:
+                got = (f"{len(answered) - len(bad)}/{n} "
+                       f"({(len(answered) - len(bad)) / n * 100:.2f} %), first other "
+                       f"{m.format(bad[0][1])}")
+                ok = share_ok
             elif bad:
                 got, ok = f"{len(bad)}/{len(answered)} differ, first {m.format(bad[0][1])}", False
             else:
@@ -181,7 +192,30 @@ class Runner:
                                    for p, v in bad[:5])
                 if len(bad) > 5:
                     detail += f"; ... {len(bad) - 5} more"
-            self.add(step, prefix + e.signal, m.describe(), got, ok, e.line, detail, elapsed)
+            expected = m.describe()
+            if e.matcher.has_refs:
+                expected = f"{e.matcher.describe()} = {expected}"
+            self.add(step, prefix + e.signal, expected, got, ok, e.line, detail, elapsed)
+
+    def resolve(self, step, e, prefix="", elapsed=0.0) -> Matcher | None:
+        """``e``'s matcher with references to earlier replies filled in; None (and a failed
+        outcome) when a referenced step has no reply."""
+        if not e.matcher.has_refs:
+            return e.matcher
+
+        def lookup(label):
+            p = self.replies.get(label)
+            if p is None or e.signal not in p.signals:
+                raise KeyError(label)
+            return p.signals[e.signal]
+
+        try:
+            return e.matcher.resolve(lookup)
+        except KeyError as exc:
+            self.add(step, prefix + e.signal, e.matcher.describe(), "no reference value",
+                     False, e.line, f"step {exc.args[0]!r} has no {e.signal} to compare with",
+                     elapsed)
+            return None
 
     def wait(self, pendings: list[Pending]) -> None:
         self.link.wait_answered(pendings)
@@ -242,6 +276,8 @@ class Runner:
             tag = f"#{k + 1}" if step.repeat > 1 else ""
             pend.append(self.command(step.signals, tag))
         self.wait(pend)
+        if step.repeat == 1:
+            self.replies[step.label] = pend[0]
         self.check_replies(step, pend, step.expect, t_step=t)
 
     def do_engine_cycle(self, step: EngineCycleStep) -> None:
@@ -317,6 +353,7 @@ class Runner:
             self.all_pending.append(p)
             self.progress.update()
             self.wait([p])
+            self.replies[step.label] = p
             self.check_replies(step, [p], step.expect, t_step=t)
         else:
             before = len(self.link.unmatched)
@@ -422,8 +459,10 @@ class Runner:
                  crc_ok)
         for e in step.expectations:
             v = sigs.get(e.signal)
-            self.add(step, f"{step.message}.{e.signal}", e.matcher.describe(),
-                     e.matcher.format(v), e.matcher.check(v), e.line)
+            m = self.resolve(step, e)
+            if m is not None:
+                self.add(step, f"{step.message}.{e.signal}", e.matcher.describe(),
+                         m.format(v), m.check(v), e.line)
 
     def do_count_frames(self, step: CountFramesStep) -> None:
         t = time.perf_counter()
