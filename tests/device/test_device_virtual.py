@@ -232,3 +232,47 @@ def test_usage_errors_name_the_value():
         Device(tolerance=0.5)
     with pytest.raises(ValueError, match="CAN interface 'nosuch' is not one of"):
         Device(interface="nosuch")
+
+
+class BrokenRecorder(ListRecorder):
+    def frame(self, direction, msg):
+        raise RuntimeError("disk full")
+
+    def result(self, record):
+        raise RuntimeError("disk full")
+
+
+def test_a_failing_recorder_costs_no_answer():
+    with Device(interface="virtual", channel="broken-rec", timing="immediate",
+                recorder=BrokenRecorder()), \
+            EcuClient(interface="virtual", channel="broken-rec") as ecu:
+        ecu.send_engine_state(600)
+        assert ecu.inject(1, "MAIN", 800).status == Status.OK
+        assert ecu.inject(1, "MAIN", 800).status == Status.OK
+
+
+def test_kernel_filters_where_the_interface_has_them(monkeypatch):
+    import can
+
+    from vinjector.device import bus as busmod
+
+    applied = []
+
+    class KernelFilterBus(can.interfaces.virtual.VirtualBus):
+        def _apply_filters(self, filters):
+            applied.append(filters)
+
+    b = KernelFilterBus(channel="kf")
+    try:
+        assert busmod.supports_kernel_filters(b)
+        plain = can.Bus(interface="virtual", channel="kf2")
+        assert not busmod.supports_kernel_filters(plain)
+        plain.shutdown()
+        dev = Device(bus=b, timing="immediate")
+        dev.start()
+        dev.stop()
+    finally:
+        b.shutdown()
+    ids = sorted(f["can_id"] for f in applied[-1])
+    assert ids == [0x100, 0x110, 0x300]
+    assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in applied[-1])

@@ -113,6 +113,31 @@ class _Pending:
     payload: Any = field(compare=False)
 
 
+class _SafeRecorder:
+    """Calls a recorder and logs (once per method) instead of raising: a broken log must
+    not cost a command its answer."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.wrapped = recorder
+        self._failed: set[str] = set()
+
+    def __getattr__(self, name: str):
+        method = getattr(self.wrapped, name)
+        if not callable(method):
+            return method
+
+        def call(*args: Any, **kwargs: Any) -> None:
+            try:
+                method(*args, **kwargs)
+            except Exception:  # noqa: BLE001
+                if name not in self._failed:
+                    self._failed.add(name)
+                    log.exception("recorder.%s failed (further failures not logged)", name)
+
+        setattr(self, name, call)
+        return call
+
+
 class Device:
     """The virtual injector on a CAN bus.
 
@@ -182,6 +207,8 @@ class Device:
         self.seed = int(seed)
         self.solver = solver
         self.recorder = recorder if recorder is not None else Recorder()
+        self._rec = _SafeRecorder(self.recorder)
+        self._recording = type(self.recorder) is not Recorder   # the base records nothing
         if trace_interval_s is None:
             trace_interval_s = getattr(self.recorder, "trace_interval_s", None)
         self.trace_interval_s = trace_interval_s
@@ -327,7 +354,7 @@ class Device:
     def _record_metadata(self) -> None:
         from vinjector import __version__
 
-        rec = self.recorder
+        rec = self._rec
         cfg = {k: str(v) for k, v in self.bus_config.items() if v is not None}
         rec.metadata("vinjector.device", {
             "version": __version__,
@@ -399,7 +426,7 @@ class Device:
                     break
                 time.sleep(0.001)
         msg.timestamp = time.time()
-        self.recorder.frame("tx", msg)
+        self._rec.frame("tx", msg)
         return msg
 
     @staticmethod
@@ -434,8 +461,10 @@ class Device:
             if status not in (Status.OK, Status.INJECTOR_FAULT):
                 st.commands_rejected += 1
                 st.rejected_by_status[status.name] = st.rejected_by_status.get(status.name, 0) + 1
+        if not self._recording:
+            return
         pulse_name = self.codec.spec(RESULT).signals["PulseType"].choices.get(pulse_raw, pulse_raw)
-        self.recorder.result({
+        self._rec.result({
             "time_ns": self.wall_ns(sent),
             "rx_time_ns": self.wall_ns(rx_time_s),
             "cylinder": cylinder, "pulse_type": pulse_name, "cmd_counter": cmd_counter,
@@ -460,7 +489,7 @@ class Device:
             self._send(STATUS, s1)
             self._send(STATUS2, s2)
             sent = self.now_s()
-        self.recorder.status({"time_ns": self.wall_ns(sent),
+        self._rec.status({"time_ns": self.wall_ns(sent),
                               **s1, "DeviceState": self._state.name,
                               **s2, "TimingMode": self.timing.upper()})
 
@@ -503,7 +532,7 @@ class Device:
     def _handle(self, msg: can.Message) -> None:
         now = self.now_s()
         try:
-            self.recorder.frame("rx", msg)
+            self._rec.frame("rx", msg)
             if msg.is_error_frame:
                 self._ignore("error frame")
                 return
@@ -512,7 +541,14 @@ class Device:
                 self._ignore("unknown ID")
                 return
             if fid == self._id_cmd:
-                self._on_command(msg, self._rx_time(msg, now))
+                rx_time = self._rx_time(msg, now)
+                try:
+                    self._on_command(msg, rx_time)
+                except Exception as exc:  # noqa: BLE001 - still answer the command
+                    log.exception("error handling command %s", msg)
+                    raw = self.codec.raw(INJECTION_CMD, bytes(msg.data))
+                    self._answer(raw["Cylinder"], raw["PulseType"], raw["Counter"],
+                                 Status.OVERLOAD, rx_time, reason=f"internal error: {exc}")
             elif fid == self._id_engine:
                 self._on_engine_state(msg, now)
             elif fid == self._id_fault:
@@ -666,11 +702,11 @@ class Device:
                     self._queue.append(job)
                     self._queue_cv.notify()
                     record.update(status="ACCEPTED", reason="")
-                    self.recorder.command(record)
+                    self._rec.command(record)
                     return
         status, reason = problem
         record.update(status=status.name, reason=reason)
-        self.recorder.command(record)
+        self._rec.command(record)
         log.debug("command rejected: %s", reason)
         self._answer(cyl_raw, pulse_raw, counter, status, rx_time, reason=reason)
 
@@ -715,7 +751,7 @@ class Device:
             return
         with self._stats_lock:
             self._stats.shots_simulated += 1
-        self.recorder.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
+        self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
         status = Status.INJECTOR_FAULT if fault_is_reported(job.fault) else Status.OK
         reason = self._fault_types[index].name if status == Status.INJECTOR_FAULT else ""
         if self.timing == "immediate":

@@ -161,11 +161,18 @@ class SignalSpec:
     raw_by_name: dict[str, int]
     enumerated: bool                 # every valid value is a named choice
     integer: bool
+    identity: bool = False           # factor 1, offset 0
+
+    def __post_init__(self) -> None:
+        self.identity = self.factor == 1.0 and self.offset == 0.0
 
     def to_physical(self, raw: int) -> Any:
-        name = self.choices.get(raw)
-        if name is not None:
-            return name
+        if self.choices:
+            name = self.choices.get(raw)
+            if name is not None:
+                return name
+        if self.identity:
+            return raw
         if self.integer:
             return int(raw * self.factor + self.offset)
         return round(raw * self.factor + self.offset, 10)
@@ -180,6 +187,8 @@ class SignalSpec:
         return text
 
     def check_raw(self, message: str, raw: int) -> None:
+        if self.raw_min <= raw <= self.raw_max and not self.enumerated:
+            return
         if raw in self.choices:
             return
         value = raw * self.factor + self.offset
@@ -192,6 +201,9 @@ class SignalSpec:
                               _fmt(value, self.unit), self.allowed_text())
 
     def to_raw(self, message: str, value: Any, check: bool) -> int:
+        if type(value) is int and self.identity:         # the common case, fast
+            if self.raw_min <= value <= self.raw_max or value in self.choices:
+                return value
         if isinstance(value, enum.Enum):
             value = value.name
         if isinstance(value, str):
@@ -225,6 +237,11 @@ class MessageSpec:
     crc_index: int
     message: Any = field(repr=False)
     signals: dict[str, SignalSpec] = field(repr=False)
+
+    value_names: frozenset = field(default=frozenset(), repr=False)
+
+    def __post_init__(self) -> None:
+        self.value_names = frozenset(n for n in self.signals if n != "CRC")
 
     @property
     def counter_spec(self) -> SignalSpec:
@@ -319,19 +336,21 @@ class Codec:
         ``check=False`` values outside the signal ranges are encoded as long as they fit
         their bits (for bad-input tests). Raises ``SignalError``.
         """
-        spec = self.spec(name)
+        spec = self.specs.get(name) or self.spec(name)
         values = dict(signals)
         values.pop("CRC", None)
         if counter is not None:
             values["Counter"] = counter
-        unknown = [k for k in values if k not in spec.signals]
-        if unknown:
-            raise ValueError(f"message {name} has no signal {', '.join(map(repr, unknown))}; "
-                             f"its signals: {', '.join(spec.signals)}")
-        missing = [k for k in spec.signals if k != "CRC" and k not in values]
-        if missing:
+        if values.keys() != spec.value_names:
+            unknown = [k for k in values if k not in spec.signals]
+            if unknown:
+                raise ValueError(f"message {name} has no signal "
+                                 f"{', '.join(map(repr, unknown))}; its signals: "
+                                 f"{', '.join(spec.signals)}")
+            missing = [k for k in spec.signals if k != "CRC" and k not in values]
             raise ValueError(f"message {name}: no value for signal(s) {', '.join(missing)}")
-        raw = {k: spec.signals[k].to_raw(name, v, check) for k, v in values.items()}
+        sigs = spec.signals
+        raw = {k: sigs[k].to_raw(name, v, check) for k, v in values.items()}
         raw["CRC"] = 0
         data = bytearray(spec.message.encode(raw, scaling=False, strict=False))
         data[spec.crc_index] = (e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
@@ -369,7 +388,8 @@ class Codec:
         The counter is not checked here: that needs the receiver's state
         (``e2e.CounterChecker``).
         """
-        spec = self.spec(name_or_id)
+        spec = (self.specs.get(name_or_id) if isinstance(name_or_id, str) else None) \
+            or self.spec(name_or_id)
         data = bytes(data)
         if check:
             self.check_length(spec, data)
@@ -381,5 +401,5 @@ class Codec:
                     spec.signals[sig_name].check_raw(spec.name, value)
         else:
             raw = self.raw(spec.name, data)
-        return {k: (v if k in E2E_SIGNALS else spec.signals[k].to_physical(v))
-                for k, v in raw.items()}
+        sigs = spec.signals
+        return {k: (v if k in E2E_SIGNALS else sigs[k].to_physical(v)) for k, v in raw.items()}

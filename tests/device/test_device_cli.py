@@ -1,0 +1,79 @@
+"""``vinjector serve``: the demo, the options, the errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from vinjector.cli import main
+
+
+def test_demo_prints_a_table_and_exits_0(capsys):
+    t0 = time.perf_counter()
+    assert main(["serve", "--demo"]) == 0
+    assert time.perf_counter() - t0 < 15
+    out = capsys.readouterr().out
+    assert "quantity mg" in out and "PILOT1" in out and "MAIN" in out
+    assert "OUT_OF_RANGE" in out and "All answers as expected." in out
+    assert out.count(" OK ") >= 16
+
+
+def test_demo_json(capsys):
+    assert main(["serve", "--demo", "--json", "--timing", "immediate", "--injectors", "4"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and report["timing"] == "immediate"
+    assert len(report["rows"]) == 17
+    mains = [r for r in report["rows"] if r["pulse"] == "MAIN" and r["status"] == "OK"]
+    assert all(r["quantity_mg"] > 0 and r["hydraulic_delay_us"] > 0 for r in mains)
+    assert report["status"]["ShotsSimulated"] == 16
+
+
+def test_demo_with_mcap_log(tmp_path, capsys):
+    pytest.importorskip("mcap")
+    try:
+        from vinjector.log.mcap_recorder import McapRecorder  # noqa: F401
+    except ImportError:
+        pytest.skip("MCAP recorder not available")
+    path = tmp_path / "demo.mcap"
+    assert main(["serve", "--demo", "--timing", "immediate", "--log", str(path)]) == 0
+    assert path.stat().st_size > 1000
+
+
+def test_usage_errors(capsys):
+    assert main(["serve", "--json"]) == 2
+    assert "--json goes with --demo" in capsys.readouterr().err
+    assert main(["serve", "--interface", "nosuch", "--duration", "1s"]) == 2
+    assert "CAN interface 'nosuch' is not one of" in capsys.readouterr().err
+    assert main(["serve", "--injectors", "12", "--duration", "1s"]) == 2
+    assert "injectors = 12 is outside the allowed range 1..8" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["serve", "--tolerance", "two"])
+    with pytest.raises(SystemExit):
+        main(["serve", "--bus-option", "port"])
+
+
+def test_serve_for_a_duration_on_the_virtual_bus(capsys):
+    assert main(["serve", "--interface", "virtual", "--channel", "cli-duration",
+                 "--duration", "300ms", "--timing", "immediate"]) == 0
+    err = capsys.readouterr().err
+    assert "4 injectors on virtual channel 'cli-duration'" in err
+    assert "stopped (done); 0 commands" in err
+
+
+def test_python_can_configuration_is_the_default(tmp_path):
+    env = dict(os.environ, CAN_INTERFACE="virtual", CAN_CHANNEL="from-env")
+    proc = subprocess.run([sys.executable, "-m", "vinjector", "serve", "--duration", "200ms"],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "virtual channel 'from-env'" in proc.stderr
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env["HOME"] = str(tmp_path)          # no ~/.canrc
+    proc = subprocess.run([sys.executable, "-m", "vinjector", "serve", "--duration", "200ms"],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "on virtual channel 'vinjector'" in proc.stderr
