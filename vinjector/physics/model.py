@@ -62,8 +62,9 @@ LOCK_NONE, LOCK_CLOSED, LOCK_OPEN = 0, 1, 2
 (C_VOLTAGE, C_ET, C_R, C_L, C_KF0, C_F1, C_F2, C_F3, C_F4, C_FORCE_SCALE,
  C_M1, C_XMAX, C_K1, C_F1PRE, C_D1, C_S1, C_A0, C_A1, C_V0, C_PR, C_PL, C_PB,
  C_M2, C_AP, C_AG, C_AS, C_SEAT_PER_LIFT, C_AH, C_K2, C_F2PRE, C_D2, C_YMAX,
- C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL) = range(42)
-N_CONSTANTS = 42
+ C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL,
+ C_PW_OPEN) = range(43)
+N_CONSTANTS = 43
 
 
 def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
@@ -89,6 +90,9 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     c[C_FORCE_SCALE] = 0.0 if coil_short else 1.0
     c[C_RHO_RAIL] = fuel.density_kg_per_m3(rail_pressure_pa, c[C_RHO0], c[C_RHO1], c[C_RHO2],
                                            c[C_RHO_T])
+    # The armature rests only on its seat or its stop, so the held chamber pressure is one
+    # of two values: rail pressure, or this one.
+    c[C_PW_OPEN] = equilibrium_chamber_pressure_pa(c[C_XMAX], c)
     return c
 
 
@@ -209,6 +213,12 @@ def equilibrium_chamber_pressure_pa(armature_lift_m, c):
 
 
 @njit(cache=True)
+def held_chamber_pressure_pa(modes, c):
+    """The chamber's balance pressure with the armature resting on its seat or its stop."""
+    return c[C_PL] if modes[M_ARM] == SEAT else c[C_PW_OPEN]
+
+
+@njit(cache=True)
 def rhs(t, s, modes, c, ds):
     """ds = d s / dt in the given modes (eqs. 5-10)."""
     # Solenoid circuit (eq. 5): the back e.m.f. uses the same K_f(x) as the force.
@@ -273,8 +283,7 @@ def event_values(s, modes, c, g):
                                    needle_force_n(s, c, 0.0) if modes[M_NEEDLE] != FREE
                                    else 0.0)
     if modes[M_ARM] != FREE and modes[M_NEEDLE] != FREE and modes[M_SETTLED] == 0:
-        g[EV_SETTLE] = (abs(equilibrium_chamber_pressure_pa(s[I_X], c) - s[I_PW])
-                        - SETTLE_PRESSURE_PA)
+        g[EV_SETTLE] = abs(held_chamber_pressure_pa(modes, c) - s[I_PW]) - SETTLE_PRESSURE_PA
     else:
         g[EV_SETTLE] = 1.0
 
@@ -312,7 +321,7 @@ def apply_event(kind, s, modes, c):
             modes[M_NEEDLE] = FREE
             modes[M_SETTLED] = 0
     else:
-        s[I_PW] = equilibrium_chamber_pressure_pa(s[I_X], c)
+        s[I_PW] = held_chamber_pressure_pa(modes, c)
         modes[M_SETTLED] = 1
     return change
 
