@@ -276,3 +276,19 @@ def test_kernel_filters_where_the_interface_has_them(monkeypatch):
     ids = sorted(f["can_id"] for f in applied[-1])
     assert ids == [0x100, 0x110, 0x300]
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in applied[-1])
+
+
+def test_stuck_open_needle_keeps_being_answered_after_a_long_gap(monkeypatch):
+    import vinjector.device.device as devmod
+
+    monkeypatch.setattr(devmod, "REST_AFTER_S", 0.05)
+    with Device(interface="virtual", channel="stuck-gap", timing="immediate") as dev, \
+            EcuClient(interface="virtual", channel="stuck-gap") as ecu:
+        ecu.send_engine_state(800)
+        ecu.send_fault(1, "NEEDLE_STUCK_OPEN")
+        first = ecu.inject(1, "MAIN", 800)
+        time.sleep(0.1)
+        second = ecu.inject(1, "MAIN", 800)
+        assert first.status == second.status == Status.INJECTOR_FAULT
+        assert second.quantity_mg == first.quantity_mg
+        assert dev.stats().rejected_by_status == {}

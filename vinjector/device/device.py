@@ -61,6 +61,7 @@ STATUS_PERIOD_S = 0.100
 # time base (hardware clocks, replays): the device's reception time is used instead.
 TIMESTAMP_TRUST_S = 1.0
 SEND_RETRIES = 20
+REST_AFTER_S = 0.5
 
 
 @dataclass
@@ -262,6 +263,7 @@ class Device:
         self._t0_wall_ns = 0
         self._drain_deadline = 0.0
         self._reset_pending: set[int] = set()
+        self._last_start: list[float | None] = [None] * self.injector_count
 
     # ---- life cycle --------------------------------------------------------------------
     def __enter__(self) -> "Device":
@@ -734,6 +736,11 @@ class Device:
                 if index in self._reset_pending and job.fault is self._faults[index]:
                     self._reset_pending.discard(index)
                     self._injectors[index].reset()
+        last = self._last_start[index]
+        if last is not None and job.start_time_s - last > REST_AFTER_S:
+            # Long after its last pulse an injector is at rest (the model follows a shot
+            # at most 1 s; a needle stuck open would otherwise never settle).
+            self._injectors[index].reset()
         try:
             shot = self._injectors[index].fire(
                 job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,
@@ -749,6 +756,7 @@ class Device:
             self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                          job.rx_time_s, reason=f"simulation failed: {exc}")
             return
+        self._last_start[index] = job.start_time_s
         with self._stats_lock:
             self._stats.shots_simulated += 1
         self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
