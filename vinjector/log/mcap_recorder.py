@@ -39,7 +39,15 @@ from typing import TYPE_CHECKING, Any
 
 from vinjector.log import schema as S
 from vinjector.log.recorder import Recorder
-from vinjector.log.sink import COMPRESSIONS, McapSink, ParamsTracker, dist_version, metadata_value, shot_item
+from vinjector.log.sink import (
+    COMPRESSIONS,
+    McapSink,
+    ParamsTracker,
+    dist_version,
+    make_picklable,
+    metadata_value,
+    shot_item,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import can
@@ -255,12 +263,7 @@ class McapRecorder(Recorder):
         if kind == _SHOT:
             return shot_item(t, item[2], item[3], item[4], self._params)
         if kind in (_COMMAND, _RESULT, _STATUS):
-            rec = S.jsonable(item[2])
-            # the device's own wall-clock time of the event, where it gives one
-            own = rec.get("time_ns")
-            if isinstance(own, int) and not isinstance(own, bool) and abs(own - t) < 60 * 10**9:
-                t = own
-            return (_KIND_NAMES[kind], t, rec)
+            return (_KIND_NAMES[kind], t, item[2])  # made JSON-able by the writer
         if kind == _METADATA:
             return ("metadata", t, item[2], {str(k): metadata_value(v) for k, v in item[3].items()})
         if kind == _ATTACHMENT:
@@ -381,7 +384,11 @@ class McapRecorder(Recorder):
                     except queue.Empty:
                         break
                 if batch:
-                    self._write_all(frame_bytes(batch))
+                    try:
+                        data = frame_bytes(batch)
+                    except Exception:  # noqa: BLE001 - something the device handed us does not pickle
+                        data = frame_bytes([make_picklable(it) for it in batch])
+                    self._write_all(data)
                     batch = []
                 if flush is not None:
                     token = id(flush[1])

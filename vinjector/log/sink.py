@@ -146,12 +146,13 @@ class McapSink:
         if kind == "frame":
             topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
             self.add(topic, S.FRAME_SCHEMA, t, item[3])
-        elif kind == "command":
-            self.add(record_topic(item[2], "command"), S.COMMAND_SCHEMA, t, item[2])
-        elif kind == "result":
-            self.add(record_topic(item[2], "result"), S.RESULT_SCHEMA, t, item[2])
+        elif kind in ("command", "result"):
+            rec = S.jsonable(item[2])
+            self.add(record_topic(rec, kind), S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA,
+                     record_time(rec, t), rec)
         elif kind == "status":
-            self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, t, item[2])
+            rec = S.jsonable(item[2])
+            self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
         elif kind == "shot":
             self._shot(*item[1:])
         elif kind == "metadata":
@@ -184,6 +185,10 @@ class McapSink:
             )
             name = S.parameters_metadata_name(injector) + ("" if pid == 1 else f".{pid}")
             self.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+        shot = S.jsonable(shot)
+        inputs = shot.get("inputs") or {}
+        shot["energizing_time_us"] = _scaled(inputs.get("energizing_time_s"), 1e6)
+        shot["rail_pressure_bar"] = _scaled(inputs.get("rail_pressure_pa"), 1e-5)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
         if trace is None:
             return
@@ -260,19 +265,19 @@ def shot_item(
     if p is None:
         p = getattr(result, "parameters", None)
     pid, new_params = params.check(injector, p)
-    inputs = S.jsonable(getattr(result, "inputs", None) or {})
+    # raw values (plain Python from to_dict()); the sink makes them JSON-able, off this thread
     trace_obj = getattr(result, "trace", None)
     shot = {
         "injector": injector,
         "start_time_ns": start_time_ns,
-        "result": S.jsonable(result.to_dict()),
-        "inputs": inputs,
+        "result": result.to_dict(),
+        "inputs": getattr(result, "inputs", None) or {},
         "parameters_id": pid,
         "quantity_mg": _scaled(getattr(result, "quantity_mg", None), 1.0),
         "hydraulic_delay_us": _scaled(getattr(result, "hydraulic_delay_s", None), 1e6),
         "injection_duration_us": _scaled(getattr(result, "injection_duration_s", None), 1e6),
-        "energizing_time_us": _scaled(inputs.get("energizing_time_s"), 1e6),
-        "rail_pressure_bar": _scaled(inputs.get("rail_pressure_pa"), 1e-5),
+        "energizing_time_us": None,  # filled in by the sink from the inputs
+        "rail_pressure_bar": None,
         "injected": _bool_or_none(getattr(result, "injected", None)),
         "has_trace": trace_obj is not None,
     }
@@ -283,6 +288,24 @@ def shot_item(
         if all(a is not None for a in arrays) and len({len(a) for a in arrays}) == 1:
             trace = np.stack([np.asarray(a, dtype=float) for a in arrays])  # one pickle buffer
     return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+
+
+def record_time(rec: dict[str, Any], t: int) -> int:
+    """The device's own wall-clock time of the event (``time_ns``) where it gives one."""
+    own = rec.get("time_ns")
+    if isinstance(own, int) and not isinstance(own, bool) and abs(own - t) < 60 * 10**9:
+        return own
+    return t
+
+
+def make_picklable(item: tuple) -> tuple:
+    """``item`` with its payload made JSON-able (when pickling it raw failed)."""
+    kind = item[0]
+    if kind in ("command", "result", "status"):
+        return (kind, item[1], S.jsonable(item[2]))
+    if kind == "shot":
+        return item[:4] + (S.jsonable(item[4]),) + item[5:]
+    return item
 
 
 def record_topic(rec: dict[str, Any], kind: str) -> str:
