@@ -184,3 +184,24 @@ def test_replay_usage_errors(device_log, tmp_path, capsys):
     assert main(["replay", str(tmp_path / "missing.mcap"), "--verify"]) == 2
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
     assert main(["replay", str(tmp_path / "junk.mcap"), "--verify"]) == 2
+
+
+def test_verify_reproduces_pilot_main_interaction(tmp_path):
+    """Shots that start while the injector still moves carry their initial state in
+    ``inputs``; the re-run from the log reproduces them exactly."""
+    from vinjector import Injector, default_parameters
+    from vinjector.log.mcap_recorder import McapRecorder
+
+    params = default_parameters()
+    injector = Injector(params)
+    path = tmp_path / "pm.mcap"
+    with McapRecorder(path, writer="thread") as rec:
+        rec.metadata("injector.1.parameters", {k: repr(v) for k, v in params.to_dict().items()})
+        t0 = time.time_ns()
+        for k, (start, et) in enumerate([(0.0, 1.5e-3), (1.0e-3, 0.5e-3), (10e-3, 0.4e-3), (10.6e-3, 1e-3)]):
+            shot = injector.fire(start, et, 800e5, sample_interval_s=10e-6)
+            rec.shot(1, t0 + int(start * 1e9), shot)
+    shots = [m.data for m in LogFile(path).messages("/injector/1/shot")]
+    assert shots[1]["inputs"]["initial_state"] is not None  # continued from a moving injector
+    report = verify(path)
+    assert report.ok and report.shots == 4 and report.shots_with_trace == 4
