@@ -52,3 +52,12 @@ def test_report_progress_bar(device_log, tmp_path, capsys):
     assert main(["report", str(device_log), "--progress"]) == 0
     err = capsys.readouterr().err
     assert "report" in err  # tqdm's bar on stderr
+
+
+def test_report_validate(device_log, tmp_path, capsys):
+    assert main(["report", str(device_log), "--validate"]) == 0
+    assert "OK" in capsys.readouterr().out
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(device_log.read_bytes()[:-100])
+    assert main(["report", str(cut), "--validate"]) == 1
+    assert "summary present: False" in capsys.readouterr().out

@@ -22,6 +22,9 @@ def add_subparser(subparsers) -> None:
     p.add_argument("file", help="a vinjector .mcap log")
     p.add_argument("--html", metavar="FILE.html", help="write the HTML report here")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    p.add_argument("--validate", action="store_true",
+                   help="also check the file with the mcap library (CRCs, summary, every message "
+                   "indexed and valid against its schema); exit status 1 if it fails")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar (default: when stderr is a terminal and the file is large)")
     p.set_defaults(func=run)
@@ -45,4 +48,10 @@ def run(args) -> int:
             f.write(page)
         if not args.json:
             print(f"wrote {args.html} ({len(page) / 1e3:.0f} kB)")
+    if args.validate:
+        from vinjector.log.validate import check_file
+
+        check = check_file(args.file)
+        print(check.describe())
+        return 0 if check.ok else 1
     return 0
