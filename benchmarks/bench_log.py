@@ -62,7 +62,12 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
     costs = {"frame": [], "command": [], "shot": [], "result": [], "status": []}
     pc = time.perf_counter
 
+    from vinjector import default_parameters
+
     rec = McapRecorder(path, writer=writer)
+    for inj in range(1, 5):  # as the device does: the file is verifiable (replay --verify)
+        rec.metadata(f"injector.{inj}.parameters",
+                     {k: repr(v) for k, v in default_parameters().to_dict().items()})
     n = int(seconds * rate)
     period = 1.0 / rate
     start = pc()

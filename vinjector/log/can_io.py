@@ -80,7 +80,7 @@ class McapWriter(BinaryIOMessageWriter):
                 os.unlink(previous)
 
     def on_message_received(self, msg: can.Message) -> None:
-        t = int(round(msg.timestamp * 1e9))
+        t = max(0, int(round(msg.timestamp * 1e9)))
         self._sink.handle(("frame", t, "rx" if msg.is_rx else "tx", S.frame_dict(msg)))
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval_s:
