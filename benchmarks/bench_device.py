@@ -73,6 +73,21 @@ def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_u
     }
 
 
+def stall_probe(seconds: float = 2.0) -> dict:
+    """How late ``time.sleep(1 ms)`` wakes up on this machine right now (no device running):
+    the floor under any latency figure below (a loaded or shared machine stalls the process
+    for tens of ms now and then)."""
+    late = []
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        t = time.perf_counter()
+        time.sleep(0.001)
+        late.append(time.perf_counter() - t - 0.001)
+    a = np.array(late) * 1e3
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "over_10ms": int((a > 10).sum())}
+
+
 def fmt(r: dict) -> str:
     return (f"{r['rate_cmd_per_s']:7.0f} cmd/s x {r['duration_s']:g} s: p50 {r['p50_ms']:.3f} ms, "
             f"p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms, lost {r['lost']}, "
@@ -111,13 +126,18 @@ def main(argv=None) -> int:
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
           f"injectors, MAIN {args.energizing_time_us} us at 800 bar, cylinders round robin"
           + (f", MCAP log {args.log}" if args.log else ""), flush=True)
+    probe = stall_probe()
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
+          f"sleep(1 ms) wakes late by p50 {probe['p50_ms']:.3f} ms, p99 {probe['p99_ms']:.3f} "
+          f"ms, max {probe['max_ms']:.1f} ms ({probe['over_10ms']} stalls > 10 ms in 2 s)",
+          flush=True)
     main_run = run_rate(args.rate, args.duration, args.injectors, args.energizing_time_us,
                         recorder=recorder, trace_interval_s=trace)
     print(fmt(main_run), flush=True)
     target_ok = main_run["p99_ms"] <= 1.0 and main_run["lost"] == 0
     print(f"target p99 <= 1 ms, nothing lost at {args.rate:.0f} cmd/s: "
           f"{'met' if target_ok else 'NOT met'}", flush=True)
-    report = {"main": main_run, "ceiling": None, "steps": []}
+    report = {"machine": probe, "main": main_run, "ceiling": None, "steps": []}
     if not args.no_ceiling:
         best = None
         rate, low, high = max(args.rate, 500.0), None, None

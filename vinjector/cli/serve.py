@@ -62,8 +62,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--timing", choices=("realtime", "immediate"), default="realtime",
                    help="realtime: answer when the simulated injection has ended (default); "
                         "immediate: as soon as computed")
-    p.add_argument("--queue-limit", type=int, default=32,
-                   help="commands waiting for simulation before OVERLOAD (default 32)")
+    p.add_argument("--queue-limit", type=int, default=128,
+                   help="commands waiting for simulation before OVERLOAD (default 128)")
     p.add_argument("--log", default=None, metavar="RUN.mcap", help="record the run to MCAP")
     p.add_argument("--trace-interval", type=_trace_interval, default=None, metavar="DURATION",
                    help="sample interval of the shot traces in the log (default 10us with "

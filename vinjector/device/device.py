@@ -164,7 +164,7 @@ class Device:
       DBC. The device does not close it.
     - ``trace_interval_s``: sample interval of the shot traces handed to
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
-    - ``queue_limit``: commands waiting for simulation before OVERLOAD (default 32);
+    - ``queue_limit``: commands waiting for simulation before OVERLOAD (default 128);
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
@@ -190,7 +190,7 @@ class Device:
                  dbc: str | os.PathLike | None = None, injectors: int = 4, params: Any = None,
                  tolerance: float = 0.0, seed: int = 0, timing: str = "realtime",
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
-                 queue_limit: int = 32, max_in_flight: int = 4096, solver: str = "fast",
+                 queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0) -> None:
         if timing not in TIMINGS:
