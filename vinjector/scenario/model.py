@@ -102,6 +102,9 @@ class Matcher:
     def _describe(self) -> str:
         u = f" {self.unit}" if self.unit else ""
         if self.kind == "exact":
+            if self.choices and any(abs(k - self.value) < 1e-6 for k in self.choices
+                                    if isinstance(self.value, (int, float))):
+                return _fmt(self.value, self.choices)  # a choice name has no unit
             return f"{_fmt(self.value, self.choices)}{u}"
         if self.kind == "one_of":
             return "one of " + ", ".join(_fmt(v, self.choices) for v in self.values)
@@ -114,7 +117,8 @@ class Matcher:
             parts.append(f"{self.rel * 100:g} %")
         if self.abs is not None:
             parts.append(f"{_fmt(self.abs)}{u}")
-        return f"{_fmt(self.value)}{u} ± {' or '.join(parts)}"
+        vu = "" if isinstance(self.value, Ref) else u
+        return f"{_fmt(self.value)}{vu} ± {' or '.join(parts)}"
 
     def format(self, got: Any) -> str:
         return _fmt(got, self.choices)

@@ -54,7 +54,7 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
             continue
         rows.append((
             _clip(o.step, 28),
-            _clip(o.expectation, 26),
+            _clip(o.expectation, 36),
             _clip(o.expected, width),
             _clip(o.got, width),
             "pass" if o.passed else "FAIL",
