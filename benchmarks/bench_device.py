@@ -155,6 +155,8 @@ def main(argv=None) -> int:
                 rate = (low + rate) / 2 if low is not None else rate / 2
             if low is not None and high is not None and high - low <= max(100.0, 0.1 * low):
                 break
+            if rate < 250:
+                break
         report["ceiling"] = best
         print(f"ceiling (p99 < {args.ceiling_p99_ms:g} ms, nothing lost or overloaded): "
               f"{best if best is None else round(best)} cmd/s (target >= 2000)", flush=True)

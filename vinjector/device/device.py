@@ -263,6 +263,7 @@ class Device:
         self._t0_wall_ns = 0
         self._drain_deadline = 0.0
         self._reset_pending: set[int] = set()
+        self._last_rx_s = 0.0
         self._last_start: list[float | None] = [None] * self.injector_count
 
     # ---- life cycle --------------------------------------------------------------------
@@ -500,11 +501,15 @@ class Device:
         """Reception time on the device clock: the frame's timestamp where it is on the
         same (wall-clock) time base, else now."""
         ts = msg.timestamp
+        rx = now_s
         if ts:
             age = time.time() - ts
             if -0.001 <= age <= TIMESTAMP_TRUST_S:
-                return now_s - max(0.0, age)
-        return now_s
+                rx = now_s - max(0.0, age)
+        # Never earlier than a frame received before it: frames are handled in order.
+        rx = max(rx, self._last_rx_s)
+        self._last_rx_s = rx
+        return rx
 
     def _rx_loop(self) -> None:
         bus = self.bus
