@@ -118,6 +118,9 @@ def format_table(report: dict[str, Any]) -> str:
             f"Start-up {report['startup_s']:.2f} s, whole demo {report['elapsed_s']:.2f} s. "
             + ("All answers as expected." if report["ok"] else "UNEXPECTED ANSWERS (see status)."),
             ]
+    if report["startup_s"] > 3:
+        out.append("(The first run compiles the model with numba; later runs start in about "
+                   "a second.)")
     if report["e2e_errors"]:
         out.append("E2E errors: " + "; ".join(report["e2e_errors"]))
     return "\n".join(out)
