@@ -179,6 +179,7 @@ class EcuClient:
         self.e2e_errors: list[str] = []
         """Problems found in the device's frames (bad CRC, counter jumps, bad values)."""
         self.frames_received = 0
+        self._status_count = 0
         self._engine_signals: dict[str, Any] | None = None
         self._engine_thread: threading.Thread | None = None
         self._engine_stop = threading.Event()
@@ -422,12 +423,13 @@ class EcuClient:
         Raises ``TimeoutError``."""
         deadline = time.perf_counter() + timeout
         with self._lock:
-            seen = len(self.statuses)
+            seen = self._status_count
             while True:
-                for report in self.statuses[seen:]:
+                new = self._status_count - seen
+                for report in (self.statuses[-new:] if new else []):
                     if predicate is None or predicate(report):
                         return report
-                seen = len(self.statuses)
+                seen = self._status_count
                 left = deadline - time.perf_counter()
                 if left <= 0:
                     raise TimeoutError(f"no matching VINJ_Status within {timeout:g} s")
@@ -536,5 +538,6 @@ class EcuClient:
         for k in ("CRC", "Counter"):
             merged.pop(k, None)
         self.statuses.append(DeviceStatusReport(signals=merged, received_time=now))
+        self._status_count += 1
         if len(self.statuses) > 1000:
             del self.statuses[:-1000]
