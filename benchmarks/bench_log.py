@@ -129,6 +129,42 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
           f"({m * 6 / elapsed:.0f} items/s, {size2 / elapsed / 1e6:.1f} MB/s to disk)")
 
 
+def bench_process_cost(writer: str, directory: str, n: int = 2000, rounds: int = 3) -> None:
+    """CPU time per command of a device-like loop (simulate_shot with a 10 us trace, plus the
+    recorder calls of one command), without and with a recorder: the log's cost in the
+    device's own process, which wall-clock latencies on a busy machine hide."""
+    from vinjector import simulate_shot
+    from vinjector.log.mcap_recorder import McapRecorder
+    from vinjector.log.recorder import Recorder
+
+    simulate_shot(1e-3, 8e7, sample_interval_s=1e-5)
+    msg = can.Message(arbitration_id=0x100, data=bytes(8), timestamp=time.time())
+
+    def loop(rec) -> float:
+        c = time.process_time()
+        for i in range(n):
+            rec.frame("rx", msg)
+            rec.command({"cylinder": 1, "status": "ACCEPTED"})
+            r = simulate_shot(3e-4 + (i % 50) * 2e-5, 8e7, sample_interval_s=1e-5)
+            rec.shot(1, time.time_ns(), r)
+            rec.result({"cylinder": 1, "status": "OK"})
+            rec.frame("tx", msg)
+            rec.frame("tx", msg)
+        return (time.process_time() - c) / n
+
+    base, logged = [], []
+    for _ in range(rounds):
+        base.append(loop(Recorder()))
+        rec = McapRecorder(os.path.join(directory, "cost.mcap"), writer=writer)
+        logged.append(loop(rec))
+        rec.close()
+    b, m = min(base), min(logged)
+    print(f"== cost in the device process ({writer} writer), CPU time per command incl. "
+          f"simulate_shot with trace (best of {rounds})")
+    print(f"  no log {b * 1e6:7.0f} us   with McapRecorder {m * 1e6:7.0f} us   "
+          f"log cost {(m - b) * 1e6:+6.0f} us/command ({(m - b) / b * 100:+.0f} %)")
+
+
 def bench_device(seconds: float, rate: float, writer: str | None, directory: str) -> None:
     """``writer=None``: the baseline, no log (the no-op Recorder) but traces still computed."""
     import uuid
@@ -201,6 +237,7 @@ def main() -> int:
         os.makedirs(directory, exist_ok=True)
         if not args.device_only:
             bench_recorder(args.seconds, args.rate, args.writer, directory)
+            bench_process_cost(args.writer, directory)
         args.device = args.device or args.device_only
         if args.device:
             bench_device(args.seconds, args.rate, None, directory)

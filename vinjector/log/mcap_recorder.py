@@ -59,7 +59,8 @@ log = logging.getLogger(__name__)
 # queue item kinds (index into _KIND_NAMES)
 _FRAME, _COMMAND, _RESULT, _SHOT, _STATUS, _METADATA, _ATTACHMENT, _FLUSH, _STOP = range(9)
 _KIND_NAMES = ("frame", "command", "result", "shot", "status", "metadata", "attachment")
-_BATCH_COST = 16  # feeder batch size (a shot with trace costs 8, anything else 1)
+_BATCH_COST = 64  # feeder batch size (a shot with trace costs 8, anything else 1)
+_GATHER_S = 0.005  # the feeder wakes at most ~200 times/s: fewer GIL hand-overs on the hot path
 
 
 class McapRecorder(Recorder):
@@ -79,6 +80,8 @@ class McapRecorder(Recorder):
     :param writer: ``"process"`` (default) or ``"thread"``.
     :param compression: ``"zstd"`` (default), ``"lz4"`` or ``""``.
     :param run_metadata: extra entries for the ``vinjector`` metadata record.
+    :param writer_nice: niceness added to the writer process (default 10): where CPUs are
+        short the device runs first and the writer catches up from the queue.
     """
 
     def __init__(
@@ -93,6 +96,7 @@ class McapRecorder(Recorder):
         writer: str = "process",
         compression: str = "zstd",
         run_metadata: dict[str, Any] | None = None,
+        writer_nice: int = 10,
     ) -> None:
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -140,6 +144,7 @@ class McapRecorder(Recorder):
             "compression": compression,
             "trace_samples": self.trace_samples,
             "flush_interval_s": self.flush_interval_s,
+            "nice": int(writer_nice),
             "metadata": [(S.METADATA_RUN, run)],
         }
         if writer == "process":
@@ -364,6 +369,10 @@ class McapRecorder(Recorder):
         try:
             while True:
                 item = q.get()
+                if item[0] < _FLUSH and q.qsize() < _BATCH_COST:
+                    # let a batch gather instead of waking (and taking the GIL) for every
+                    # item; with a backlog, no pause
+                    time.sleep(_GATHER_S)
                 cost = 0
                 stop = flush = None
                 while True:

@@ -92,6 +92,12 @@ def _main() -> int:
     config = read_frame(stdin)
     if config is None:
         return 1
+    nice = int(config.get("nice", 0))
+    if nice and hasattr(os, "nice"):
+        try:  # the device comes first when CPUs are short; the queue absorbs the lag
+            os.nice(nice)
+        except OSError:
+            pass
     try:
         from vinjector.log.sink import McapSink
 
