@@ -108,8 +108,9 @@ def _timing_errors(got, frames):
     return [abs((m.timestamp - t0) - f.offset_s) for m, f in zip(got, frames)]
 
 
-# Timing tests on a shared machine: a run may be descheduled for tens of ms by unrelated
-# load; the player is correct when one of a few runs keeps within 1 ms.
+# Timing tests on a shared machine: a run may be descheduled for milliseconds by unrelated
+# load (less so under SCHED_FIFO, where permitted); the player is correct when one of a
+# few runs keeps within 1 ms.
 ATTEMPTS = 5
 
 
@@ -121,7 +122,7 @@ def test_to_bus_timing_within_1ms(device_log):
 
     def action():
         with can.Bus(interface="virtual", channel="replay-timing") as tx:
-            play(frames, tx)
+            play(frames, tx, priority=True)
 
     worst = []
     for _ in range(ATTEMPTS):
@@ -153,7 +154,7 @@ def test_to_bus_cli_speed_and_python_can_formats(tmp_path, capsys):
 
         def action():
             rc = main(["replay", str(path), "--to-bus", "--interface", "virtual",
-                       "--channel", channel, "--speed", "2"])
+                       "--channel", channel, "--speed", "2", "--priority"])
             assert rc == 0
 
         worst = []

@@ -52,6 +52,9 @@ def add_subparser(subparsers) -> None:
     b.add_argument("--all-frames", action="store_true",
                    help="play every recorded frame, not only ECU->device ones")
     b.add_argument("--ids", type=_id_list, help="play only these frame IDs (e.g. 0x100,0x110)")
+    b.add_argument("--priority", action="store_true",
+                   help="play under real-time scheduling (SCHED_FIFO) where permitted, for "
+                   "sub-millisecond spacing on a busy machine")
     b.add_argument("--wait", type=float, default=0.0, metavar="S",
                    help="wait S seconds after opening the bus before playing")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -112,7 +115,8 @@ def _to_bus(args) -> int:
         span = frames[-1].offset_s
         print(f"playing {len(frames)} frames ({span:.3f} s recorded) on {bus.channel_info}"
               + (" as fast as possible" if args.as_fast_as_possible else f" at speed {args.speed:g}"))
-        report = play(frames, bus, speed=args.speed, as_fast_as_possible=args.as_fast_as_possible)
+        report = play(frames, bus, speed=args.speed, as_fast_as_possible=args.as_fast_as_possible,
+                      priority=args.priority)
     finally:
         bus.shutdown()
     print(f"sent {report.frames} frames in {report.duration_s:.3f} s; "

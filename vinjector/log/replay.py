@@ -3,11 +3,12 @@ a bus (``to_bus``)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -291,6 +292,37 @@ def _fresh(msg: can.Message) -> can.Message:
     )
 
 
+@contextlib.contextmanager
+def realtime_priority(enabled: bool = True) -> Iterator[str]:
+    """Run the calling thread under SCHED_FIFO (or at least a lower niceness) where the OS
+    allows it; yields what was obtained ("SCHED_FIFO", "nice -10" or "normal")."""
+    if not enabled or not hasattr(os, "sched_setscheduler"):
+        yield "normal"
+        return
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, PermissionError):
+        try:
+            old_nice = os.getpriority(os.PRIO_PROCESS, 0)
+            os.setpriority(os.PRIO_PROCESS, 0, old_nice - 10)
+        except (OSError, PermissionError):
+            yield "normal"
+            return
+        try:
+            yield "nice -10"
+        finally:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, old_nice)
+            except OSError:
+                pass
+        return
+    try:
+        yield "SCHED_FIFO"
+    finally:
+        os.sched_setscheduler(0, old_policy, old_param)
+
+
 def play(
     frames: list[PlayedFrame],
     bus: can.BusABC,
@@ -298,15 +330,23 @@ def play(
     speed: float = 1.0,
     as_fast_as_possible: bool = False,
     spin_s: float = 0.0005,
+    priority: bool = False,
     on_sent: Callable[[int, float], None] | None = None,
 ) -> PlayReport:
     """Send ``frames`` with their recorded spacing divided by ``speed``.
 
     Sleeps until ``spin_s`` before each frame's due time, then spins on
-    ``time.perf_counter`` (sub-millisecond accuracy without a real-time kernel).
+    ``time.perf_counter`` (sub-millisecond accuracy without a real-time kernel, on a
+    machine that is not overloaded). ``priority``: play under ``realtime_priority()``,
+    which keeps the accuracy on a busy machine where the OS allows it.
     """
     if not (speed > 0 and math.isfinite(speed)):
         raise ValueError(f"speed = {speed!r} must be a positive number")
+    with realtime_priority(priority):
+        return _play(frames, bus, speed, as_fast_as_possible, spin_s, on_sent)
+
+
+def _play(frames, bus, speed, as_fast_as_possible, spin_s, on_sent) -> PlayReport:
     late_max = late_sum = 0.0
     start = time.perf_counter()
     for i, f in enumerate(frames):
