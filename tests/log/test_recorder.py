@@ -138,9 +138,10 @@ def test_trace_samples_topic(tmp_path):
     assert check_file(path).ok
 
 
-def test_drops_are_counted_never_silent(tmp_path, caplog):
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_drops_are_counted_never_silent(tmp_path, caplog, writer):
     path = tmp_path / "d.mcap"
-    rec = McapRecorder(path, writer="thread", queue_size=1)
+    rec = McapRecorder(path, writer=writer, queue_size=1)
     # fill the queue faster than anything can be written
     for i in range(2000):
         rec.command({"cylinder": 1, "n": i})

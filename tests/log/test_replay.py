@@ -136,14 +136,14 @@ def test_to_bus_timing_within_1ms(device_log):
 
 
 def test_to_bus_cli_speed_and_python_can_formats(tmp_path, capsys):
-    """A candump .log / .asc / .blf with both directions: only ECU frames are played,
+    """A candump .log / .asc / .blf (and a python-can .mcap) with both directions: only ECU frames are played,
     at --speed 2 half the spacing."""
     base = 1700000000.0
     recorded = []
     for i in range(10):
         recorded.append(can.Message(timestamp=base + i * 0.02, arbitration_id=0x110, data=bytes(8)))
         recorded.append(can.Message(timestamp=base + i * 0.02 + 0.005, arbitration_id=0x180, data=bytes(8)))
-    for suffix in (".log", ".asc", ".blf"):
+    for suffix in (".log", ".asc", ".blf", ".mcap"):
         path = tmp_path / f"rec{suffix}"
         with can.Logger(path) as w:
             for m in recorded:
