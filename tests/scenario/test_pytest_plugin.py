@@ -47,8 +47,8 @@ def test_scenario_files_are_collected_and_run_as_items(tmp_path):
     assert "2 failed, 1 passed" in out, out
     assert "PASSED scenarios/good.toml::good" in out
     # The failure is the summary table, led by a one-line headline.
-    assert "FAILED scenarios/wrong.toml::wrong - 1 of 4 expectations failed" in out
-    assert ("1 of 4 expectations failed; first: step 2 4 ms: Quantity: expected 60 mg ± 2 %, "
+    assert "FAILED scenarios/wrong.toml::wrong - 1 of 5 expectations failed" in out
+    assert ("1 of 5 expectations failed; first: step 2 4 ms: Quantity: expected 60 mg ± 2 %, "
             "got 114.26") in out
     assert "expectation" in out and "wrong: FAILED" in out
     # A file with mistakes is refused with the line, nothing sent.

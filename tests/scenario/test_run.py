@@ -223,7 +223,7 @@ def test_external_device_and_lost_replies(tmp_path):
     assert not report.passed
     answered = [o for o in report.outcomes if o.expectation == "answered"][0]
     assert (answered.got, answered.passed) == ("0/1", False)
-    assert "not answered in time" in answered.detail
+    assert "not answered within 300 ms" in answered.detail
 
 
 def test_table_and_junit_of_a_run_that_could_not_start(tmp_path):

@@ -1,17 +1,18 @@
-"""The runner's end of the bus: frames out with E2E, results in and paired with commands.
+"""The runner's end of the bus, built on ``vinjector.testing.EcuClient``.
 
-Frames are encoded by ``vinjector.wire.Codec`` (counter and CRC filled in as the DBC
-describes; spoiled on purpose only by ``raw`` steps).
-A receive thread timestamps every frame, and pairs each result half
-(``VINJ_InjectionResult`` / ``VINJ_InjectionResult2``) with the earliest outstanding command
-that has the same echo (``CmdCounter``, ``Cylinder``, ``PulseType``).
+``EcuClient`` fills in the E2E counter and CRC (through ``vinjector.wire.Codec``), keeps the
+cyclic engine state going, pairs each ``VINJ_InjectionResult`` + ``VINJ_InjectionResult2``
+with its command and checks the device's own E2E. This module adds what a scenario needs on
+top: results as numbers (choice names mapped back to their values), a time-stamped log of
+every frame received (frame counts, "the next VINJ_Status"), frames spoilt on purpose
+(the encoded frame of a message cut short, sent as remote or FD, with a wrong CRC or
+counter), and giving up on commands that are not answered in time.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,48 +23,33 @@ from vinjector.scenario import dbc as names
 _DEFAULT_CHOICES = ("NOT_AVAILABLE", "DEFAULT", "NO_OVERRIDE", "NONE")
 
 
-def _e2e():
-    from vinjector.wire import e2e
-
-    return e2e
-
-
 @dataclass
 class Pending:
-    """One frame sent that expects (or must not get) a result."""
+    """One command sent (a frame the device answers) and, once in, its result."""
 
-    key: tuple[int, int, int]  # (Counter, Cylinder, PulseType) raw, as the device echoes
-    t_sent: float
+    handle: Any  # vinjector.testing.PendingCommand
     tag: str = ""
     group: int = 0  # which expectation set applies (pulse of a pattern, sweep point)
-    halves: dict[str, dict[str, float]] = field(default_factory=dict)
-    t_halves: dict[str, float] = field(default_factory=dict)
-    lost_after: float = 1.0  # seconds after t_sent
-
-    def complete(self, n_halves: int) -> bool:
-        return len(self.halves) >= n_halves
+    lost_after: float = 1.0  # seconds after sending
+    signals: dict[str, float] = field(default_factory=dict)  # the result, as numbers
 
     @property
-    def signals(self) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for name in sorted(self.halves, key=lambda n: (n != names.RESULT, n)):
-            for k, v in self.halves[name].items():
-                out.setdefault(k, v)
-        return out
+    def t_sent(self) -> float:
+        return self.handle.sent_time
 
     @property
-    def t_reply(self) -> float | None:
-        return max(self.t_halves.values()) if self.t_halves else None
+    def answered(self) -> bool:
+        return self.handle.result is not None
 
     @property
     def latency_s(self) -> float | None:
-        t = self.t_reply
-        return None if t is None else t - self.t_sent
+        r = self.handle.result
+        return None if r is None else r.latency_s
 
 
 class Wire:
-    """Encoding and decoding of the DBC's messages through ``vinjector.wire.Codec``
-    (physical values; choices as their numbers)."""
+    """The DBC's messages through ``vinjector.wire.Codec``: whole-message defaults,
+    encoding, and numbers for choice names."""
 
     def __init__(self, db):
         from vinjector.wire import Codec
@@ -71,11 +57,14 @@ class Wire:
         self.db = db
         self.codec = Codec(db)
         self.by_name = {m.name: m for m in db.messages}
-        self.by_id = {m.frame_id: m for m in db.messages}
-        self.result_msgs = names.result_messages(db)
-        self.result_ids = {m.frame_id: m.name for m in self.result_msgs}
-        self.cmd = self.by_name[names.COMMAND]
+        self.cmd_id = self.by_name[names.COMMAND].frame_id
         self._defaults = {m.name: self._make_defaults(m) for m in db.messages}
+        self._choice_values: dict[str, dict[str, float]] = {}
+        for m in db.messages:
+            for s in m.signals:
+                for raw, name in (s.choices or {}).items():
+                    self._choice_values.setdefault(s.name, {})[str(name)] = (
+                        float(raw) * s.scale + s.offset)
 
     @staticmethod
     def _make_defaults(msg) -> dict[str, float]:
@@ -94,243 +83,224 @@ class Wire:
             out[sig.name] = value
         return out
 
-    def defaults(self, name: str) -> dict[str, float]:
-        """A value for every signal (the codec encodes whole messages only): the choice
-        meaning "not available"/"default"/"none" where the DBC has one, else 0 or the
-        minimum."""
-        return dict(self._defaults[name])
+    def complete(self, name: str, signals: dict[str, float]) -> dict[str, float]:
+        """``signals`` with a value for every other signal (the codec encodes whole
+        messages): the choice meaning "not available"/"default"/"none" where the DBC has
+        one, else 0 or the minimum."""
+        out = dict(self._defaults[name])
+        out.update(signals)
+        return out
 
     def encode(self, name: str, signals: dict[str, float], counter: int, *,
                check: bool = True, crc: int | None = None) -> bytes:
-        values = self.defaults(name)
-        values.update(signals)
-        return self.codec.encode(name, values, counter, check=check, crc=crc)
+        return self.codec.encode(name, self.complete(name, signals), counter, check=check,
+                                 crc=crc)
 
     def good_crc(self, name: str, data: bytes) -> int:
+        from vinjector.wire import e2e_crc
+
         spec = self.codec.spec(name)
-        return _e2e().e2e_crc(spec.frame_id, data, spec.crc_index)
+        return e2e_crc(spec.frame_id, data, spec.crc_index)
+
+    def numbers(self, values: dict[str, Any]) -> dict[str, float]:
+        """Decoded values (choice names as str) -> numbers (a choice's physical value)."""
+        out = {}
+        for k, v in values.items():
+            if isinstance(v, str):
+                v = self._choice_values.get(k, {}).get(v)
+                if v is None:
+                    continue
+            out[k] = float(v)
+        return out
 
     def decode(self, frame_id: int, data: bytes) -> dict[str, float]:
-        """Physical values, choices as numbers, no checks."""
+        """Physical values, choices as numbers, without checks."""
         spec = self.codec.spec(frame_id)
         raw = self.codec.raw(frame_id, data)
         return {k: raw[k] * spec.signals[k].factor + spec.signals[k].offset for k in raw}
 
-    def command_key(self, data: bytes) -> tuple[int, int, int]:
-        """The echo the device sends for a command frame with these bytes (zero-padded)."""
-        raw = self.codec.raw(names.COMMAND, bytes(data))
-        return int(raw["Counter"]), int(raw["Cylinder"]), int(raw["PulseType"])
-
 
 class Link:
-    """Send frames, receive and pair results; thread-safe sending."""
+    """An ``EcuClient`` on ``bus`` plus the frame log and the spoilt frames."""
 
     def __init__(self, bus: can.BusABC, wire: Wire, recorder=None):
-        self.bus = bus
+        from vinjector.testing import EcuClient
+
         self.wire = wire
         self.recorder = recorder
-        self.counters: dict[str, Any] = {}
-        self.last_counter: dict[str, int] = {}
-        self._send_lock = threading.Lock()
-        self.cond = threading.Condition()
-        self.pending: deque[Pending] = deque()
-        self.unmatched: list[tuple[float, str, dict]] = []
+        self.ecu = EcuClient(bus=bus, codec=wire.codec)
         self.frames: list[tuple[float, int, bytes]] = []  # every frame received
-        self.sent = 0
-        self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._rx, name="scenario-rx", daemon=True)
-        self._thread.start()
-
-    # -- sending ---------------------------------------------------------------------
-
-    def counter_for(self, name: str):
-        if name not in self.counters:
-            self.counters[name] = _e2e().AliveCounter()
-        return self.counters[name]
-
-    def send_raw(self, msg: can.Message) -> float:
-        with self._send_lock:
-            t = time.perf_counter()
-            self.bus.send(msg)
-            self.sent += 1
-        if self.recorder is not None:
-            self.recorder.frame("tx", msg)
-        return t
-
-    def frame(self, name: str, signals: dict[str, float]) -> can.Message:
-        """A good, E2E-protected frame of message ``name`` (consumes the next counter)."""
-        with self._send_lock:
-            counter = self.counter_for(name).next()
-        self.last_counter[name] = counter
-        data = self.wire.encode(name, signals, counter)
-        return can.Message(arbitration_id=self.wire.by_name[name].frame_id, data=data,
-                           is_extended_id=False)
-
-    def send_message(self, name: str, signals: dict[str, float]) -> float:
-        return self.send_raw(self.frame(name, signals))
-
-    def send_command(self, signals: dict[str, float], tag: str = "", group: int = 0,
-                     lost_after: float = 1.0) -> Pending:
-        msg = self.frame(names.COMMAND, signals)
-        return self.send_expecting(msg, tag, group, lost_after)
-
-    def send_expecting(self, msg: can.Message, tag: str = "", group: int = 0,
-                       lost_after: float = 1.0) -> Pending:
-        """Send ``msg``, a frame the device answers; the result will be paired with it."""
-        p = Pending(self.wire.command_key(msg.data if not msg.is_remote_frame else b""), 0.0,
-                    tag, group, lost_after=lost_after)
-        with self.cond:
-            self.pending.append(p)
-        try:
-            p.t_sent = self.send_raw(msg)
-        except BaseException:
-            with self.cond:
-                self.pending.remove(p)
-            raise
-        return p
+        self._frames_cv = threading.Condition()
+        self.ecu.on_frame = self._on_frame
+        self.engine_signals: dict[str, float] | None = None
+        self.ecu.start()
 
     # -- receiving -------------------------------------------------------------------
 
-    def _rx(self) -> None:
-        n_halves = len(self.wire.result_msgs)
-        while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(timeout=0.05)
-            except Exception as exc:  # noqa: BLE001 - reported by the runner
-                self.error = exc
-                return
-            if msg is None:
-                continue
-            t = time.perf_counter()
-            if self.recorder is not None:
-                self.recorder.frame("rx", msg)
-            data = bytes(msg.data)
-            with self.cond:
-                self.frames.append((t, msg.arbitration_id, data))
-                name = self.wire.result_ids.get(msg.arbitration_id)
-                if name is not None and not msg.is_remote_frame and len(data) >= 8:
-                    try:
-                        sigs = self.wire.decode(msg.arbitration_id, data)
-                    except Exception:  # noqa: BLE001 - a malformed result is stray
-                        self.unmatched.append((t, name, {"raw": data.hex()}))
-                    else:
-                        self._pair(t, name, sigs, n_halves)
-                self.cond.notify_all()
-
-    def _pair(self, t: float, name: str, sigs: dict[str, float], n_halves: int) -> None:
-        key = (int(sigs.get("CmdCounter", -1)), int(sigs.get("Cylinder", -1)),
-               int(sigs.get("PulseType", -1)))
-        target = None
-        for p in self.pending:
-            if name not in p.halves and p.key == key:
-                target = p
-                break
-        if target is None:
-            for p in self.pending:
-                if name not in p.halves and p.key[0] == key[0]:
-                    target = p
-                    break
-        if target is None:
-            self.unmatched.append((t, name, sigs))
-            return
-        target.halves[name] = sigs
-        target.t_halves[name] = t
-        if target.complete(n_halves):
-            self.pending.remove(target)
-
-    def wait_answered(self, pendings: list[Pending], extra_s: float = 0.0) -> None:
-        """Until every one of ``pendings`` is complete or past its ``lost_after``."""
-        n_halves = len(self.wire.result_msgs)
-        with self.cond:
-            while True:
-                now = time.perf_counter()
-                waiting = [p for p in pendings if not p.complete(n_halves)
-                           and now < p.t_sent + p.lost_after + extra_s]
-                if not waiting:
-                    break
-                limit = min(p.t_sent + p.lost_after + extra_s for p in waiting)
-                self.cond.wait(timeout=max(0.001, min(0.1, limit - now)))
-            # What is still outstanding is lost: stop pairing results with it.
-            for p in pendings:
-                if not p.complete(n_halves) and p in self.pending:
-                    self.pending.remove(p)
-
-    def frames_since(self, t0: float, frame_id: int | None = None) -> list[tuple[float, int, bytes]]:
-        with self.cond:
-            return [f for f in self.frames if f[0] >= t0 and (frame_id is None or f[1] == frame_id)]
-
-    def next_frame(self, frame_id: int, after: float, timeout: float):
-        """The first frame with ``frame_id`` received after ``after``, waiting up to
-        ``timeout`` from now; None if none came."""
-        end = time.perf_counter() + timeout
-        with self.cond:
-            start = 0
-            while True:
-                for i in range(start, len(self.frames)):
-                    f = self.frames[i]
-                    if f[1] == frame_id and f[0] >= after:
-                        return f
-                start = len(self.frames)
-                now = time.perf_counter()
-                if now >= end:
-                    return None
-                self.cond.wait(timeout=min(0.05, end - now))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-
-class CyclicSender:
-    """Sends one message cyclically (the engine state), its signals changeable at any time."""
-
-    def __init__(self, link: Link, name: str, period_s: float):
-        self.link = link
-        self.name = name
-        self.period_s = period_s
-        self.signals: dict[str, float] = {}
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
-
-    def update(self, signals: dict[str, float], period_s: float | None = None) -> None:
-        with self._lock:
-            self.signals.update(signals)
-            if period_s:
-                self.period_s = period_s
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="scenario-cyclic",
-                                            daemon=True)
-            self._thread.start()
-
-    def send_once(self) -> None:
-        with self._lock:
-            signals = dict(self.signals)
-        self.link.send_message(self.name, signals)
-
-    def _run(self) -> None:
-        next_t = time.perf_counter()
-        while not self._stop.is_set():
-            try:
-                self.send_once()
-            except Exception as exc:  # noqa: BLE001 - reported by the runner
-                self.error = exc
-                return
-            next_t += self.period_s
-            delay = next_t - time.perf_counter()
-            if delay < -self.period_s:  # fell behind (a stalled host): do not burst
-                next_t = time.perf_counter()
-                delay = 0
-            self._stop.wait(max(0.0, delay))
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _on_frame(self, msg: can.Message) -> None:
+        t = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.frame("rx", msg)
+        with self._frames_cv:
+            self.frames.append((t, msg.arbitration_id, bytes(msg.data)))
+            self._frames_cv.notify_all()
 
     @property
-    def running(self) -> bool:
-        return self._thread is not None
+    def results_count(self) -> int:
+        return len(self.ecu.results)
+
+    @property
+    def unmatched(self) -> list:
+        return self.ecu.unmatched
+
+    @property
+    def e2e_errors(self) -> list[str]:
+        return self.ecu.e2e_errors
+
+    def frames_since(self, t0: float, frame_id: int | None = None):
+        with self._frames_cv:
+            out = []
+            for f in reversed(self.frames):
+                if f[0] < t0:
+                    break
+                if frame_id is None or f[1] == frame_id:
+                    out.append(f)
+            return out[::-1]
+
+    def next_frame(self, frame_id: int, after: float, timeout: float):
+        """The first frame with ``frame_id`` received after ``after`` (waiting up to
+        ``timeout``), or None."""
+        end = time.perf_counter() + timeout
+        with self._frames_cv:
+            while True:
+                found = [f for f in self.frames_since(after, frame_id)]
+                if found:
+                    return found[0]
+                left = end - time.perf_counter()
+                if left <= 0:
+                    return None
+                self._frames_cv.wait(min(0.05, left))
+
+    def wait_answered(self, pendings: list[Pending]) -> None:
+        """Until each of ``pendings`` is answered or past its ``lost_after`` (then the client
+        stops waiting for it); fills in each answered one's ``signals``."""
+        for p in pendings:
+            if not p.answered:
+                left = p.t_sent + p.lost_after - time.perf_counter()
+                try:
+                    self.ecu.await_result(p.handle, timeout=max(0.0, left))
+                except TimeoutError:
+                    pass
+            if p.answered and not p.signals:
+                p.signals = self.wire.numbers(p.handle.result.signals)
+
+    # -- sending ---------------------------------------------------------------------
+
+    def _record_tx(self, frame_id: int, data: bytes, **flags) -> None:
+        if self.recorder is not None:
+            self.recorder.frame("tx", can.Message(arbitration_id=frame_id, data=data,
+                                                  is_extended_id=False, **flags))
+
+    def send_command(self, signals: dict[str, float], tag: str = "", group: int = 0,
+                     lost_after: float = 1.0) -> Pending:
+        s = self.wire.complete(names.COMMAND, signals)
+        handle = self.ecu.send_command(s["Cylinder"], s["PulseType"], s["EnergizingTime"],
+                                       s["StartDelay"])
+        self._record_tx(self.wire.cmd_id, handle.data)
+        return Pending(handle, tag, group, lost_after)
+
+    def send_message(self, name: str, signals: dict[str, float]) -> None:
+        data = self.ecu.send_signals(name, self.wire.complete(name, signals))
+        self._record_tx(self.wire.by_name[name].frame_id, data)
+
+    def set_engine_state(self, signals: dict[str, float], period_s: float | None,
+                         cyclic: bool = True) -> None:
+        """Send ``ECU_EngineState`` with these signals changed, cyclically from now on
+        (or once, stopping the cyclic sending, when not ``cyclic``)."""
+        merged = dict(self.engine_signals or self.wire.complete(names.ENGINE_STATE, {}))
+        merged.update(signals)
+        self.engine_signals = merged
+        args = (merged["RailPressure"], merged["EngineSpeed"], merged["FuelTemperature"],
+                merged["SupplyVoltage"])
+        if not cyclic:
+            self.ecu.stop_engine_state()
+            self.ecu.send_engine_state(*args)
+        else:
+            if period_s is not None:
+                self.ecu.stop_engine_state()
+            self.ecu.start_engine_state(*args, **({"period_s": period_s} if period_s else {}))
+
+    @property
+    def engine_running(self) -> bool:
+        return self.ecu._engine_thread is not None
+
+    def _peek_counter(self, name: str) -> int:
+        # EcuClient has no public way to read its next alive counter; spoilt frames must use
+        # it without consuming it. (Asked for: EcuClient.next_counter(message).)
+        return self.ecu._counters[name].peek()
+
+    def send_spoilt(self, step, reply: bool, tag: str, lost_after: float) -> Pending | None:
+        """Send a ``raw`` step's frame; a Pending when a reply is expected."""
+        spec = self.wire.codec.spec(step.message) if step.message else None
+        if spec is None:
+            data = step.data or b""
+            if step.dlc is not None:
+                data = (data + bytes(64))[: step.dlc]
+            return self._send_raw(step.frame_id, data, step, reply, tag, lost_after)
+        name = step.message
+        length = step.dlc if step.dlc is not None else spec.length
+        spoilt = (step.crc != "good" or length != spec.length or step.remote or step.fd
+                  or step.error_frame or step.extended)
+        nxt = self._peek_counter(name)
+        if step.counter == "next":
+            counter = nxt
+        elif step.counter == "repeat":
+            counter = (nxt - 1) % 15
+        elif step.counter == "jump":
+            counter = (nxt + 1) % 15
+        else:
+            counter = int(step.counter)
+        if not spoilt and 0 <= counter <= 14:
+            # A well-formed frame: the client's sequence continues from its counter.
+            if name == names.COMMAND and reply:
+                s = self.wire.complete(name, step.signals)
+                handle = self.ecu.send_command(s["Cylinder"], s["PulseType"],
+                                               s["EnergizingTime"], s["StartDelay"],
+                                               counter=counter, check=False)
+                self._record_tx(spec.frame_id, handle.data)
+                return Pending(handle, tag, 0, lost_after)
+            data = self.ecu.send_signals(name, self.wire.complete(name, step.signals),
+                                         counter=counter, check=False)
+            self._record_tx(spec.frame_id, data)
+            return None
+        # Spoilt (or counter 15): encoded here and sent as it is; the counter is not used up.
+        crc = None
+        if isinstance(step.crc, int) and not isinstance(step.crc, bool):
+            crc = step.crc
+        data = self.wire.encode(name, step.signals, counter, check=False, crc=crc)
+        if step.crc == "bad":
+            buf = bytearray(data)
+            buf[spec.crc_index] ^= 0xFF
+            data = bytes(buf)
+        if length != spec.length:
+            data = (data + bytes(64))[:length]
+        return self._send_raw(spec.frame_id, data, step, reply, tag, lost_after)
+
+    def _send_raw(self, frame_id, data, step, reply, tag, lost_after) -> Pending | None:
+        if step.remote:
+            payload, dlc = b"", len(data)
+        else:
+            payload, dlc = data, None
+        handle = self.ecu.send_raw(frame_id, payload, is_extended_id=step.extended,
+                                   is_remote_frame=step.remote, is_fd=step.fd,
+                                   is_error_frame=step.error_frame, dlc=dlc,
+                                   expect_result=reply)
+        if self.recorder is not None:
+            self.recorder.frame("tx", can.Message(
+                arbitration_id=frame_id, data=payload, is_extended_id=step.extended,
+                is_remote_frame=step.remote, is_fd=step.fd, is_error_frame=step.error_frame,
+                dlc=dlc))
+        return None if handle is None else Pending(handle, tag, 0, lost_after)
+
+    def close(self) -> None:
+        self.ecu.close()

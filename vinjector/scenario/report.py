@@ -59,6 +59,8 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
             _clip(o.got, width),
             "pass" if o.passed else "FAIL",
         ))
+    if only_failures and not rows:
+        return _summary(report)
     widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(header)]
     line = "  ".join("-" * w for w in widths)
     out = [
@@ -66,6 +68,10 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
         line,
     ]
     out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    return "\n".join(out) + "\n" + _summary(report)
+
+
+def _summary(report: ScenarioReport) -> str:
     total = len(report.outcomes)
     verdict = "PASSED" if report.passed else "FAILED"
     summary = (f"{report.name}: {verdict} — {total - report.failures}/{total} expectations hold"
@@ -75,7 +81,7 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
         summary += f"\n{report.name}: ERROR: {report.error}"
     failed = [o for o in report.outcomes if not o.passed and o.detail]
     details = [f"  step {o.step} (line {o.line}): {o.expectation}: {o.detail}" for o in failed]
-    return "\n".join(out + [summary] + details[:20])
+    return "\n".join([summary] + details[:20])
 
 
 def write_junit(reports: list[ScenarioReport], path: str | Path) -> None:

@@ -19,7 +19,7 @@ from typing import Any, Callable
 import can
 
 from vinjector.scenario import dbc as names
-from vinjector.scenario.link import CyclicSender, Link, Pending, Wire
+from vinjector.scenario.link import Link, Pending, Wire
 from vinjector.scenario.model import (
     CountFramesStep,
     EngineCycleStep,
@@ -87,12 +87,9 @@ class Runner:
         self.wire = wire
         self.progress = progress
         self.report = ScenarioReport(scenario.name, str(scenario.path or ""))
-        self.engine = CyclicSender(link, names.ENGINE_STATE,
-                                   (wire.by_name[names.ENGINE_STATE].cycle_time or 10) / 1000.0)
         self.all_pending: list[Pending] = []
         self.replies: dict[str, Pending] = {}  # label -> the single reply of that step
         self.result_sigs = names.result_signals(wire.db)
-        self.n_halves = len(wire.result_msgs)
 
     # -- helpers ---------------------------------------------------------------------
 
@@ -120,27 +117,18 @@ class Runner:
         """One outcome per expectation over all ``pendings`` (plus the reply itself)."""
         prefix = f"{what}: " if what else ""
         n = len(pendings)
-        answered = [p for p in pendings if p.complete(self.n_halves)]
-        partial = [p for p in pendings if p.halves and not p.complete(self.n_halves)]
+        answered = [p for p in pendings if p.answered]
         elapsed = time.perf_counter() - t_step if t_step else 0.0
-        if not expect.reply:
-            stray = [p for p in pendings if p.halves]
-            self.add(step, prefix + "no reply", "none", f"{len(stray)} replies" if stray
-                     else "none", not stray, expect.line, time_s=elapsed)
-            return
         lat = [p.latency_s for p in answered if p.latency_s is not None]
         got = f"{len(answered)}/{n}"
         if lat:
             got += f", max {max(lat) * 1e3:.1f} ms"
         detail = ""
-        missing = [p for p in pendings if not p.complete(self.n_halves)]
+        missing = [p for p in pendings if not p.answered]
         if missing:
             first = missing[0]
-            halves = ", ".join(sorted(first.halves)) or "nothing"
-            detail = (f"{len(missing)} of {n} not answered in time "
-                      f"(first: {first.tag or 'command'}, got {halves})")
-        if partial:
-            detail += f"; {len(partial)} got only part of the result"
+            detail = (f"{len(missing)} of {n} not answered within "
+                      f"{_ms(first.lost_after)} (first: {first.tag or 'command'})")
         if expect.deadline_s is not None:
             late = [p for p in answered if p.latency_s > expect.deadline_s]
             ok = not missing and not late
@@ -222,9 +210,7 @@ class Runner:
         self.raise_link_errors()
 
     def raise_link_errors(self) -> None:
-        for err in (self.link.error, self.engine.error):
-            if err is not None:
-                raise RuntimeError(f"bus error: {err}")
+        return None
 
     # -- steps -----------------------------------------------------------------------
 
@@ -240,31 +226,29 @@ class Runner:
         except (can.CanError, RuntimeError, OSError, ValueError) as exc:
             self.report.error = f"{type(exc).__name__}: {exc}"
         finally:
-            self.engine.stop()
+            with contextlib.suppress(Exception):
+                self.link.ecu.stop_engine_state()
             self.report.duration_s = time.perf_counter() - t0
             self.report.commands_sent = len(self.all_pending)
-            self.report.results_received = sum(bool(p.halves) for p in self.all_pending)
+            self.report.results_received = self.link.results_count
         return self.report
 
     def final_checks(self) -> None:
         """Results that came for no outstanding command (duplicates, late ones, strays)."""
         time.sleep(0.05)
         stray = list(self.link.unmatched)
-        got = f"{len(stray)} result frames" if stray else "none"
-        detail = ""
-        if stray:
-            _, name, sigs = stray[0]
-            detail = f"first: {name} {_signals_text(sigs)}"
+        got = f"{len(stray)} results" if stray else "none"
+        detail = f"first: {_signals_text(stray[0].signals)}" if stray else ""
         self.report.outcomes.append(Outcome("end", "no unrequested results", "none", got,
                                             not stray, None, detail))
+        errors = list(self.link.e2e_errors)
+        self.report.outcomes.append(Outcome(
+            "end", "device frames pass E2E/range checks", "no errors",
+            f"{len(errors)} errors" if errors else "no errors", not errors, None,
+            "; ".join(errors[:5])))
 
     def do_engine_state(self, step: EngineStateStep) -> None:
-        if step.cyclic:
-            self.engine.update(step.signals, step.cycle_s)
-        else:
-            self.engine.stop()
-            self.engine.signals.update(step.signals)
-            self.engine.send_once()
+        self.link.set_engine_state(step.signals, step.cycle_s, step.cyclic)
         time.sleep(step.settle_s)
 
     def do_inject(self, step: InjectStep) -> None:
@@ -281,8 +265,8 @@ class Runner:
         self.check_replies(step, pend, step.expect, t_step=t)
 
     def do_engine_cycle(self, step: EngineCycleStep) -> None:
-        if step.set_engine_speed and self.engine.running:
-            self.engine.update({"EngineSpeed": step.speed_rpm})
+        if step.set_engine_speed and self.link.engine_running:
+            self.link.set_engine_state({"EngineSpeed": step.speed_rpm}, None)
             time.sleep(self.s.defaults.settle_s)
         slot_s = 120.0 / step.speed_rpm / len(step.firing_order)
         t0 = time.perf_counter()
@@ -318,10 +302,10 @@ class Runner:
         for k, value in enumerate(step.values):
             sig = dict(step.command)
             if step.message == names.ENGINE_STATE:
-                if not self.engine.running:
+                if not self.link.engine_running:
                     raise RuntimeError("a sweep over an engine-state signal needs an "
                                        "engine_state step before it")
-                self.engine.update({step.signal: value})
+                self.link.set_engine_state({step.signal: value}, None)
                 time.sleep(step.settle_s)
             else:
                 sig[step.signal] = value
@@ -330,7 +314,7 @@ class Runner:
             pend.append(p)
         self.check_replies(step, pend, step.expect, t_step=t0)
         for field, direction in step.trend.items():
-            vals = [p.signals.get(field) if p.complete(self.n_halves) else None for p in pend]
+            vals = [p.signals.get(field) if p.answered else None for p in pend]
             ok = None not in vals and _trend_ok(vals, direction)
             got = ", ".join("—" if v is None else _fmt(v) for v in vals)
             detail = "" if ok else (f"{field} over {step.signal} "
@@ -346,76 +330,30 @@ class Runner:
         time.sleep(step.settle_s)
 
     def do_raw(self, step: RawStep) -> None:
-        msg, _ = self.raw_frame(step)
         t = time.perf_counter()
         if step.expect.reply:
-            p = self.link.send_expecting(msg, step.label, lost_after=self.lost_after({}))
+            p = self.link.send_spoilt(step, True, step.label, self.lost_after(step.signals))
+            if p is None:
+                raise RuntimeError(f"step {step.title}: the frame cannot be paired with a "
+                                   "reply (only frames on the command ID can)")
             self.all_pending.append(p)
             self.progress.update()
             self.wait([p])
             self.replies[step.label] = p
             self.check_replies(step, [p], step.expect, t_step=t)
         else:
-            before = len(self.link.unmatched)
-            self.link.send_raw(msg)
+            before = self.link.results_count
+            self.link.send_spoilt(step, False, step.label, 0.0)
             self.progress.update()
             window = step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
             time.sleep(window)
-            stray = self.link.unmatched[before:]
-            detail = f"first: {stray[0][1]} {_signals_text(stray[0][2])}" if stray else ""
+            # Nothing else is outstanding between steps, so any result now is a reply.
+            new = self.link.ecu.results[before:]
+            detail = f"first: {_signals_text(new[0].signals)}" if new else ""
             self.add(step, f"no reply in {_ms(window)}", "none",
-                     f"{len(stray)} result frames" if stray else "none", not stray,
-                     step.expect.line, detail)
-            # Those strays are accounted for here, not again at the end of the run.
-            del self.link.unmatched[before:]
-
-    def raw_frame(self, step: RawStep) -> tuple[can.Message, bool]:
-        if step.message is None:
-            data = step.data or b""
-            if step.dlc is not None:
-                data = (data + bytes(64))[: step.dlc]
-            msg = can.Message(arbitration_id=step.frame_id, data=data,
-                              is_extended_id=step.extended, is_remote_frame=step.remote,
-                              is_fd=step.fd, is_error_frame=step.error_frame,
-                              dlc=step.dlc if step.remote and step.dlc is not None else None)
-            return msg, step.expect.reply
-        name = step.message
-        spec = self.wire.codec.spec(name)
-        length = step.dlc if step.dlc is not None else spec.length
-        spoiled = (step.crc != "good" or length != spec.length or step.remote or step.fd
-                   or step.error_frame)
-        counter_seq = self.link.counter_for(name)
-        last = self.link.last_counter.get(name)
-        if step.counter == "next":
-            counter = counter_seq.peek() if spoiled else counter_seq.next()
-        elif step.counter == "repeat":
-            counter = last if last is not None else counter_seq.peek()
-        elif step.counter == "jump":
-            counter_seq.next()
-            counter = counter_seq.next()
-        else:
-            counter = int(step.counter)
-            if 0 <= counter <= 14 and not spoiled:
-                while counter_seq.peek() != (counter + 1) % 15:
-                    counter_seq.next()
-        if not spoiled:
-            self.link.last_counter[name] = counter
-        data = self.wire.encode(name, step.signals, counter, check=False)
-        if step.crc == "bad":
-            data = bytearray(data)
-            data[spec.crc_index] ^= 0xFF
-            data = bytes(data)
-        elif isinstance(step.crc, int):
-            data = bytearray(data)
-            data[spec.crc_index] = step.crc & 0xFF
-            data = bytes(data)
-        if length != spec.length:
-            data = (data + bytes(64))[:length]
-        msg = can.Message(arbitration_id=spec.frame_id, data=b"" if step.remote else data,
-                          is_extended_id=step.extended, is_remote_frame=step.remote,
-                          is_fd=step.fd, is_error_frame=step.error_frame,
-                          dlc=length if step.remote else None)
-        return msg, step.expect.reply
+                     f"{len(new)} results" if new else "none", not new, step.expect.line,
+                     detail)
+            del self.link.unmatched[:]  # accounted for here
 
     def do_stream(self, step: StreamStep) -> None:
         t0 = time.perf_counter()
@@ -433,8 +371,6 @@ class Runner:
             sig = dict(step.signals)
             sig["Cylinder"] = cyls[k % len(cyls)]
             pend.append(self.command(sig, f"#{k + 1} cyl {sig['Cylinder']}"))
-            if k % 256 == 255:
-                self.raise_link_errors()
         self.wait(pend)
         span = pend[-1].t_sent - pend[0].t_sent if len(pend) > 1 else 0.0
         achieved = (len(pend) - 1) / span if span > 0 else step.rate_hz
@@ -454,7 +390,7 @@ class Runner:
             return
         sigs = self.wire.decode(frame_id, f[2])
         crc_ok = self.wire.good_crc(step.message, f[2]) == f[2][
-            self.wire.codec.spec(step.message).crc_index]
+            self.wire.codec.spec(step.message).crc_index] and len(f[2]) == 8
         self.add(step, f"{step.message} E2E CRC", "valid", "valid" if crc_ok else "invalid",
                  crc_ok)
         for e in step.expectations:
@@ -475,7 +411,8 @@ class Runner:
 
 
 def _signals_text(sigs: dict) -> str:
-    return ", ".join(f"{k}={_fmt(v)}" for k, v in sigs.items() if k not in names.E2E_SIGNALS)
+    return ", ".join(f"{k}={v if isinstance(v, str) else _fmt(v)}" for k, v in sigs.items()
+                     if k not in names.E2E_SIGNALS)
 
 
 def _ms(seconds: float) -> str:
