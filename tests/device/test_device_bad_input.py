@@ -32,7 +32,7 @@ def ignored(vinjector_device):
 def encoded(ecu, **changes):
     """A command frame with the client's next counter (not sent), checks off."""
     return ecu.codec.encode(INJECTION_CMD, {**GOOD, **changes},
-                            ecu._counters[INJECTION_CMD].peek(), check=False)
+                            ecu.next_counter(INJECTION_CMD), check=False)
 
 
 @pytest.mark.parametrize("length", [0, 1, 5, 7])
@@ -89,14 +89,14 @@ def test_bad_crc_through_the_client(ready):
 
 
 def test_counter_jump(ready):
-    counter = (ready._counters[INJECTION_CMD].peek() + 3) % 15
+    counter = (ready.next_counter(INJECTION_CMD) + 3) % 15
     result = ready.await_result(ready.send_command(1, "MAIN", 800, counter=counter))
     assert result.status == Status.BAD_COUNTER
     good_command_still_answered(ready)          # resynchronised on the jumped counter
 
 
 def test_counter_repeat(ready):
-    counter = (ready._counters[INJECTION_CMD].peek() - 1) % 15
+    counter = (ready.next_counter(INJECTION_CMD) - 1) % 15
     result = ready.await_result(ready.send_command(1, "MAIN", 800, counter=counter))
     assert result.status == Status.BAD_COUNTER
     good_command_still_answered(ready)
@@ -166,7 +166,7 @@ def test_unknown_ids_are_ignored_and_counted(ready, vinjector_device, frame_id, 
 def test_bad_engine_state_is_discarded_and_the_last_good_one_kept(ready, vinjector_device):
     state = ready.codec.encode(ENGINE_STATE, {"RailPressure": 1800, "EngineSpeed": 800,
                                               "FuelTemperature": 40, "SupplyVoltage": 14},
-                               ready._counters[ENGINE_STATE].peek())
+                               ready.next_counter(ENGINE_STATE))
     before = ignored(vinjector_device)
     ready.send_raw(0x110, bytes([state[0] ^ 1]) + state[1:])        # bad CRC
     ready.send_raw(0x110, state[:6])                                  # short

@@ -315,6 +315,15 @@ class EcuClient:
         self._engine_signals = s
         self.send_signals(ENGINE_STATE, s)
 
+    @property
+    def engine_state_running(self) -> bool:
+        """Whether the cyclic ``ECU_EngineState`` thread is sending."""
+        return self._engine_thread is not None
+
+    def next_counter(self, message: str) -> int:
+        """The alive counter the next frame of ``message`` (an ECU-side message) will carry."""
+        return self._counters[message].peek()
+
     def stop_engine_state(self) -> None:
         self._engine_stop.set()
         if self._engine_thread is not None:
