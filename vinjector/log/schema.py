@@ -288,25 +288,77 @@ LOG_STATS_SCHEMA: dict[str, Any] = {
 }
 
 
-def record_schema(title: str, description: str) -> dict[str, Any]:
-    """An open schema for the device's decoded records (command/result/status).
+def record_schema(title: str, description: str, properties: dict[str, Any]) -> dict[str, Any]:
+    """A schema for the device's decoded records (command/result/status).
 
-    The device owns their fields; the schema states only that they are JSON objects, so
-    every record is valid, and Foxglove takes the field names from the messages.
+    The device owns their fields: the schema names the documented ones (so Foxglove offers
+    them in message paths) with permissive types, requires none, and allows others.
     """
     return {
         "title": title,
         "description": description,
         "type": "object",
+        "properties": properties,
         "additionalProperties": True,
     }
 
 
+_ANY_ID = {"type": ["string", "integer", "null"]}
+_STR = {"type": ["string", "null"]}
+_OBJ = {"type": ["object", "null"]}
+
 COMMAND_SCHEMA = record_schema(
-    "vinjector.Command", "A decoded ECU_InjectionCmd, accepted or rejected (with the reason)."
+    "vinjector.Command",
+    "A decoded ECU_InjectionCmd, accepted (status ACCEPTED) or rejected (status and reason).",
+    {
+        "time_ns": {"type": "integer"},
+        "frame_id": {"type": ["integer", "null"]},
+        "data": {"type": ["string", "array", "null"]},
+        "cylinder": {"type": ["integer", "null"]},
+        "pulse_type": _ANY_ID,
+        "counter": {"type": ["integer", "null"]},
+        "energizing_time_us": _NUM_OR_NULL,
+        "start_delay_us": _NUM_OR_NULL,
+        "rail_pressure_bar": _NUM_OR_NULL,
+        "fuel_temperature_c": _NUM_OR_NULL,
+        "supply_voltage_v": _NUM_OR_NULL,
+        "fault": _OBJ,
+        "status": _STR,
+        "reason": _STR,
+    },
 )
-RESULT_SCHEMA = record_schema("vinjector.InjectionResult", "A VINJ_InjectionResult as sent.")
-STATUS_SCHEMA = record_schema("vinjector.Status", "A VINJ_Status as sent.")
+RESULT_SCHEMA = record_schema(
+    "vinjector.InjectionResult",
+    "A VINJ_InjectionResult as sent, with the command-to-result latency and the shot summary.",
+    {
+        "time_ns": {"type": "integer"},
+        "rx_time_ns": {"type": ["integer", "null"]},
+        "cylinder": {"type": ["integer", "null"]},
+        "pulse_type": _ANY_ID,
+        "cmd_counter": {"type": ["integer", "null"]},
+        "status": _STR,
+        "quantity_mg": _NUM_OR_NULL,
+        "hydraulic_delay_us": _NUM_OR_NULL,
+        "injection_duration_us": _NUM_OR_NULL,
+        "latency_us": _NUM_OR_NULL,
+        "reason": _STR,
+        "shot": _OBJ,
+    },
+)
+STATUS_SCHEMA = record_schema(
+    "vinjector.Status",
+    "A VINJ_Status / VINJ_Status2 pair as sent, every signal by name.",
+    {
+        "time_ns": {"type": "integer"},
+        "DeviceState": _ANY_ID,
+        "ShotsSimulated": _NUM_OR_NULL,
+        "CommandsRejected": _NUM_OR_NULL,
+        "TimingMode": _ANY_ID,
+        "Overruns": _NUM_OR_NULL,
+        "WorstLatency": _NUM_OR_NULL,
+        "FramesIgnored": _NUM_OR_NULL,
+    },
+)
 
 
 def frame_dict(msg: Any, is_rx: bool | None = None) -> dict[str, Any]:
