@@ -55,7 +55,6 @@ from vinjector.wire import (
 log = logging.getLogger("vinjector.device")
 
 TIMINGS = ("realtime", "immediate")
-NOT_INJECTED = 65535
 STATUS_PERIOD_S = 0.100
 # A frame timestamp further than this from the device's clock is taken as being on another
 # time base (hardware clocks, replays): the device's reception time is used instead.
@@ -233,6 +232,7 @@ class Device:
         self._faults: list[Any] = [None] * self.injector_count
         self._fault_types: list[FaultType] = [FaultType.NONE] * self.injector_count
 
+        self._result_scales()
         spec = self.codec.spec
         self._id_cmd = spec(INJECTION_CMD).frame_id
         self._id_engine = spec(ENGINE_STATE).frame_id
@@ -412,9 +412,12 @@ class Device:
         return list(self._faults)
 
     # ---- sending -----------------------------------------------------------------------
-    def _send(self, name: str, signals: dict[str, Any]) -> can.Message:
-        """Encode and send one frame (caller holds ``_send_lock``)."""
-        data = self.codec.encode(name, signals, self._tx_counters[name].next())
+    def _send(self, name: str, signals: dict[str, Any], raw: bool = False) -> can.Message:
+        """Encode and send one frame (caller holds ``_send_lock``); ``raw``: the values are
+        raw integers known to fit (the result frames)."""
+        counter = self._tx_counters[name].next()
+        data = (self.codec.encode_raw(name, signals, counter) if raw
+                else self.codec.encode(name, signals, counter))
         msg = can.Message(arbitration_id=self.codec.spec(name).frame_id, data=data,
                           is_extended_id=False, dlc=len(data))
         for attempt in range(SEND_RETRIES):
@@ -432,27 +435,46 @@ class Device:
         self._rec.frame("tx", msg)
         return msg
 
+    def _result_scales(self) -> None:
+        """Raw encoding of the result values from the DBC (factor, largest raw value, the
+        NOT_INJECTED raw value)."""
+        def scale(message: str, signal: str, per_si: float) -> tuple[float, int, int]:
+            spec = self.codec.spec(message).signals[signal]
+            special = spec.raw_by_name.get("NOT_INJECTED")
+            if special is None:
+                return per_si / spec.factor, spec.raw_max, spec.raw_max
+            top = spec.raw_max if special > spec.raw_max else special - 1
+            return per_si / spec.factor, top, special
+
+        self._scale_q = scale(RESULT, "Quantity", 1.0)                 # mg
+        self._scale_hd = scale(RESULT, "HydraulicDelay", 1e6)          # s -> us
+        self._scale_dur = scale(RESULT2, "InjectionDuration", 1e6)
+
     @staticmethod
-    def _us(seconds: float | None) -> int:
-        if seconds is None:
-            return NOT_INJECTED
-        return max(0, min(NOT_INJECTED - 1, int(round(seconds * 1e6))))
+    def _raw(value: float | None, scale: tuple[float, int, int]) -> int:
+        per, top, missing = scale
+        if value is None:
+            return missing
+        return max(0, min(top, int(round(value * per))))
 
     def _answer(self, cylinder: int, pulse_raw: int, cmd_counter: int, status: Status,
                 rx_time_s: float, intended_wait_s: float = 0.0, shot: Any = None,
                 reason: str = "") -> None:
         """Send the result pair for one command (exactly once per command)."""
         if shot is not None:
-            quantity = max(0.0, min(655.34, round(shot.quantity_mg, 2)))
-            hd = self._us(shot.hydraulic_delay_s)
-            duration = self._us(shot.injection_duration_s)
+            quantity_raw = self._raw(shot.quantity_mg, self._scale_q)
+            hd = self._raw(shot.hydraulic_delay_s, self._scale_hd)
+            duration = self._raw(shot.injection_duration_s, self._scale_dur)
         else:
-            quantity, hd, duration = 0.0, NOT_INJECTED, NOT_INJECTED
+            quantity_raw = 0
+            hd, duration = self._scale_hd[2], self._scale_dur[2]
+        quantity = round(quantity_raw / self._scale_q[0], 6)
         common = {"Cylinder": cylinder & 0xF, "PulseType": pulse_raw & 0xF,
                   "CmdCounter": cmd_counter & 0xF, "Status": int(status)}
         with self._send_lock:
-            self._send(RESULT, {**common, "Quantity": quantity, "HydraulicDelay": hd})
-            self._send(RESULT2, {**common, "InjectionDuration": duration})
+            self._send(RESULT, {**common, "Quantity": quantity_raw, "HydraulicDelay": hd},
+                       raw=True)
+            self._send(RESULT2, {**common, "InjectionDuration": duration}, raw=True)
             sent = self.now_s()
         latency = max(0.0, sent - rx_time_s - intended_wait_s)
         with self._stats_lock:
@@ -472,8 +494,9 @@ class Device:
             "rx_time_ns": self.wall_ns(rx_time_s),
             "cylinder": cylinder, "pulse_type": pulse_name, "cmd_counter": cmd_counter,
             "status": status.name, "quantity_mg": quantity,
-            "hydraulic_delay_us": None if hd == NOT_INJECTED else hd,
-            "injection_duration_us": None if duration == NOT_INJECTED else duration,
+            "hydraulic_delay_us": None if hd == self._scale_hd[2] else hd / self._scale_hd[0] * 1e6,
+            "injection_duration_us": (None if duration == self._scale_dur[2]
+                                      else duration / self._scale_dur[0] * 1e6),
             "latency_us": latency * 1e6, "reason": reason,
             "shot": shot.to_dict() if shot is not None else None,
         })

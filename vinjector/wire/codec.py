@@ -357,6 +357,15 @@ class Codec:
                                 if crc is None else crc & 0xFF)
         return bytes(data)
 
+    def encode_raw(self, name: str, raw: dict[str, int], counter: int) -> bytes:
+        """Like ``encode`` for raw integer values that the caller guarantees to fit (no
+        checks: the device's own frames on its hot path). CRC filled in."""
+        spec = self.specs[name]
+        values = dict(raw, Counter=counter, CRC=0)
+        data = bytearray(spec.message.encode(values, scaling=False, strict=False))
+        data[spec.crc_index] = e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
+        return bytes(data)
+
     # ---- decoding ---------------------------------------------------------------------
     def check_length(self, spec: MessageSpec, data: bytes) -> None:
         if len(data) != spec.length:
