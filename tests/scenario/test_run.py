@@ -245,3 +245,17 @@ def test_shipped_scenario_passes(name):
     path = Path(__file__).resolve().parents[2] / "scenarios" / f"{name}.toml"
     report = run_scenario(load_scenario(path))
     assert report.passed, format_table(report, only_failures=True)
+
+
+def test_log_records_the_run_to_mcap(tmp_path, capsys):
+    from vinjector.log.reader import LogFile
+    from vinjector.log.validate import check_file
+
+    path = write(tmp_path, "failing", FAILING)
+    log = tmp_path / "run.mcap"
+    assert main(["scenario", "run", str(path), "--log", str(log), "--no-progress"]) == 1
+    check = check_file(log)
+    assert check.errors == [] and check.schema_errors == []
+    f = LogFile(log)
+    assert f.metadata["vinjector.scenario"]["name"] == "failing"
+    assert [a.name for a in f.attachments].count("failing.toml") == 1

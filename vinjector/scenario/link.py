@@ -23,7 +23,7 @@ from vinjector.scenario import dbc as names
 _DEFAULT_CHOICES = ("NOT_AVAILABLE", "DEFAULT", "NO_OVERRIDE", "NONE")
 
 
-@dataclass
+@dataclass(eq=False)
 class Pending:
     """One command sent (a frame the device answers) and, once in, its result."""
 
@@ -228,6 +228,10 @@ class Link:
         else:
             if period_s is not None:
                 self.ecu.stop_engine_state()
+            elif not self.engine_running:
+                # The DBC's GenMsgCycleTime (10 ms for the project's DBC).
+                cycle_ms = self.wire.by_name[names.ENGINE_STATE].cycle_time
+                period_s = cycle_ms / 1000.0 if cycle_ms else None
             self.ecu.start_engine_state(*args, **({"period_s": period_s} if period_s else {}))
 
     @property

@@ -29,6 +29,7 @@ from vinjector.scenario.model import (
     InjectStep,
     Matcher,
     RawStep,
+    Ref,
     ReplyExpect,
     Scenario,
     Step,
@@ -117,14 +118,15 @@ class Runner:
         """One outcome per expectation over all ``pendings`` (plus the reply itself)."""
         prefix = f"{what}: " if what else ""
         n = len(pendings)
-        answered = [p for p in pendings if p.answered]
+        # A reply after the command was given up on (lost_after) counts as lost.
+        answered = [p for p in pendings if p.answered and p.latency_s <= p.lost_after]
         elapsed = time.perf_counter() - t_step if t_step else 0.0
         lat = [p.latency_s for p in answered if p.latency_s is not None]
         got = f"{len(answered)}/{n}"
         if lat:
             got += f", max {max(lat) * 1e3:.1f} ms"
         detail = ""
-        missing = [p for p in pendings if not p.answered]
+        missing = [p for p in pendings if not (p.answered and p.latency_s <= p.lost_after)]
         if missing:
             first = missing[0]
             detail = (f"{len(missing)} of {n} not answered within "
@@ -182,7 +184,9 @@ class Runner:
                     detail += f"; ... {len(bad) - 5} more"
             expected = m.describe()
             if e.matcher.has_refs:
-                expected = f"{e.matcher.describe()} = {expected}"
+                refs = sorted({str(v).split("×")[0] for v in (e.matcher.value,
+                               e.matcher.minimum, e.matcher.maximum) if isinstance(v, Ref)})
+                expected = f"{expected} ({', '.join(refs)})"
             self.add(step, prefix + e.signal, expected, got, ok, e.line, detail, elapsed)
 
     def resolve(self, step, e, prefix="", elapsed=0.0) -> Matcher | None:
@@ -432,11 +436,12 @@ def _trend_ok(vals: list[float], direction: str) -> bool:
 
 
 def _sleep_until(target: float) -> None:
+    # Plain sleeps, no spinning: the device may share this process (and its GIL).
     while True:
         delay = target - time.perf_counter()
         if delay <= 0:
             return
-        time.sleep(delay if delay > 0.002 else delay / 2 if delay > 0.0002 else 0)
+        time.sleep(delay)
 
 
 def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
@@ -461,7 +466,8 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
     if not external and interface is None:
         kwargs = {"interface": "virtual",
                   "channel": channel or f"vinjector-scenario-{os.getpid()}-{next(_channel_ids)}"}
-    factory = bus_factory or can.Bus
+    if bus_factory is None:
+        from vinjector.device.bus import open_bus as bus_factory  # python-can's config
     report = ScenarioReport(scenario.name, str(scenario.path or ""))
     bar = _Progress(scenario, progress)
     with contextlib.ExitStack() as stack:
@@ -469,7 +475,7 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
             if not external:
                 stack.enter_context(_in_process_device(
                     scenario, kwargs.get("interface"), kwargs.get("channel"), db, recorder))
-            bus = factory(**kwargs)
+            bus = bus_factory(**kwargs)
             stack.callback(bus.shutdown)
         except Exception as exc:  # noqa: BLE001 - the report says why nothing ran
             report.error = f"could not start: {type(exc).__name__}: {exc}"
