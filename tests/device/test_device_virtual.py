@@ -290,3 +290,14 @@ def test_stuck_open_needle_keeps_being_answered_after_a_long_gap(monkeypatch):
         assert first.status == second.status == Status.INJECTOR_FAULT
         assert second.quantity_mg == first.quantity_mg
         assert dev.stats().rejected_by_status == {}
+
+
+@pytest.mark.vinjector(workers=2)
+def test_two_workers_keep_each_injector_in_order(vinjector_device, ecu):
+    ecu.send_engine_state(900)
+    handles = [ecu.send_command(1 + i % 4, "MAIN", 700 + 10 * i) for i in range(24)]
+    results = [ecu.await_result(h) for h in handles]
+    assert all(r.status == Status.OK for r in results)
+    assert [r.cylinder for r in results] == [1 + i % 4 for i in range(24)]
+    assert vinjector_device.stats().shots_simulated == 24
+    assert len(vinjector_device._worker_threads) == 2

@@ -163,7 +163,11 @@ class Device:
       DBC. The device does not close it.
     - ``trace_interval_s``: sample interval of the shot traces handed to
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
-    - ``queue_limit``: commands waiting for simulation before OVERLOAD (default 128);
+    - ``workers``: simulation threads (default 1); cylinder ``c`` goes to worker
+      ``(c - 1) % workers``, so each injector's pulses stay in order. More than one helps
+      only where the compiled model releases the GIL.
+    - ``queue_limit``: commands waiting for simulation (per worker) before OVERLOAD
+      (default 128);
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
@@ -191,9 +195,11 @@ class Device:
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
-                 drain_timeout_s: float = 2.0) -> None:
+                 drain_timeout_s: float = 2.0, workers: int = 1) -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
+        if not 1 <= workers <= 8:
+            raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
         if queue_limit < 1:
             raise ValueError(f"queue_limit = {queue_limit} is outside the allowed range >= 1")
         if not 0.001 <= status_period_s <= 10.0:
@@ -248,8 +254,11 @@ class Device:
         self._state = DeviceState.STARTING
         self._seq = itertools.count()
 
-        self._queue: collections.deque[_Job] = collections.deque()
-        self._queue_cv = threading.Condition()
+        self.workers = int(workers)
+        self._queue_lock = threading.Lock()
+        self._queues: list[collections.deque[_Job]] = [collections.deque()
+                                                       for _ in range(self.workers)]
+        self._queue_cvs = [threading.Condition(self._queue_lock) for _ in range(self.workers)]
         self._pending: list[_Pending] = []
         self._timer_cv = threading.Condition()
         self._rx_stop = threading.Event()
@@ -305,11 +314,16 @@ class Device:
         self._state = DeviceState.NO_ENGINE_STATE
         self._started = True
         self._record_metadata()
-        for name, target in (("rx", self._rx_loop), ("sim", self._worker_loop),
-                             ("timer", self._timer_loop)):
-            thread = threading.Thread(target=target, name=f"vinjector-{name}", daemon=True)
+        self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-rx",
+                                           daemon=True)
+        self._worker_threads = [
+            threading.Thread(target=self._worker_loop, args=(w,), name=f"vinjector-sim{w}",
+                             daemon=True) for w in range(self.workers)]
+        self._timer_thread = threading.Thread(target=self._timer_loop, name="vinjector-timer",
+                                              daemon=True)
+        self._threads = [self._rx_thread, *self._worker_threads, self._timer_thread]
+        for thread in self._threads:
             thread.start()
-            self._threads.append(thread)
         log.info("device started: %s", self.describe())
         return self
 
@@ -328,19 +342,20 @@ class Device:
         self._stopped = True
         self._state = DeviceState.STOPPING
         self._rx_stop.set()
-        rx = self._threads[0]
-        rx.join(timeout)
+        self._rx_thread.join(timeout)
         self._accepting = False
         self._drain_bus()
-        with self._queue_cv:
+        with self._queue_lock:
             self._worker_stop = True
             self._drain_deadline = time.perf_counter() + self.drain_timeout_s
-            self._queue_cv.notify_all()
-        self._threads[1].join(timeout)
+            for cv in self._queue_cvs:
+                cv.notify_all()
+        for thread in self._worker_threads:
+            thread.join(timeout)
         with self._timer_cv:
             self._timer_stop = True
             self._timer_cv.notify_all()
-        self._threads[2].join(timeout)
+        self._timer_thread.join(timeout)
         if self._bus_given is None and self.bus is not None:
             self.bus.shutdown()
         log.info("device stopped: %s", self.stats())
@@ -658,7 +673,7 @@ class Device:
             log.debug("TEST_FaultControl discarded: %s", problem[1])
             return
         targets = range(self.injector_count) if cylinder == "ALL" else [cylinder - 1]
-        with self._queue_cv:
+        with self._queue_lock:
             for index in targets:
                 if self._faults[index] != fault:
                     # A changed fault is a bench intervention: the injector starts from rest
@@ -719,18 +734,20 @@ class Device:
                        engine=engine, fault=self._faults[values["Cylinder"] - 1],
                        record=record)
             record["fault"] = job.fault.to_dict() if job.fault is not None else None
-            with self._queue_cv:
+            w = (job.cylinder - 1) % self.workers
+            queue = self._queues[w]
+            with self._queue_lock:
                 if not self._accepting or self._worker_stop:
                     problem = (Status.OVERLOAD, "device stopping")
-                elif len(self._queue) >= self.queue_limit:
-                    problem = (Status.OVERLOAD, f"{len(self._queue)} commands waiting for "
+                elif len(queue) >= self.queue_limit:
+                    problem = (Status.OVERLOAD, f"{len(queue)} commands waiting for "
                                f"simulation; the allowed queue is {self.queue_limit}")
                 elif len(self._pending) >= self.max_in_flight:
                     problem = (Status.OVERLOAD, f"{len(self._pending)} results pending; the "
                                f"allowed number is {self.max_in_flight}")
                 else:
-                    self._queue.append(job)
-                    self._queue_cv.notify()
+                    queue.append(job)
+                    self._queue_cvs[w].notify()
                     record.update(status="ACCEPTED", reason="")
                     self._rec.command(record)
                     return
@@ -741,14 +758,15 @@ class Device:
         self._answer(cyl_raw, pulse_raw, counter, status, rx_time, reason=reason)
 
     # ---- simulation --------------------------------------------------------------------
-    def _worker_loop(self) -> None:
+    def _worker_loop(self, w: int = 0) -> None:
+        queue, cv = self._queues[w], self._queue_cvs[w]
         while True:
-            with self._queue_cv:
-                while not self._queue and not self._worker_stop:
-                    self._queue_cv.wait()
-                if not self._queue:
+            with cv:
+                while not queue and not self._worker_stop:
+                    cv.wait()
+                if not queue:
                     return
-                job = self._queue.popleft()
+                job = queue.popleft()
                 late = self._worker_stop and time.perf_counter() > self._drain_deadline
             if late:
                 self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
@@ -760,7 +778,7 @@ class Device:
         index = job.cylinder - 1
         engine = job.engine
         if self._reset_pending:
-            with self._queue_cv:
+            with self._queue_lock:
                 if index in self._reset_pending and job.fault is self._faults[index]:
                     self._reset_pending.discard(index)
                     self._injectors[index].reset()
