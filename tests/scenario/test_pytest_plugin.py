@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from importlib.metadata import entry_points
 
 from vinjector.scenario.pytest_plugin import _planned_seconds
 from vinjector.scenario import parse_text
@@ -37,8 +38,12 @@ def test_scenario_files_are_collected_and_run_as_items(tmp_path):
     (folder / "typo.toml").write_text("[[steps]]\nkind = 'injct'\n")
     (folder / "pyproject.toml").write_text("[tool.x]\na = 1\n")  # not a scenario: skipped
     (tmp_path / "other.toml").write_text("[[steps]]\nkind = 'wait'\n")  # not in scenarios/
+    # Registered through the pytest11 entry point; loaded by hand where it is not.
+    registered = any(ep.value == "vinjector.scenario.pytest_plugin"
+                     for ep in entry_points(group="pytest11"))
+    load = [] if registered else ["-p", "vinjector.scenario.pytest_plugin"]
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-p", "vinjector.scenario.pytest_plugin",
+        [sys.executable, "-m", "pytest", *load,
          "-p", "no:cacheprovider", "-p", "no:randomly", "scenarios", "-rA", "-q",
          "--junitxml", str(tmp_path / "j.xml")],
         cwd=tmp_path, capture_output=True, text=True, timeout=120)

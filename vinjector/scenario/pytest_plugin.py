@@ -8,7 +8,7 @@ shows each with its line. Scenarios that take longer than 10 s (``soak.toml``) g
 
 Options: ``--scenario-interface`` / ``--scenario-channel`` put the runner (and in-process
 devices) on a given python-can bus; ``--scenario-dbc`` checks against another DBC.
-Enable with ``-p vinjector.scenario.pytest_plugin`` (or through the project's plugin).
+Registered as the ``pytest11`` entry point ``vinjector-scenarios``.
 """
 
 from __future__ import annotations
