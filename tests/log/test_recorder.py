@@ -76,7 +76,8 @@ def test_round_trip(tmp_path, writer):
         assert got.is_rx == is_rx
 
     commands = [m.data for m in log.messages(topic_filter=lambda t: t.endswith("/command"))]
-    assert sorted(map(json.dumps, commands)) == sorted(json.dumps(c) for c in sent["commands"][:40] + [])
+    # JSON null is never written: None-valued fields come back absent
+    assert sorted(map(json.dumps, commands)) == sorted(json.dumps(S.drop_none(c)) for c in sent["commands"])
     unassigned = [m.data for m in log.messages(S.TOPIC_COMMAND_UNASSIGNED)]
     assert unassigned == [{"status": "BAD_DLC", "reason": "dlc 3"}]
     results = [m.data for m in log.messages(topic_filter=lambda t: t.endswith("/result"))]
@@ -92,8 +93,8 @@ def test_round_trip(tmp_path, writer):
         m = shots[(inj, start)]
         assert m.topic == f"/injector/{inj}/shot"
         assert m.log_time_ns == start
-        assert m.data["result"] == result.to_dict()
-        assert m.data["inputs"] == result.inputs
+        assert m.data["result"] == S.drop_none(result.to_dict())
+        assert m.data["inputs"] == S.drop_none(result.inputs)
         assert m.data["quantity_mg"] == result.quantity_mg
         assert m.data["parameters_id"] == 1
         if result.trace is None:
@@ -188,3 +189,17 @@ def test_validator_subset():
     assert validate_instance({k: v for k, v in good.items() if k != "dlc"}, schema)
     assert validate_instance(True, {"type": "integer"})
     assert validate_instance({}, {"type": "object", "patternProperties": {}})  # unsupported keyword
+
+
+def test_every_schema_is_readable_by_foxglove():
+    from vinjector.log.validate import foxglove_schema_errors
+
+    schemas = [v for k, v in vars(S).items() if k.endswith("_SCHEMA") and isinstance(v, dict)]
+    assert len(schemas) >= 9
+    for schema in schemas:
+        assert foxglove_schema_errors(schema) == [], schema["title"]
+    # what Foxglove's parseJsonSchema rejects
+    assert foxglove_schema_errors({"type": "object", "properties": {"x": {"type": ["number", "null"]}}})
+    assert foxglove_schema_errors({"type": "object"})
+    assert foxglove_schema_errors({"type": "object", "properties": {"o": {"type": "object"}}})
+    assert foxglove_schema_errors({"type": "object", "properties": {"a": {"type": "array", "items": {}}}})

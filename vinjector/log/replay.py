@@ -191,7 +191,8 @@ def verify(
                 bad_keys.add(key)
         if rerun is not None:
             diffs: list[tuple[str, Any, Any]] = []
-            _compare(m.data["result"], S.jsonable(rerun.to_dict()), "", rtol, diffs)
+            _compare(S.drop_none(m.data["result"]), S.drop_none(S.jsonable(rerun.to_dict())), "",
+                     rtol, diffs)
             for what, a, b in diffs:
                 fail(Mismatch(injector, m.log_time_ns, index, what, a, b))
             if diffs:

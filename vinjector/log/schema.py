@@ -70,14 +70,10 @@ TRACE_STORED = tuple(TRACE_FIELDS[name][0] for name in TRACE_SIGNALS)
 
 
 def trace_to_stored(name: str, values) -> list:
-    """One SI trace array -> its stored integer list (non-finite -> None)."""
+    """One SI trace array -> its stored integer list (non-finite values -> 0)."""
     field_, scale = TRACE_FIELDS[name]
     a = np.asarray(values, dtype=float) * scale
-    finite = np.isfinite(a)
-    ints = np.rint(np.where(finite, a, 0.0)).astype(np.int64)
-    if finite.all():
-        return ints.tolist()
-    return [v if ok else None for v, ok in zip(ints.tolist(), finite.tolist())]
+    return np.rint(np.where(np.isfinite(a), a, 0.0)).astype(np.int64).tolist()
 
 
 def trace_from_stored(message: dict) -> dict[str, np.ndarray]:
@@ -86,7 +82,7 @@ def trace_from_stored(message: dict) -> dict[str, np.ndarray]:
     for name in TRACE_SIGNALS:
         field_, scale = TRACE_FIELDS[name]
         values = message.get(field_) or []
-        out[name] = np.array([np.nan if v is None else v for v in values], dtype=float) / scale
+        out[name] = np.asarray(values, dtype=float) / scale
     return out
 
 
@@ -175,20 +171,43 @@ def dumps(obj: Any) -> bytes:
 
 # --------------------------------------------------------------------------------------
 # Schemas
+#
+# Foxglove (and Lichtblick) turn a channel's JSON schema into field definitions with
+# ``parseJsonSchema`` (mcap-support): the root and every nested object must be
+# ``"type": "object"`` with ``"properties"``, every property has ONE type of boolean,
+# string, number, integer, object or array, and array items one type too -- a type list
+# such as ``["number", "null"]`` makes the whole topic unreadable. So the schemas below use
+# single types only, and the writer never writes JSON null: a field whose value is None is
+# left out (``drop_none``). ``vinjector.log.validate.foxglove_schema_errors`` checks this.
 
 _NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
 _INT = {"type": "integer"}
 _BOOL = {"type": "boolean"}
+_STRING = {"type": "string"}
+_FREE = {"type": "object", "properties": {}}  # any object (Foxglove lists no fields)
 
-FRAME_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.CanFrame",
-    "description": "A raw CAN frame as seen on the bus.",
-    "type": "object",
-    "properties": {
+
+def _obj(properties: dict[str, Any], title: str | None = None, description: str | None = None,
+         *, required: tuple[str, ...] = (), closed: bool = False) -> dict[str, Any]:
+    schema: dict[str, Any] = {}
+    if title:
+        schema["title"] = title
+    if description:
+        schema["description"] = description
+    schema["type"] = "object"
+    schema["properties"] = properties
+    if required:
+        schema["required"] = list(required)
+    if closed:
+        schema["additionalProperties"] = False
+    return schema
+
+
+FRAME_SCHEMA: dict[str, Any] = _obj(
+    {
         "timestamp": {"type": "number", "description": "bus timestamp, s (python-can)"},
         "arbitration_id": {"type": "integer", "minimum": 0, "maximum": 0x1FFFFFFF},
-        "id_hex": {"type": "string"},
+        "id_hex": _STRING,
         "is_extended_id": _BOOL,
         "is_remote_frame": _BOOL,
         "is_error_frame": _BOOL,
@@ -198,176 +217,207 @@ FRAME_SCHEMA: dict[str, Any] = {
         "is_rx": _BOOL,
         "dlc": {"type": "integer", "minimum": 0, "maximum": 64},
         "data": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}},
-        "channel": {"type": ["string", "integer", "null"]},
+        "channel": {"type": "string", "description": "python-can channel (absent: None)"},
+        "channel_is_int": {"type": "boolean", "description": "the channel was an int"},
     },
-    "required": ["timestamp", "arbitration_id", "is_extended_id", "dlc", "data"],
-    "additionalProperties": False,
-}
+    "vinjector.CanFrame",
+    "A raw CAN frame as seen on the bus.",
+    required=("timestamp", "arbitration_id", "is_extended_id", "dlc", "data"),
+    closed=True,
+)
 
-TRACE_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.ShotTrace",
-    "description": "The full trace of one shot; all arrays have the same length. Plot "
-    "against time_ns[:] (Plot panel, x-axis 'Message path', data range 'latest'). "
-    "Integers in the units named: 1 ns, 1 mV, 1 mA, 1 nm, 1 kPa, 1 mg/s, 1 ug.",
-    "type": "object",
-    "properties": {
+TRACE_SCHEMA: dict[str, Any] = _obj(
+    {
         "injector": _INT,
         "start_time_ns": _INT,
         "sample_count": _INT,
-        **{
-            name: {"type": "array", "items": {"type": ["integer", "null"]}}
-            for name in TRACE_STORED
-        },
+        "nonfinite_samples": {"type": "integer", "description": "values that were NaN/inf (stored as 0)"},
+        **{name: {"type": "array", "items": _INT} for name in TRACE_STORED},
     },
-    "required": ["injector", "start_time_ns", "sample_count", *TRACE_STORED],
-    "additionalProperties": False,
-}
+    "vinjector.ShotTrace",
+    "The full trace of one shot; all arrays have the same length. Plot against "
+    "time_ns[:] (Plot panel, x-axis 'Message path', data range 'latest'). Integers in the "
+    "units named: 1 ns, 1 mV, 1 mA, 1 nm, 1 kPa, 1 mg/s, 1 ug.",
+    required=("injector", "start_time_ns", "sample_count", *TRACE_STORED),
+    closed=True,
+)
 
-TRACE_SAMPLE_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.ShotTraceSample",
-    "description": "One sample of a shot's trace; log time = start of energizing + time_ns.",
-    "type": "object",
-    "properties": {
+TRACE_SAMPLE_SCHEMA: dict[str, Any] = _obj(
+    {"injector": _INT, "start_time_ns": _INT, **{name: _INT for name in TRACE_STORED}},
+    "vinjector.ShotTraceSample",
+    "One sample of a shot's trace; log time = start of energizing + time_ns.",
+    required=("injector", "start_time_ns", *TRACE_STORED),
+    closed=True,
+)
+
+_INPUTS = _obj({
+    "energizing_time_s": _NUM,
+    "rail_pressure_pa": _NUM,
+    "supply_voltage_v": _NUM,
+    "fuel_temperature_c": _NUM,
+    "duration_s": _NUM,
+    "sample_interval_s": _NUM,
+    "solver": _STRING,
+    "fault": _FREE,
+    "initial_state": _FREE,
+}, description="simulate_shot() keyword arguments (absent = None)")
+
+_RESULT = _obj({
+    "quantity_mg": _NUM,
+    "hydraulic_delay_s": _NUM,
+    "injection_duration_s": _NUM,
+    "start_of_injection_s": _NUM,
+    "end_of_injection_s": _NUM,
+    "peak_rate_mg_per_ms": _NUM,
+    "end_time_s": _NUM,
+    "at_rest": _BOOL,
+    "injected": _BOOL,
+    "solver": _STRING,
+    "inputs": _INPUTS,
+    "final_state": _FREE,
+}, description="ShotResult.to_dict() (absent = None)")
+
+SHOT_SCHEMA: dict[str, Any] = _obj(
+    {
         "injector": _INT,
         "start_time_ns": _INT,
-        **{name: {"type": ["integer", "null"]} for name in TRACE_STORED},
-    },
-    "required": ["injector", "start_time_ns", *TRACE_STORED],
-    "additionalProperties": False,
-}
-
-SHOT_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.Shot",
-    "description": "Summary of one simulated shot (ShotResult.to_dict()) and the exact "
-    "simulate_shot() keyword arguments that reproduce it.",
-    "type": "object",
-    "properties": {
-        "injector": _INT,
-        "start_time_ns": _INT,
-        "result": {"type": "object"},
-        "inputs": {"type": "object"},
-        "parameters_id": {"type": ["integer", "null"]},
-        "quantity_mg": _NUM_OR_NULL,
-        "hydraulic_delay_us": _NUM_OR_NULL,
-        "injection_duration_us": _NUM_OR_NULL,
-        "energizing_time_us": _NUM_OR_NULL,
-        "rail_pressure_bar": _NUM_OR_NULL,
-        "injected": {"type": ["boolean", "null"]},
+        "result": _RESULT,
+        "inputs": _INPUTS,
+        "parameters_id": _INT,
+        "quantity_mg": _NUM,
+        "hydraulic_delay_us": _NUM,
+        "injection_duration_us": _NUM,
+        "energizing_time_us": _NUM,
+        "rail_pressure_bar": _NUM,
+        "injected": _BOOL,
         "has_trace": _BOOL,
     },
-    "required": ["injector", "start_time_ns", "result", "inputs"],
-    "additionalProperties": False,
-}
+    "vinjector.Shot",
+    "Summary of one simulated shot (ShotResult.to_dict()) and the exact simulate_shot() "
+    "keyword arguments that reproduce it; fields whose value is None are absent.",
+    required=("injector", "start_time_ns", "result", "inputs"),
+    closed=True,
+)
 
-PARAMETERS_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.InjectorParameters",
-    "description": "An injector's full parameter set (InjectorParameters.to_dict()).",
-    "type": "object",
-    "properties": {
-        "injector": _INT,
-        "parameters_id": _INT,
-        "parameters": {"type": "object"},
-    },
-    "required": ["injector", "parameters_id", "parameters"],
-    "additionalProperties": False,
-}
+PARAMETERS_SCHEMA: dict[str, Any] = _obj(
+    {"injector": _INT, "parameters_id": _INT, "parameters": _FREE},
+    "vinjector.InjectorParameters",
+    "An injector's full parameter set (InjectorParameters.to_dict()).",
+    required=("injector", "parameters_id", "parameters"),
+    closed=True,
+)
 
-LOG_STATS_SCHEMA: dict[str, Any] = {
-    "title": "vinjector.LogStats",
-    "description": "The recorder's counters: messages written and dropped, by kind.",
-    "type": "object",
-    "properties": {
-        "written": {"type": "object", "additionalProperties": _INT},
-        "dropped": {"type": "object", "additionalProperties": _INT},
+LOG_STATS_SCHEMA: dict[str, Any] = _obj(
+    {
+        "written": _FREE,
+        "dropped": _FREE,
         "dropped_total": _INT,
         "max_queue_depth": _INT,
         "queue_size": _INT,
     },
-    "required": ["written", "dropped", "dropped_total"],
-    "additionalProperties": False,
-}
+    "vinjector.LogStats",
+    "The recorder's counters: items written and dropped, by kind.",
+    required=("written", "dropped", "dropped_total"),
+    closed=True,
+)
 
 
 def record_schema(title: str, description: str, properties: dict[str, Any]) -> dict[str, Any]:
     """A schema for the device's decoded records (command/result/status).
 
     The device owns their fields: the schema names the documented ones (so Foxglove offers
-    them in message paths) with permissive types, requires none, and allows others.
+    them in message paths), requires none, and allows others.
     """
-    return {
-        "title": title,
-        "description": description,
-        "type": "object",
-        "properties": properties,
-        "additionalProperties": True,
-    }
+    return _obj(properties, title, description)
 
-
-_ANY_ID = {"type": ["string", "integer", "null"]}
-_STR = {"type": ["string", "null"]}
-_OBJ = {"type": ["object", "null"]}
 
 COMMAND_SCHEMA = record_schema(
     "vinjector.Command",
     "A decoded ECU_InjectionCmd, accepted (status ACCEPTED) or rejected (status and reason).",
     {
-        "time_ns": {"type": "integer"},
-        "frame_id": {"type": ["integer", "null"]},
-        "data": {"type": ["string", "array", "null"]},
-        "cylinder": {"type": ["integer", "null"]},
-        "pulse_type": _ANY_ID,
-        "counter": {"type": ["integer", "null"]},
-        "energizing_time_us": _NUM_OR_NULL,
-        "start_delay_us": _NUM_OR_NULL,
-        "rail_pressure_bar": _NUM_OR_NULL,
-        "fuel_temperature_c": _NUM_OR_NULL,
-        "supply_voltage_v": _NUM_OR_NULL,
-        "fault": _OBJ,
-        "status": _STR,
-        "reason": _STR,
+        "time_ns": _INT,
+        "frame_id": _INT,
+        "data": _STRING,
+        "cylinder": _INT,
+        "pulse_type": _STRING,
+        "counter": _INT,
+        "energizing_time_us": _NUM,
+        "start_delay_us": _NUM,
+        "rail_pressure_bar": _NUM,
+        "fuel_temperature_c": _NUM,
+        "supply_voltage_v": _NUM,
+        "fault": _FREE,
+        "status": _STRING,
+        "reason": _STRING,
     },
 )
 RESULT_SCHEMA = record_schema(
     "vinjector.InjectionResult",
     "A VINJ_InjectionResult as sent, with the command-to-result latency and the shot summary.",
     {
-        "time_ns": {"type": "integer"},
-        "rx_time_ns": {"type": ["integer", "null"]},
-        "cylinder": {"type": ["integer", "null"]},
-        "pulse_type": _ANY_ID,
-        "cmd_counter": {"type": ["integer", "null"]},
-        "status": _STR,
-        "quantity_mg": _NUM_OR_NULL,
-        "hydraulic_delay_us": _NUM_OR_NULL,
-        "injection_duration_us": _NUM_OR_NULL,
-        "latency_us": _NUM_OR_NULL,
-        "reason": _STR,
-        "shot": _OBJ,
+        "time_ns": _INT,
+        "rx_time_ns": _INT,
+        "cylinder": _INT,
+        "pulse_type": _STRING,
+        "cmd_counter": _INT,
+        "status": _STRING,
+        "quantity_mg": _NUM,
+        "hydraulic_delay_us": _NUM,
+        "injection_duration_us": _NUM,
+        "latency_us": _NUM,
+        "reason": _STRING,
+        "shot": _RESULT,
     },
 )
 STATUS_SCHEMA = record_schema(
     "vinjector.Status",
     "A VINJ_Status / VINJ_Status2 pair as sent, every signal by name.",
     {
-        "time_ns": {"type": "integer"},
-        "DeviceState": _ANY_ID,
-        "ShotsSimulated": _NUM_OR_NULL,
-        "CommandsRejected": _NUM_OR_NULL,
-        "TimingMode": _ANY_ID,
-        "Overruns": _NUM_OR_NULL,
-        "WorstLatency": _NUM_OR_NULL,
-        "FramesIgnored": _NUM_OR_NULL,
+        "time_ns": _INT,
+        "DeviceState": _STRING,
+        "ShotsSimulated": _NUM,
+        "CommandsRejected": _NUM,
+        "TimingMode": _STRING,
+        "Overruns": _NUM,
+        "WorstLatency": _NUM,
+        "FramesIgnored": _NUM,
     },
 )
 
 
+def drop_none(value: Any) -> Any:
+    """``value`` without the dict entries whose value is None (recursively): the log
+    never writes JSON null (see above); an absent field means None."""
+    if isinstance(value, dict):
+        return {k: drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [drop_none(v) for v in value]
+    return value
+
+
+def conform(value: Any, schema: dict[str, Any]) -> Any:
+    """Fit a (JSON-able, None-free) record to its schema where a declared string field
+    holds a number (e.g. a raw pulse type that has no choice name): it becomes its text."""
+    if not isinstance(value, dict):
+        return value
+    props = schema.get("properties") or {}
+    out = {}
+    for key, v in value.items():
+        sub = props.get(key)
+        if sub is not None:
+            t = sub.get("type")
+            if t == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = str(v)
+            elif t == "object" and isinstance(v, dict):
+                v = conform(v, sub)
+        out[key] = v
+    return out
+
+
+
 def frame_dict(msg: Any, is_rx: bool | None = None) -> dict[str, Any]:
     """A ``can.Message`` as a frame message (see ``FRAME_SCHEMA``)."""
-    data = list(bytes(msg.data or b""))
-    channel = msg.channel
-    if channel is not None and not isinstance(channel, (str, int)):
-        channel = str(channel)
-    return {
+    d = {
         "timestamp": float(msg.timestamp),
         "arbitration_id": int(msg.arbitration_id),
         "id_hex": f"0x{msg.arbitration_id:X}",
@@ -379,9 +429,14 @@ def frame_dict(msg: Any, is_rx: bool | None = None) -> dict[str, Any]:
         "error_state_indicator": bool(msg.error_state_indicator),
         "is_rx": bool(msg.is_rx if is_rx is None else is_rx),
         "dlc": int(msg.dlc),
-        "data": data,
-        "channel": channel,
+        "data": list(bytes(msg.data or b"")),
     }
+    channel = msg.channel
+    if channel is not None:
+        d["channel"] = str(channel)
+        if isinstance(channel, int) and not isinstance(channel, bool):
+            d["channel_is_int"] = True
+    return d
 
 
 def frame_message(d: dict[str, Any]) -> Any:
@@ -400,6 +455,13 @@ def frame_message(d: dict[str, Any]) -> Any:
         is_rx=d.get("is_rx", True),
         dlc=d["dlc"],
         data=bytes(d["data"]),
-        channel=d.get("channel"),
+        channel=_channel(d),
         check=False,
     )
+
+
+def _channel(d: dict[str, Any]) -> Any:
+    channel = d.get("channel")
+    if channel is not None and d.get("channel_is_int"):
+        return int(channel)
+    return channel

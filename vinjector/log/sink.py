@@ -147,11 +147,11 @@ class McapSink:
             topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
             self.add(topic, S.FRAME_SCHEMA, t, item[3])
         elif kind in ("command", "result"):
-            rec = S.jsonable(item[2])
-            self.add(record_topic(rec, kind), S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA,
-                     record_time(rec, t), rec)
+            schema = S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA
+            rec = S.conform(S.drop_none(S.jsonable(item[2])), schema)
+            self.add(record_topic(rec, kind), schema, record_time(rec, t), rec)
         elif kind == "status":
-            rec = S.jsonable(item[2])
+            rec = S.conform(S.drop_none(S.jsonable(item[2])), S.STATUS_SCHEMA)
             self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
         elif kind == "shot":
             self._shot(*item[1:])
@@ -181,7 +181,7 @@ class McapSink:
                 S.injector_topic(injector, "parameters"),
                 S.PARAMETERS_SCHEMA,
                 log_time,
-                {"injector": injector, "parameters_id": pid, "parameters": values},
+                {"injector": injector, "parameters_id": pid, "parameters": S.drop_none(values)},
             )
             name = S.parameters_metadata_name(injector) + ("" if pid == 1 else f".{pid}")
             self.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
@@ -189,12 +189,15 @@ class McapSink:
         inputs = shot.get("inputs") or {}
         shot["energizing_time_us"] = _scaled(inputs.get("energizing_time_s"), 1e6)
         shot["rail_pressure_bar"] = _scaled(inputs.get("rail_pressure_pa"), 1e-5)
+        shot = S.conform(S.drop_none(shot), S.SHOT_SCHEMA)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
         if trace is None:
             return
-        stored = _stored_trace(trace)
+        stored, nonfinite = _stored_trace(trace)
         n = len(stored["time_s"])
         message = {"injector": injector, "start_time_ns": start_time_ns, "sample_count": n}
+        if nonfinite:
+            message["nonfinite_samples"] = nonfinite
         for name in S.TRACE_SIGNALS:
             message[S.TRACE_FIELDS[name][0]] = stored[name]
         self.add(S.injector_topic(injector, "trace"), S.TRACE_SCHEMA, log_time, message)
@@ -212,20 +215,29 @@ class McapSink:
 _SCALES = np.array([S.TRACE_FIELDS[name][1] for name in S.TRACE_SIGNALS])[:, None]
 
 
-def _stored_trace(trace: Any) -> dict[str, list]:
-    """SI trace (stacked array or dict of arrays) -> stored integer lists by SI name."""
+def _stored_trace(trace: Any) -> tuple[dict[str, list], int]:
+    """SI trace (stacked array or dict of arrays) -> (stored integer lists by SI name,
+    number of non-finite values, stored as 0)."""
     if not isinstance(trace, dict):
         a = np.asarray(trace, dtype=float) * _SCALES  # one vectorised pass for all signals
-        if np.isfinite(a).all():
-            return dict(zip(S.TRACE_SIGNALS, np.rint(a).astype(np.int64).tolist()))
-        trace = dict(zip(S.TRACE_SIGNALS, trace))
+        finite = np.isfinite(a)
+        bad = int(a.size - np.count_nonzero(finite))
+        if bad:
+            a = np.where(finite, a, 0.0)
+        return dict(zip(S.TRACE_SIGNALS, np.rint(a).astype(np.int64).tolist())), bad
     t = trace.get("time_s")
     n = len(t) if t is not None else 0
-    return {
-        name: S.trace_to_stored(name, trace[name])
-        if trace.get(name) is not None and len(trace[name]) == n else [None] * n
-        for name in S.TRACE_SIGNALS
-    }
+    out, bad = {}, 0
+    for name in S.TRACE_SIGNALS:
+        values = trace.get(name)
+        if values is None or len(values) != n:
+            out[name] = [0] * n
+            bad += n
+        else:
+            arr = np.asarray(values, dtype=float)
+            bad += int(arr.size - np.count_nonzero(np.isfinite(arr)))
+            out[name] = S.trace_to_stored(name, arr)
+    return out, bad
 
 
 # ---------------------------------------------------------------------- normalizing

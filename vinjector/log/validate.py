@@ -7,7 +7,7 @@ grow past what is checked.
 
 ``check_file`` reads a file with the ``mcap`` library's own readers (CRC validation on)
 and reports: summary present, every message indexed, every message valid JSON matching its
-channel's schema.
+channel's schema, every schema one that Foxglove can parse (``foxglove_schema_errors``).
 """
 
 from __future__ import annotations
@@ -93,6 +93,52 @@ def validate_instance(value: Any, schema: dict[str, Any], path: str = "$") -> li
     return errors
 
 
+_FOXGLOVE_SCALARS = {"boolean", "string", "number", "integer"}
+
+
+def foxglove_schema_errors(schema: Any, path: str = "$") -> list[str]:
+    """What keeps Foxglove from reading a channel's JSON schema.
+
+    Mirrors ``parseJsonSchema`` of Foxglove's mcap-support (as in Lichtblick's
+    ``packages/mcap-support/src/parseJsonSchema.ts``): the root and every nested object must
+    be ``"type": "object"`` with ``"properties"``; each property has a single type of boolean,
+    string (no contentEncoding but base64), number, integer, object or array; array items
+    a single type of boolean, string, number, integer or object. Anything else -- a type
+    list like ``["number", "null"]``, ``"null"``, an object without properties -- throws
+    there and the topic cannot be shown.
+    """
+    if not isinstance(schema, dict) or schema.get("type") != "object":
+        return [f"{path}: must be \"type\": \"object\", got {schema.get('type') if isinstance(schema, dict) else schema!r}"]
+    props = schema.get("properties")
+    if not isinstance(props, dict):
+        return [f"{path}: an object schema needs \"properties\""]
+    errors: list[str] = []
+    for name, sub in props.items():
+        where = f"{path}.{name}"
+        t = sub.get("type") if isinstance(sub, dict) else None
+        if not isinstance(t, str):
+            errors.append(f"{where}: unsupported field type {t!r} (one type name needed)")
+        elif t in _FOXGLOVE_SCALARS:
+            if t == "string" and sub.get("contentEncoding") not in (None, "base64"):
+                errors.append(f"{where}: contentEncoding {sub.get('contentEncoding')!r}")
+        elif t == "object":
+            errors.extend(foxglove_schema_errors(sub, where))
+        elif t == "array":
+            items = sub.get("items")
+            it = items.get("type") if isinstance(items, dict) else None
+            if not isinstance(it, str):
+                errors.append(f"{where}[]: unsupported array item type {it!r}")
+            elif it == "object":
+                errors.extend(foxglove_schema_errors(items, where + "[]"))
+            elif it not in _FOXGLOVE_SCALARS:
+                errors.append(f"{where}[]: unsupported array item type {it!r}")
+            elif it == "string" and items.get("contentEncoding") is not None:
+                errors.append(f"{where}[]: contentEncoding on array items")
+        else:
+            errors.append(f"{where}: unsupported field type {t!r}")
+    return errors
+
+
 @dataclass
 class FileCheck:
     path: str
@@ -141,6 +187,8 @@ def check_file(path: str | os.PathLike, *, max_schema_errors: int = 50) -> FileC
                 if isinstance(record, Schema):
                     if record.encoding == "jsonschema":
                         schemas[record.id] = json.loads(record.data)
+                        for err in foxglove_schema_errors(schemas[record.id]):
+                            result.schema_errors.append(f"schema {record.name} (Foxglove): {err}")
                     else:
                         result.errors.append(
                             f"schema {record.id} ({record.name}) encoding {record.encoding!r}"
