@@ -259,3 +259,60 @@ def test_log_records_the_run_to_mcap(tmp_path, capsys):
     f = LogFile(log)
     assert f.metadata["vinjector.scenario"]["name"] == "failing"
     assert [a.name for a in f.attachments].count("failing.toml") == 1
+
+
+def test_trend_share_counts_status_and_silence_expectations(tmp_path):
+    text = textwrap.dedent("""\
+        [device]
+        injectors = 1
+        timing = "immediate"
+        [[steps]]
+        kind = "engine_state"
+        RailPressure = "500bar"
+        [[steps]]
+        kind = "sweep"
+        signal = "EnergizingTime"
+        values = ["3ms", "2ms", "1ms"]
+        command = { Cylinder = 1, PulseType = "MAIN" }
+        trend = { Quantity = "increasing" }
+        [[steps]]
+        kind = "stream"
+        rate = 500
+        count = 50
+        PulseType = "MAIN"
+        EnergizingTime = "500us"
+        expect = { Status = { equals = "OK", at_least = "90%" } }
+        [[steps]]
+        kind = "count_frames"
+        message = "VINJ_Status"
+        during = "300ms"
+        count = 10
+        [[steps]]
+        kind = "expect_message"
+        message = "VINJ_Status"
+        expect = { DeviceState = "STOPPING" }
+        [[steps]]
+        kind = "raw"
+        message = "ECU_InjectionCmd"
+        Cylinder = 1
+        PulseType = "MAIN"
+        EnergizingTime = 1000
+        expect = { reply = false }
+        """)
+    scenario, mistakes = parse_text(text, "kinds.toml")
+    assert mistakes == []
+    report = run_scenario(scenario)
+    rows = {(o.step, o.expectation): o for o in report.outcomes}
+    trend = rows[("2 sweep", "Quantity increasing")]
+    assert not trend.passed and "EnergizingTime 3000, 2000, 1000" in trend.detail
+    share = rows[("3 stream", "Status")]
+    assert share.passed and share.got == "50× OK" and share.expected == "OK for ≥ 90 %"
+    assert rows[("3 stream", "answered")].got.startswith("50/50")
+    count = rows[("4 count_frames", "VINJ_Status frames in 300 ms")]
+    assert not count.passed and count.got in ("2", "3", "4")
+    state = rows[("5 expect_message", "VINJ_Status.DeviceState")]
+    assert (state.expected, state.got, state.passed) == ("STOPPING", "READY", False)
+    silence = rows[("6 raw", "no reply in 100 ms")]
+    assert (silence.got, silence.passed) == ("1 results", False)
+    assert rows[("end", "no unrequested results")].passed
+    assert report.failures == 4

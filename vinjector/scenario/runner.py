@@ -176,6 +176,8 @@ class Runner:
                 else:
                     got = f"{len(answered)}× in {_fmt(min(nums))}..{_fmt(max(nums))}"
                 ok = True
+            if m.at_least is not None and answered:
+                ok = share_ok  # lost commands count against the share too
             detail = ""
             if bad:
                 detail = "; ".join(f"{p.tag or 'result'}: {e.signal} = {m.format(v)}"
