@@ -197,7 +197,7 @@ def test_verify_reproduces_pilot_main_interaction(tmp_path):
     injector = Injector(params)
     path = tmp_path / "pm.mcap"
     with McapRecorder(path, writer="thread") as rec:
-        rec.metadata("injector.1.parameters", {k: repr(v) for k, v in params.to_dict().items()})
+        rec.injector_parameters(1, params)
         t0 = time.time_ns()
         for k, (start, et) in enumerate([(0.0, 1.5e-3), (1.0e-3, 0.5e-3), (10e-3, 0.4e-3), (10.6e-3, 1e-3)]):
             shot = injector.fire(start, et, 800e5, sample_interval_s=10e-6)

@@ -202,6 +202,13 @@ class McapRecorder(Recorder):
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
         self._put((_ATTACHMENT, time.time_ns(), str(name), bytes(data), str(media_type)))
 
+    def injector_parameters(self, injector: int, params: Any) -> None:
+        """Record an injector's full parameter set as the device does (metadata
+        ``injector.N.parameters``, each value ``repr(float)``), which ``replay --verify``
+        uses. For logs written without a device (e.g. ``vinjector shot --log``)."""
+        values = params.to_dict() if hasattr(params, "to_dict") else dict(params)
+        self.metadata(S.parameters_metadata_name(injector), {k: repr(v) for k, v in values.items()})
+
     def attach_file(self, path: str | os.PathLike, media_type: str | None = None) -> None:
         """Attach a file (e.g. the DBC) under its base name."""
         p = os.fspath(path)
