@@ -66,6 +66,7 @@ def check_cmd(args) -> int:
         else:
             print(f"{path}: ok")
     if bad:
+        sys.stdout.flush()
         print(f"{bad} of {len(args.files)} files have mistakes", file=sys.stderr)
     return 1 if bad else 0
 
