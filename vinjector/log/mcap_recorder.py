@@ -271,7 +271,7 @@ class McapRecorder(Recorder):
     def _plain(self, item: tuple) -> tuple:
         kind, t = item[0], item[1]
         if kind == _FRAME:
-            return ("frame", t, item[2], S.frame_dict(item[3], is_rx=item[2] == "rx"))
+            return ("frame", t, item[2], S.frame_tuple(item[3], item[2] == "rx"))
         if kind == _SHOT:
             return shot_item(t, item[2], item[3], item[4], self._params)
         if kind in (_COMMAND, _RESULT, _STATUS):

@@ -439,6 +439,46 @@ def frame_dict(msg: Any, is_rx: bool | None = None) -> dict[str, Any]:
     return d
 
 
+_EXT, _RTR, _ERR, _FD, _BRS, _ESI, _RX = (1 << i for i in range(7))
+
+
+def frame_tuple(msg: Any, is_rx: bool) -> tuple:
+    """A ``can.Message`` as a small tuple (cheap to pickle on the device's side);
+    ``frame_dict_from_tuple`` makes the frame message of it in the writer."""
+    flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+             | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
+             | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0)
+             | (_RX if is_rx else 0))
+    channel = msg.channel
+    if channel is not None and not isinstance(channel, (str, int)):
+        channel = str(channel)
+    return (float(msg.timestamp), int(msg.arbitration_id), flags, int(msg.dlc),
+            bytes(msg.data or b""), channel)
+
+
+def frame_dict_from_tuple(t: tuple) -> dict[str, Any]:
+    ts, arbitration_id, flags, dlc, data, channel = t
+    d = {
+        "timestamp": ts,
+        "arbitration_id": arbitration_id,
+        "id_hex": f"0x{arbitration_id:X}",
+        "is_extended_id": bool(flags & _EXT),
+        "is_remote_frame": bool(flags & _RTR),
+        "is_error_frame": bool(flags & _ERR),
+        "is_fd": bool(flags & _FD),
+        "bitrate_switch": bool(flags & _BRS),
+        "error_state_indicator": bool(flags & _ESI),
+        "is_rx": bool(flags & _RX),
+        "dlc": dlc,
+        "data": list(data),
+    }
+    if channel is not None:
+        d["channel"] = str(channel)
+        if isinstance(channel, int) and not isinstance(channel, bool):
+            d["channel_is_int"] = True
+    return d
+
+
 def frame_message(d: dict[str, Any]) -> Any:
     """A frame message back as a ``can.Message``."""
     import can

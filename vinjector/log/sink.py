@@ -3,7 +3,7 @@
 The recorder's writer (thread or process) and the python-can writer both use it. Items are
 plain data (see ``normalize``), so they can cross a process boundary by pickle:
 
-- ``("frame", t_ns, direction, frame_dict)``
+- ``("frame", t_ns, direction, frame)``: ``frame`` a frame dict or ``schema.frame_tuple``
 - ``("command" | "result" | "status", t_ns, record)``
 - ``("shot", t_ns, injector, start_time_ns, shot_dict, trace_arrays_or_None, params)``
   where ``params`` is ``None`` or ``(parameters_id, parameters_dict)`` when new
@@ -145,7 +145,10 @@ class McapSink:
         kind, t = item[0], item[1]
         if kind == "frame":
             topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
-            self.add(topic, S.FRAME_SCHEMA, t, item[3])
+            frame = item[3]
+            if isinstance(frame, tuple):
+                frame = S.frame_dict_from_tuple(frame)
+            self.add(topic, S.FRAME_SCHEMA, t, frame)
         elif kind in ("command", "result"):
             schema = S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA
             rec = S.conform(S.drop_none(S.jsonable(item[2])), schema)
