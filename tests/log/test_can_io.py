@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import _thread
-import os
 import signal
 import subprocess
 import sys
@@ -12,7 +11,6 @@ import time
 from importlib.metadata import entry_points
 
 import can
-import pytest
 
 from vinjector.log.can_io import McapReader, McapWriter
 from vinjector.log.validate import check_file
