@@ -281,7 +281,7 @@ def test_trend_share_counts_status_and_silence_expectations(tmp_path):
         count = 50
         PulseType = "MAIN"
         EnergizingTime = "500us"
-        expect = { Status = { equals = "OK", at_least = "90%" } }
+        expect = { Status = [{ one_of = ["OK", "OVERLOAD"] }, { equals = "OK", at_least = "90%" }] }
         [[steps]]
         kind = "count_frames"
         message = "VINJ_Status"
@@ -305,8 +305,9 @@ def test_trend_share_counts_status_and_silence_expectations(tmp_path):
     rows = {(o.step, o.expectation): o for o in report.outcomes}
     trend = rows[("2 sweep", "Quantity increasing")]
     assert not trend.passed and "EnergizingTime 3000, 2000, 1000" in trend.detail
-    share = rows[("3 stream", "Status")]
-    assert share.passed and share.got == "50× OK" and share.expected == "OK for ≥ 90 %"
+    statuses = [o for o in report.outcomes if o.step == "3 stream" and o.expectation == "Status"]
+    assert [(o.expected, o.got, o.passed) for o in statuses] == [
+        ("one of OK, OVERLOAD", "50× OK", True), ("OK for ≥ 90 %", "50× OK", True)]
     assert rows[("3 stream", "answered")].got.startswith("50/50")
     count = rows[("4 count_frames", "VINJ_Status frames in 300 ms")]
     assert not count.passed and count.got in ("2", "3", "4")

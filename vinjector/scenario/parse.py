@@ -436,9 +436,17 @@ class _Parser:
                 else:
                     out.reply = spec
             elif key in sigs:
-                m = self.matcher(sigs[key], spec, p)
-                if m is not None:
-                    out.expectations.append(Expectation(key, m, self.line(p)))
+                # An array: each element is one expectation on the signal (all must hold).
+                specs = list(enumerate(spec)) if isinstance(spec, list) else [(None, spec)]
+                if not specs:
+                    self.mistake(p, f"empty array of expectations on {key}",
+                                 '`Status = [{ one_of = [...] }, { equals = "OK", '
+                                 'at_least = "95%" }]`')
+                for i, sub in specs:
+                    sp = p if i is None else p + (i,)
+                    m = self.matcher(sigs[key], sub, sp)
+                    if m is not None:
+                        out.expectations.append(Expectation(key, m, self.line(sp)))
             else:
                 self.mistake(p, f"unknown result signal {key!r}",
                              _suggest(key, list(_REPLY_KEYS) + list(sigs)))
