@@ -29,12 +29,13 @@ from vinjector.wire import Status
 
 def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_us: int = 800,
              rail_bar: float = 800.0, recorder=None, grace_s: float = 2.0,
-             trace_interval_s: float | None = None, workers: int = 1) -> dict:
+             trace_interval_s: float | None = None, workers: int = 1,
+             simulation: str = "thread") -> dict:
     """Send ``rate`` commands/s for ``duration`` s (cylinders round robin); return figures."""
     channel = f"bench-{uuid.uuid4().hex[:8]}"
     with Device(interface="virtual", channel=channel, timing="immediate", injectors=injectors,
                 recorder=recorder, trace_interval_s=trace_interval_s,
-                workers=workers) as dev, \
+                workers=workers, simulation=simulation) as dev, \
             EcuClient(interface="virtual", channel=channel) as ecu:
         ecu.start_engine_state(rail_bar)
         time.sleep(0.05)
@@ -107,7 +108,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--injectors", type=int, default=4)
     ap.add_argument("--energizing-time-us", type=int, default=800)
-    ap.add_argument("--workers", type=int, default=1, help="device simulation threads")
+    ap.add_argument("--workers", type=int, default=1, help="device simulation workers")
+    ap.add_argument("--simulation", choices=("thread", "process"), default="thread",
+                    help="where the device computes shots (default thread)")
     ap.add_argument("--no-ceiling", action="store_true", help="skip the ceiling search")
     ap.add_argument("--ceiling-duration", type=float, default=3.0,
                     help="seconds per rate in the ceiling search (default 3)")
@@ -126,7 +129,7 @@ def main(argv=None) -> int:
         recorder = McapRecorder(args.log)
         trace = args.trace_interval_us * 1e-6 or None
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
-          f"injectors, MAIN {args.energizing_time_us} us at 800 bar, cylinders round robin"
+          f"injectors, simulation {args.simulation} x {args.workers}, MAIN {args.energizing_time_us} us at 800 bar, cylinders round robin"
           + (f", MCAP log {args.log}" if args.log else ""), flush=True)
     probe = stall_probe()
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
@@ -134,7 +137,8 @@ def main(argv=None) -> int:
           f"ms, max {probe['max_ms']:.1f} ms ({probe['over_10ms']} stalls > 10 ms in 2 s)",
           flush=True)
     main_run = run_rate(args.rate, args.duration, args.injectors, args.energizing_time_us,
-                        recorder=recorder, trace_interval_s=trace, workers=args.workers)
+                        recorder=recorder, trace_interval_s=trace, workers=args.workers,
+                        simulation=args.simulation)
     print(fmt(main_run), flush=True)
     target_ok = main_run["p99_ms"] <= 1.0 and main_run["lost"] == 0
     print(f"target p99 <= 1 ms, nothing lost at {args.rate:.0f} cmd/s: "
@@ -145,7 +149,8 @@ def main(argv=None) -> int:
         rate, low, high = max(args.rate, 500.0), None, None
         for _ in range(8):
             r = run_rate(rate, args.ceiling_duration, args.injectors, args.energizing_time_us,
-                         recorder=recorder, trace_interval_s=trace, workers=args.workers)
+                         recorder=recorder, trace_interval_s=trace, workers=args.workers,
+                        simulation=args.simulation)
             report["steps"].append(r)
             ok = passes(r, args.ceiling_p99_ms)
             print(("  pass " if ok else "  fail ") + fmt(r), flush=True)

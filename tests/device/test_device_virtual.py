@@ -301,3 +301,28 @@ def test_two_workers_keep_each_injector_in_order(vinjector_device, ecu):
     assert [r.cylinder for r in results] == [1 + i % 4 for i in range(24)]
     assert vinjector_device.stats().shots_simulated == 24
     assert len(vinjector_device._worker_threads) == 2
+
+
+def test_simulation_in_child_processes_gives_the_same_results():
+    outcomes = {}
+    for simulation in ("thread", "process"):
+        channel = f"sim-{simulation}"
+        with Device(interface="virtual", channel=channel, timing="immediate",
+                    simulation=simulation, workers=2, tolerance=0.02, seed=5) as dev, \
+                EcuClient(interface="virtual", channel=channel) as ecu:
+            ecu.send_engine_state(1100)
+            ecu.send_fault(2, "NOZZLE_COKING", flow_loss_pct=20)
+            results = []
+            for round_ in range(2):      # injectors at rest between rounds: deterministic
+                handles = [ecu.send_command(c, "MAIN", 600 + 100 * (c + 4 * round_))
+                           for c in (1, 2, 3, 4)]
+                results += [ecu.await_result(h, timeout=5) for h in handles]
+                time.sleep(REST_S)
+            outcomes[simulation] = [(r.status, r.quantity_mg, r.hydraulic_delay_us)
+                                    for r in results]
+            bad = ecu.inject(1, "MAIN", 800, start_delay_us=0)     # still answered after
+            assert bad.status == Status.OK
+        if simulation == "process":
+            assert all(not b.process.is_alive() for b in dev._backends.backends)
+    assert outcomes["thread"] == outcomes["process"]
+    assert all(s == Status.OK for s, _, _ in outcomes["process"])

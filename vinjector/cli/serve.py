@@ -66,6 +66,9 @@ def add_subparser(subparsers) -> None:
                    help="commands waiting for simulation before OVERLOAD (default 128)")
     p.add_argument("--workers", type=int, default=1,
                    help="simulation threads, cylinders shared among them (default 1)")
+    p.add_argument("--simulation", choices=("thread", "process"), default="thread",
+                   help="compute shots in the device's threads (default) or in child "
+                        "processes (no GIL contention, several cores; slower start)")
     p.add_argument("--log", default=None, metavar="RUN.mcap", help="record the run to MCAP")
     p.add_argument("--trace-interval", type=_trace_interval, default=None, metavar="DURATION",
                    help="sample interval of the shot traces in the log (default 10us with "
@@ -99,7 +102,8 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
     return dict(dbc=args.dbc, injectors=args.injectors, params=args.params,
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,
-                queue_limit=args.queue_limit, workers=args.workers)
+                queue_limit=args.queue_limit, workers=args.workers,
+                simulation=args.simulation)
 
 
 def run(args) -> int:

@@ -30,6 +30,7 @@ import can
 
 from vinjector.device.bus import bus_config, open_bus, supports_kernel_filters
 from vinjector.device.injectors import fault_is_reported, injector_fault, injector_parameters
+from vinjector.device.simulation import BACKENDS, make_backends
 from vinjector.log.recorder import Recorder
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
@@ -164,8 +165,11 @@ class Device:
     - ``trace_interval_s``: sample interval of the shot traces handed to
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
     - ``workers``: simulation threads (default 1); cylinder ``c`` goes to worker
-      ``(c - 1) % workers``, so each injector's pulses stay in order. More than one helps
-      only where the compiled model releases the GIL.
+      ``(c - 1) % workers``, so each injector's pulses stay in order.
+    - ``simulation``: ``"thread"`` (default: the injectors live in this process) or
+      ``"process"`` (each worker's injectors live in a child process: the model then holds
+      no GIL the receiver needs, and workers use several cores; about a second more
+      start-up per worker). Results are identical.
     - ``queue_limit``: commands waiting for simulation (per worker) before OVERLOAD
       (default 128);
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
@@ -195,9 +199,13 @@ class Device:
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
-                 drain_timeout_s: float = 2.0, workers: int = 1) -> None:
+                 drain_timeout_s: float = 2.0, workers: int = 1,
+                 simulation: str = "thread") -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
+        if simulation not in BACKENDS:
+            raise ValueError(f"simulation = {simulation!r} is not one of: {', '.join(BACKENDS)}")
+        self.simulation = simulation
         if not 1 <= workers <= 8:
             raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
         if queue_limit < 1:
@@ -231,10 +239,10 @@ class Device:
              "channel": getattr(bus, "channel_info", None)} if bus is not None
             else bus_config(interface, channel, **(bus_kwargs or {})))
 
-        from vinjector.physics import RAIL_PRESSURE_RANGE_PA, Injector
+        from vinjector.physics import RAIL_PRESSURE_RANGE_PA
 
         self.rail_pressure_range_pa = RAIL_PRESSURE_RANGE_PA
-        self._injectors = [Injector(p, solver=solver) for p in self.parameters]
+        self._backends = None
         self._faults: list[Any] = [None] * self.injector_count
         self._fault_types: list[FaultType] = [FaultType.NONE] * self.injector_count
 
@@ -302,10 +310,17 @@ class Device:
         """Compile the physics (first use), open the bus, start the threads."""
         if self._started:
             raise RuntimeError("device already started")
-        self._warm_up()
+        if self.simulation == "thread":
+            self._warm_up()
+        self._backends = make_backends(self.simulation, self.parameters, self.solver,
+                                       self.workers, self.trace_interval_s)
         if self.bus is None:
             interface, channel, kwargs = self._bus_args
-            self.bus = open_bus(interface, channel, **kwargs)
+            try:
+                self.bus = open_bus(interface, channel, **kwargs)
+            except BaseException:
+                self._backends.close()
+                raise
         if self.kernel_filters and supports_kernel_filters(self.bus):
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
                                   for i in (self._id_cmd, self._id_engine, self._id_fault)])
@@ -352,6 +367,7 @@ class Device:
                 cv.notify_all()
         for thread in self._worker_threads:
             thread.join(timeout)
+        self._backends.close()
         with self._timer_cv:
             self._timer_stop = True
             self._timer_cv.notify_all()
@@ -779,17 +795,22 @@ class Device:
         engine = job.engine
         if self._reset_pending:
             with self._queue_lock:
-                if index in self._reset_pending and job.fault is self._faults[index]:
+                reset = index in self._reset_pending and job.fault is self._faults[index]
+                if reset:
                     self._reset_pending.discard(index)
-                    self._injectors[index].reset()
+        else:
+            reset = False
         last = self._last_start[index]
         if last is not None and job.start_time_s - last > REST_AFTER_S:
             # Long after its last pulse an injector is at rest (the model follows a shot
             # at most 1 s; a needle stuck open would otherwise never settle).
-            self._injectors[index].reset()
+            reset = True
+        backend = self._backends.for_worker(index % self.workers)
         try:
-            shot = self._injectors[index].fire(
-                job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,
+            if reset:
+                backend.reset(index)
+            shot = backend.fire(
+                index, job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,
                 supply_voltage_v=engine.supply_voltage_v,
                 fuel_temperature_c=engine.fuel_temperature_c, fault=job.fault,
                 sample_interval_s=self.trace_interval_s)
