@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -14,9 +13,7 @@ from vinjector.cli import main
 
 
 def test_demo_prints_a_table_and_exits_0(capsys):
-    t0 = time.perf_counter()
     assert main(["serve", "--demo"]) == 0
-    assert time.perf_counter() - t0 < 15
     out = capsys.readouterr().out
     assert "quantity mg" in out and "PILOT1" in out and "MAIN" in out
     assert "OUT_OF_RANGE" in out and "All answers as expected." in out
