@@ -116,3 +116,17 @@ def test_map_csv_and_plot(capsys, tmp_path):
 def test_map_bad_range(capsys):
     code, _, err = run(capsys, "map", "--et", "1ms:2ms", "--out", "/dev/null")
     assert code == 2 and "START:STOP:STEP" in err
+
+
+def test_shot_and_map_log_to_mcap_and_replay_verifies(capsys, tmp_path):
+    from vinjector.log import LogFile
+
+    shot_log, map_log = tmp_path / "shot.mcap", tmp_path / "map.mcap"
+    assert run(capsys, "shot", "--et", "2ms", "--rail", "800bar", "--log", str(shot_log))[0] == 0
+    assert run(capsys, "map", "--et", "1ms:2ms:1ms", "--rail", "500bar", "--out",
+               str(tmp_path / "m.csv"), "--log", str(map_log))[0] == 0
+    shots = [m.data for m in LogFile(shot_log).messages(["/injector/1/shot"])]
+    assert len(shots) == 1 and shots[0]["inputs"]["rail_pressure_pa"] == 800e5
+    assert len(list(LogFile(map_log).messages(["/injector/1/shot"]))) == 2
+    for path in (shot_log, map_log):
+        assert run(capsys, "replay", str(path), "--verify")[0] == 0

@@ -20,6 +20,8 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--out", default="map.csv", metavar="FILE.csv")
     parser.add_argument("--plot", metavar="FILE.png")
     parser.add_argument("--workers", type=int, help="processes (default: all cores)")
+    parser.add_argument("--log", metavar="RUN.mcap",
+                        help="record every shot of the map (results, parameters) to MCAP")
     add_params_argument(parser)
     parser.add_argument("--json", action="store_true", help="print the map as JSON too")
     parser.set_defaults(func=run)
@@ -38,7 +40,18 @@ def run(args) -> int:
     with tqdm(total=len(ets) * len(rails), unit="shot", desc="map",
               disable=None) as bar:
         cmap = characteristic_map(params, ets, rails, workers=args.workers,
-                                  progress=bar.update)
+                                  progress=bar.update, keep_results=bool(args.log))
+    if args.log:
+        import time
+
+        from vinjector.log.mcap_recorder import McapRecorder
+
+        with McapRecorder(args.log, writer="thread") as rec:
+            rec.injector_parameters(1, params)
+            start_ns = time.time_ns()
+            # One shot per millisecond of log time, in map order (rail, then energizing time).
+            for k, result in enumerate(cmap.results):
+                rec.shot(1, start_ns + k * 1_000_000, result)
     with open(args.out, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["rail_pressure_bar", "energizing_time_us", "quantity_mg",

@@ -29,6 +29,8 @@ def add_subparser(subparsers) -> None:
                         "default to 15ms like the paper's figures)")
     parser.add_argument("--plot", metavar="FILE.png", help="write the six-panel plot")
     parser.add_argument("--csv", metavar="FILE.csv", help="write the sampled trace")
+    parser.add_argument("--log", metavar="RUN.mcap",
+                        help="record the shot (result, trace, parameters) to MCAP")
     add_params_argument(parser)
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.set_defaults(func=run)
@@ -41,11 +43,19 @@ def run(args) -> int:
     duration = args.duration
     if duration is None and args.plot:
         duration = max(15e-3, args.et + 10e-3)
-    want_trace = bool(args.plot or args.csv)
+    want_trace = bool(args.plot or args.csv or args.log)
     result = simulate_shot(args.et, args.rail, params, solver=args.solver,
                            supply_voltage_v=args.supply, fuel_temperature_c=args.fuel_temp,
                            sample_interval_s=args.sample if want_trace else None,
                            duration_s=duration)
+    if args.log:
+        import time
+
+        from vinjector.log.mcap_recorder import McapRecorder
+
+        with McapRecorder(args.log, writer="thread") as rec:
+            rec.injector_parameters(1, params)
+            rec.shot(1, time.time_ns(), result)
     if args.csv:
         columns = result.trace.columns()
         with open(args.csv, "w", newline="") as fh:
@@ -77,7 +87,7 @@ def run(args) -> int:
     if not result.injected:
         print("\nno injection: the needle did not open (energizing time below the minimum "
               "for this rail pressure)")
-    for path in (args.plot, args.csv):
+    for path in (args.plot, args.csv, args.log):
         if path:
             print(f"wrote {path}")
     return 0
