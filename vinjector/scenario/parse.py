@@ -39,7 +39,7 @@ from vinjector.scenario.model import (
     SweepStep,
     WaitStep,
 )
-from vinjector.units import DURATION_UNITS_S, parse_duration_s, parse_pressure_pa
+from vinjector.units import parse_duration_s, parse_pressure_pa
 
 STEP_KINDS = (
     "engine_state",

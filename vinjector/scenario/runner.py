@@ -213,10 +213,6 @@ class Runner:
 
     def wait(self, pendings: list[Pending]) -> None:
         self.link.wait_answered(pendings)
-        self.raise_link_errors()
-
-    def raise_link_errors(self) -> None:
-        return None
 
     # -- steps -----------------------------------------------------------------------
 
@@ -227,7 +223,6 @@ class Runner:
                 self.progress.step(step)
                 getattr(self, "do_" + step.kind)(step)
                 self.progress.update()
-                self.raise_link_errors()
             self.final_checks()
         except (can.CanError, RuntimeError, OSError, ValueError) as exc:
             self.report.error = f"{type(exc).__name__}: {exc}"
