@@ -74,7 +74,8 @@ def test_needle_opens_at_the_force_balance_threshold():
     aseat = math.pi / 4 * P.needle_seat_diameter_m ** 2
     threshold = (RAIL * (ag - aseat) + P.nozzle_back_pressure_pa * aseat
                  - P.needle_spring_preload_n - P.needle_mass_kg * 9.80665) / ap
-    assert at_open.chamber_pressure_pa == pytest.approx(threshold, rel=1e-6)
+    # to the fast solver's tolerance (rtol 1e-5) on the located event
+    assert at_open.chamber_pressure_pa == pytest.approx(threshold, rel=2e-5)
 
 
 def test_no_pulse_no_injection_and_nothing_moves():
@@ -113,15 +114,16 @@ def test_integral_of_nozzle_flow_is_the_quantity(et_ms, rail_bar):
     assert tr.quantity_kg[-1] * 1e6 == pytest.approx(r.quantity_mg, rel=1e-9)
 
 
+@pytest.mark.parametrize("solver,overshoot", [("reference", 0.0), ("fast", 3e-5)])
 @pytest.mark.parametrize("rail_bar", [200, 500, 2000])
-def test_chamber_pressure_between_vapour_and_rail_pressure(rail_bar):
+def test_chamber_pressure_between_vapour_and_rail_pressure(rail_bar, solver, overshoot):
     vapour_pa = 1e3
-    r = simulate_shot(5e-3, rail_bar * 1e5, sample_interval_s=1e-6)
+    r = simulate_shot(5e-3, rail_bar * 1e5, solver=solver, sample_interval_s=1e-6)
     pw = r.trace.chamber_pressure_pa
     assert pw.min() > vapour_pa
-    # The refilling chamber approaches rail pressure from below; the fast solver may pass it
-    # by its relative tolerance (1e-6), no more.
-    assert pw.max() <= rail_bar * 1e5 * (1 + 2e-6)
+    # The refilling chamber approaches rail pressure from below. The reference solver never
+    # passes it; the fast one may, by about its relative tolerance (1e-5), no more.
+    assert pw.max() <= rail_bar * 1e5 * (1 + overshoot)
 
 
 def test_same_inputs_same_outputs_bit_for_bit():

@@ -8,17 +8,17 @@ Modes (the end stops as modes of their own, not stiff springs):
   armature and needle each SEAT (resting on the seat), FREE (moving) or TOP (resting on the
   lift stop); a resting body has zero velocity and leaves its stop when its net force turns
   away from it. Impacts are inelastic. While both bodies rest on their seats the chamber
-  refills from the rail; once P_L - P_W is below ``SETTLE_PRESSURE_PA`` it is taken as
+  refills from the rail; once P_L - P_W is below ``SETTLE_FRACTION`` P_L it is taken as
   equal to P_L (SETTLED), which removes the one stiff component of a closed injector. The
   same holds whenever both bodies rest on stops (an open injector on its plateau): the
   chamber then relaxes, with a time constant of microseconds, to the pressure where inflow
-  equals outflow, and once within ``SETTLE_PRESSURE_PA`` of it is held there until a body
+  equals outflow, and once that close to it is held there until a body
   moves again.
 
 Events are zero crossings, from positive to non-positive, of ``event_values``:
   0: armature  FREE: min(x, x_max - x); SEAT: -F(x=0); TOP: F(x=x_max)
   1: needle    same with y and Y_max
-  2: settling  |P_eq - P_W| - SETTLE_PRESSURE_PA while both bodies rest on stops
+  2: settling  |P_eq - P_W| - SETTLE_FRACTION P_L while both bodies rest on stops
 The pulse edge (t = energizing time) is a breakpoint every solver must step onto exactly;
 there it switches the PULSE mode off.
 
@@ -49,7 +49,11 @@ M_ARM, M_NEEDLE, M_SETTLED, M_PULSE = range(N_MODES)
 N_EVENTS = 3
 EV_ARMATURE, EV_NEEDLE, EV_SETTLE = 0, 1, 2
 
-SETTLE_PRESSURE_PA = 1e3     # 0.01 bar: below this the refilled chamber is at rail pressure
+# Within this fraction of rail pressure of its balance the chamber is held there: 0.05 bar at
+# 500 bar, far below anything the bodies' forces notice, and well above the solvers'
+# integration noise (fast solver rtol 1e-5: ten times smaller), so that a chamber at rest
+# is always found at rest.
+SETTLE_FRACTION = 1e-4
 
 # A needle flight lower than this (a flutter on the seat when it lands at force balance)
 # does not count as an injection of its own: end of injection stays at the first landing.
@@ -283,7 +287,8 @@ def event_values(s, modes, c, g):
                                    needle_force_n(s, c, 0.0) if modes[M_NEEDLE] != FREE
                                    else 0.0)
     if modes[M_ARM] != FREE and modes[M_NEEDLE] != FREE and modes[M_SETTLED] == 0:
-        g[EV_SETTLE] = abs(held_chamber_pressure_pa(modes, c) - s[I_PW]) - SETTLE_PRESSURE_PA
+        g[EV_SETTLE] = (abs(held_chamber_pressure_pa(modes, c) - s[I_PW])
+                        - SETTLE_FRACTION * c[C_PL])
     else:
         g[EV_SETTLE] = 1.0
 

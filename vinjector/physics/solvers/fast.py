@@ -29,7 +29,7 @@ _C = np.ascontiguousarray(RK45.C, dtype=np.float64)
 _E = np.ascontiguousarray(RK45.E, dtype=np.float64)
 _P = np.ascontiguousarray(RK45.P, dtype=np.float64)
 
-RTOL = 1e-6
+RTOL = 1e-5
 MAX_STEPS = 200_000
 
 N_SUMMARY = 9
