@@ -326,3 +326,17 @@ def test_simulation_in_child_processes_gives_the_same_results():
             assert all(not b.process.is_alive() for b in dev._backends.backends)
     assert outcomes["thread"] == outcomes["process"]
     assert all(s == Status.OK for s, _, _ in outcomes["process"])
+
+
+def test_a_dead_simulation_process_still_gets_every_command_answered():
+    with Device(interface="virtual", channel="sim-dead", timing="immediate",
+                simulation="process") as dev, \
+            EcuClient(interface="virtual", channel="sim-dead") as ecu:
+        ecu.send_engine_state(800)
+        assert ecu.inject(1, "MAIN", 800).status == Status.OK
+        child = dev._backends.backends[0].process
+        child.kill()
+        child.join(5)
+        results = [ecu.inject(c, "MAIN", 800) for c in (1, 2)]
+        assert [r.status for r in results] == [Status.OVERLOAD, Status.OVERLOAD]
+        assert len(ecu.results) == 3
