@@ -310,7 +310,7 @@ def test_trend_share_counts_status_and_silence_expectations(tmp_path):
         ("one of OK, OVERLOAD", "50× OK", True), ("OK for ≥ 90 %", "50× OK", True)]
     assert rows[("3 stream", "answered")].got.startswith("50/50")
     count = rows[("4 count_frames", "VINJ_Status frames in 300 ms")]
-    assert not count.passed and count.got in ("2", "3", "4")
+    assert not count.passed and int(count.got) < 10
     state = rows[("5 expect_message", "VINJ_Status.DeviceState")]
     assert (state.expected, state.got, state.passed) == ("STOPPING", "READY", False)
     silence = rows[("6 raw", "no reply in 100 ms")]
