@@ -317,3 +317,15 @@ def test_trend_share_counts_status_and_silence_expectations(tmp_path):
     assert (silence.got, silence.passed) == ("1 results", False)
     assert rows[("end", "no unrequested results")].passed
     assert report.failures == 4
+
+
+def test_the_documented_example_passes():
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "scenarios.md").read_text()
+    example = re.findall(r"```toml\n(.*?)```", doc, re.S)[0]
+    scenario, mistakes = parse_text(example, "docs/scenarios.md")
+    assert mistakes == []
+    report = run_scenario(scenario)
+    assert report.passed, format_table(report, only_failures=True)
