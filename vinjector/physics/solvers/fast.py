@@ -59,7 +59,8 @@ def _sample_row(trace, row, t, s, modes, c, pulse_on):
     trace[row, 7] = s[model.I_MASS]
 
 
-@njit(cache=True)
+# nogil: the device's receive thread (and other workers) run while a shot is computed.
+@njit(cache=True, nogil=True)
 def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E, P, max_steps,
                s_out, modes_out, summary):
     n = s0.shape[0]
