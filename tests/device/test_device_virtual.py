@@ -111,7 +111,8 @@ def test_realtime_sends_the_result_when_the_injection_has_ended(vinjector_device
     ref = vinjector.simulate_shot(1000e-6, 500e5, vinjector_device.parameters[0])
     due = delay_us * 1e-6 + ref.end_of_injection_s
     assert result.status == Status.OK
-    assert due <= result.latency_s < due + 0.2
+    # (reception time comes from the frame timestamp: allow 1 ms for the clocks)
+    assert due - 0.001 <= result.latency_s < due + 0.2
     rejected = ecu.inject(5, "MAIN", 1000, start_delay_us=delay_us)   # answered at once
     assert rejected.status == Status.OUT_OF_RANGE and rejected.latency_s < due
 
