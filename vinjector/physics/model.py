@@ -352,6 +352,16 @@ def resolve_resting(s, modes, c):
 
 
 @njit(cache=True)
+def settle_if_due(s, modes, c):
+    """After a mode change: a chamber already within the settling band is held at once (its
+    event function starts below zero, so no crossing would ever be seen)."""
+    g = np.empty(N_EVENTS)
+    event_values(s, modes, c, g)
+    if g[EV_SETTLE] <= 0.0:
+        apply_event(EV_SETTLE, s, modes, c)
+
+
+@njit(cache=True)
 def at_rest_after_pulse(modes):
     """Nothing can move again: pulse over, both bodies seated, chamber refilled."""
     return (modes[M_PULSE] == 0 and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT

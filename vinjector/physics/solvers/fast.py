@@ -229,6 +229,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             change = model.apply_event(kind, s, modes, c)
             if not restick:
                 change += model.resolve_resting(s, modes, c)
+            model.settle_if_due(s, modes, c)
             if change > 0 and math.isnan(soi):
                 soi = t
             if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:

@@ -138,6 +138,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         change = model.apply_event(kind, s, modes, c)
         if not restick:
             change += model.resolve_resting(s, modes, c)
+        model.settle_if_due(s, modes, c)
         if change > 0 and math.isnan(soi):
             soi = t
         if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:
