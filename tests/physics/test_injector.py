@@ -41,3 +41,24 @@ def test_pulses_out_of_order_are_refused():
     inj.fire(1.0, 1e-3, 500e5)
     with pytest.raises(ValueError, match="before the previous pulse's start"):
         inj.fire(0.5, 1e-3, 500e5)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(pulses=st.lists(st.tuples(st.floats(0.0, 3e-3), st.floats(0.0, 4e-3)), min_size=2,
+                       max_size=4),
+       rail=st.floats(200e5, 2000e5))
+def test_any_pulse_train_continues_physically(pulses, rail):
+    """Pilot/main/post trains with any dwell (even starting while the previous pulse is
+    still energized): every pulse gives a finite, non-negative quantity and the injector
+    comes to rest after the last."""
+    inj = Injector()
+    t = 0.0
+    for et, dwell in pulses:
+        r = inj.fire(t, et, rail)
+        assert r.quantity_mg >= 0.0 and r.quantity_mg < 1000.0
+        t += dwell
+    assert r.at_rest
