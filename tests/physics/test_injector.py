@@ -62,3 +62,16 @@ def test_any_pulse_train_continues_physically(pulses, rail):
         assert r.quantity_mg >= 0.0 and r.quantity_mg < 1000.0
         t += dwell
     assert r.at_rest
+
+
+def test_a_pulse_long_after_a_shot_that_never_came_to_rest():
+    from vinjector import InjectorFault
+
+    inj = Injector()
+    stuck = InjectorFault(needle_stuck="open")
+    first = inj.fire(0.0, 1e-3, 500e5, fault=stuck)
+    assert not first.at_rest
+    later = inj.fire(5.0, 1e-3, 500e5, fault=stuck)     # 5 s later: no error, same flow
+    assert later.quantity_mg == pytest.approx(first.quantity_mg, rel=1e-3)
+    healed = inj.fire(10.0, 1e-3, 500e5)
+    assert healed.quantity_mg >= 0.0

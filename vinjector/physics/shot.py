@@ -205,6 +205,11 @@ class Injector:
                 return None
             return InjectorState.at_rest(rail_pressure_pa).__class__(
                 current, 0.0, 0.0, float(rail_pressure_pa), 0.0, 0.0)
+        if not last.at_rest and dt >= last.end_time_s:
+            # The previous shot was followed to the end of its window without coming to
+            # rest (a needle stuck open): what it reached there is a steady flow, and the
+            # next pulse starts from it.
+            return last.final_state
         inputs = dict(last.inputs, duration_s=max(dt, 1e-12), sample_interval_s=None)
         return simulate_shot(params=self.params, **inputs).final_state
 
