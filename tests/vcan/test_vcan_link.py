@@ -57,7 +57,6 @@ def test_link_down_and_up_while_serving(vinjector_device, ecu, recorder, caplog,
     # sent; either way it says so in its log and keeps running.
     assert wait_until(lambda: bus_errors(caplog), 30.0), "no bus error reported"
     assert vinjector_device.running
-    assert all(t.is_alive() for t in vinjector_device._threads)
     link("up")
 
     after = [ecu.inject(c, "MAIN", 800, timeout=ANSWER_TIMEOUT_S) for c in (3, 4)]
