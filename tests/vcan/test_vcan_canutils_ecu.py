@@ -4,17 +4,19 @@ decodes and checks them (CRC, alive counters, values against ``simulate_shot``).
 
 from __future__ import annotations
 
+import pytest
+
+from .vcan_support import (ANSWER_TIMEOUT_S, Candump, cansend, frame_text, need_tools,
+                           require_vcan, wait_until)
+
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
 from pathlib import Path
 
 import cantools
-import pytest
 
 from vinjector.wire import e2e_crc
 
-from .vcan_support import ANSWER_TIMEOUT_S, Candump, cansend, frame_text, need_tools, \
-    require_vcan, wait_until
-
-require_vcan()
 pytestmark = pytest.mark.vcan
 
 DBC = Path(__file__).resolve().parents[2] / "dbc" / "vinjector.dbc"

@@ -8,16 +8,17 @@ classic commands as before."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import pytest
+
+from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, cansend, fd_capable,
+                           frame_text, require_vcan, wait_until)
+
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
+from typing import Any
 
 from vinjector.wire import ENGINE_STATE, INJECTION_CMD, Status
 
-from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, cansend, fd_capable, \
-    frame_text, require_vcan, wait_until
-
-require_vcan()
 pytestmark = pytest.mark.vcan
 if not fd_capable():
     pytest.skip(f"{CHANNEL} is not CAN FD capable: ip link set {CHANNEL} mtu 72",

@@ -5,18 +5,19 @@ as ignored, and keeps answering every command correctly."""
 
 from __future__ import annotations
 
+import pytest
+
+from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, Candump, need_tools,
+                           require_vcan, wait_until)
+
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
 import subprocess
 import time
-
-import pytest
 
 from vinjector.log.recorder import Recorder
 from vinjector.wire import Status
 
-from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, Candump, need_tools, \
-    require_vcan, wait_until
-
-require_vcan()
 pytestmark = pytest.mark.vcan
 
 RAIL_BAR = 1000.0

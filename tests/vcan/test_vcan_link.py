@@ -4,17 +4,19 @@ lost nothing (every frame, command, result and shot it handled is in the file)."
 
 from __future__ import annotations
 
+import pytest
+
+from .vcan_support import ANSWER_TIMEOUT_S, Candump, link, require_vcan, wait_until
+
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
 import logging
 
-import pytest
 
 from vinjector.log import LogFile, McapRecorder
 from vinjector.log import schema as S
 from vinjector.wire import Status
 
-from .vcan_support import ANSWER_TIMEOUT_S, Candump, link, require_vcan, wait_until
-
-require_vcan()
 pytestmark = pytest.mark.vcan
 
 RAIL_BAR = 900.0

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import pytest
 
-from vinjector.wire import INJECTION_CMD, Status
-
 from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, require_vcan
 
-require_vcan()
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
+from vinjector.wire import INJECTION_CMD, Status
+
 pytestmark = pytest.mark.vcan
 
 RAIL_BAR = 800.0

@@ -3,12 +3,17 @@ logged of it, read back with python-can's ``.log`` reader, matches the recording
 
 from __future__ import annotations
 
+import pytest
+
+from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, Candump, require_vcan, wait_until
+
+require_vcan()      # skips this module unless a socketcan bus opens on vcan0
+
 import subprocess
 import sys
 import time
 
 import can
-import pytest
 
 from vinjector.device import Device
 from vinjector.log import McapRecorder
@@ -16,9 +21,6 @@ from vinjector.log.replay import recorded_frames
 from vinjector.testing import EcuClient
 from vinjector.wire import Status
 
-from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, Candump, require_vcan, wait_until
-
-require_vcan()
 pytestmark = pytest.mark.vcan
 
 RAIL_BAR = 700.0
