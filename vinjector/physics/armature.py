@@ -11,12 +11,12 @@ Departures from the equation as printed (docs/model.md):
   plunger movement", the paper's assumption, read as falling linearly to zero at full lift).
 """
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 GRAVITY_M_PER_S2 = 9.80665
 
 
-@njit(cache=True)
+@jit
 def hydraulic_force_n(chamber_pressure_pa, return_pressure_pa, outlet_area_m2, lift_m,
                       stroke_m):
     s = lift_m / stroke_m
@@ -25,7 +25,7 @@ def hydraulic_force_n(chamber_pressure_pa, return_pressure_pa, outlet_area_m2, l
     return (chamber_pressure_pa - return_pressure_pa) * outlet_area_m2 * (1.0 - s)
 
 
-@njit(cache=True)
+@jit
 def net_force_n(magnetic_force_n, hydraulic_force, lift_m, velocity_m_per_s, mass_kg,
                 spring_rate_n_per_m, spring_preload_n, damping_n_s_per_m):
     """Right-hand side of eq. 6 (lift measured upward, away from the seat)."""

@@ -13,10 +13,10 @@ into the chamber (V falls), so the piston term raises the pressure.
 
 import math
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 
-@njit(cache=True)
+@jit
 def orifice_mass_flow_kg_per_s(flow_area_m2, density_kg_per_m3, pressure_drop_pa,
                                transition_pa):
     """m = K S sqrt(2 rho dp), regularised near dp = 0 (parameters.md pitfall 1).
@@ -29,12 +29,12 @@ def orifice_mass_flow_kg_per_s(flow_area_m2, density_kg_per_m3, pressure_drop_pa
                                   + transition_pa * transition_pa)))
 
 
-@njit(cache=True)
+@jit
 def chamber_volume_m3(dead_volume_m3, piston_area_m2, needle_lift_m):
     return dead_volume_m3 - piston_area_m2 * needle_lift_m
 
 
-@njit(cache=True)
+@jit
 def pressure_derivative_pa_per_s(bulk_modulus, density, volume_m3, mass_in_kg_per_s,
                                  mass_out_kg_per_s, piston_area_m2, needle_velocity_m_per_s):
     return bulk_modulus / volume_m3 * ((mass_in_kg_per_s - mass_out_kg_per_s) / density

@@ -5,16 +5,16 @@ function of pressure [its ref. 3]; the coefficients come from a published diesel
 (see ``parameters.py`` for the source of each).
 """
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 
-@njit(cache=True)
+@jit
 def bulk_modulus_pa(pressure_pa, c0_pa, c1, c2_per_pa):
     """beta(P) = c0 + c1 P + c2 P^2."""
     return c0_pa + (c1 + c2_per_pa * pressure_pa) * pressure_pa
 
 
-@njit(cache=True)
+@jit
 def density_kg_per_m3(pressure_pa, c0, c1, c2, temperature_factor):
     """rho(P) = (c0 + c1 P + c2 P^2) * temperature_factor.
 

@@ -32,9 +32,9 @@ import functools
 import math
 
 import numpy as np
-from numba import njit
 
 from vinjector.physics import armature, chamber, fuel, needle, nozzle, solenoid
+from vinjector.physics._jit import jit
 from vinjector.physics.parameters import InjectorParameters
 
 N_STATE = 7
@@ -140,7 +140,7 @@ def _parameter_constants(p: InjectorParameters, nozzle_flow_loss_fraction: float
     return c
 
 
-@njit(cache=True)
+@jit
 def voltage_v(modes, c):
     """The paper's square control pulse (Fig. 3).
 
@@ -152,12 +152,12 @@ def voltage_v(modes, c):
     return 0.0
 
 
-@njit(cache=True)
+@jit
 def density(pressure_pa, c):
     return fuel.density_kg_per_m3(pressure_pa, c[C_RHO0], c[C_RHO1], c[C_RHO2], c[C_RHO_T])
 
 
-@njit(cache=True)
+@jit
 def armature_force_n(s, c, velocity):
     kf = solenoid.force_constant_n_per_a(s[I_X], c[C_XMAX], c[C_KF0], c[C_F1], c[C_F2],
                                          c[C_F3], c[C_F4])
@@ -167,7 +167,7 @@ def armature_force_n(s, c, velocity):
                                 c[C_F1PRE], c[C_D1])
 
 
-@njit(cache=True)
+@jit
 def needle_force_n(s, c, velocity):
     seat = nozzle.seat_flow_area_m2(s[I_Y], c[C_SEAT_PER_LIFT])
     sac = nozzle.sac_pressure_pa(c[C_PL], c[C_PB], seat, c[C_AH])
@@ -175,14 +175,14 @@ def needle_force_n(s, c, velocity):
                               c[C_AP], c[C_M2], c[C_K2], c[C_F2PRE], c[C_D2])
 
 
-@njit(cache=True)
+@jit
 def injection_rate_kg_per_s(s, c):
     seat = nozzle.seat_flow_area_m2(s[I_Y], c[C_SEAT_PER_LIFT])
     area = nozzle.effective_flow_area_m2(seat, c[C_AH])
     return nozzle.mass_flow_kg_per_s(area, c[C_RHO_RAIL], c[C_PL], c[C_PB])
 
 
-@njit(cache=True)
+@jit
 def chamber_net_mass_flow(pw, armature_lift_m, rho_w, c):
     """Inlet minus outlet mass flow of the working chamber (eq. 7's Q_in - Q_out)."""
     pl = c[C_PL]
@@ -197,7 +197,7 @@ def chamber_net_mass_flow(pw, armature_lift_m, rho_w, c):
     return m_in - m_out
 
 
-@njit(cache=True)
+@jit
 def equilibrium_chamber_pressure_pa(armature_lift_m, c):
     """Where inflow equals outflow with the armature held at this lift (bisection: the net
     flow falls monotonically with the chamber pressure)."""
@@ -216,13 +216,13 @@ def equilibrium_chamber_pressure_pa(armature_lift_m, c):
     return 0.5 * (low + high)
 
 
-@njit(cache=True)
+@jit
 def held_chamber_pressure_pa(modes, c):
     """The chamber's balance pressure with the armature resting on its seat or its stop."""
     return c[C_PL] if modes[M_ARM] == SEAT else c[C_PW_OPEN]
 
 
-@njit(cache=True)
+@jit
 def rhs(t, s, modes, c, ds):
     """ds = d s / dt in the given modes (eqs. 5-10)."""
     # Solenoid circuit (eq. 5): the back e.m.f. uses the same K_f(x) as the force.
@@ -266,7 +266,7 @@ def rhs(t, s, modes, c, ds):
 CONTACT_TOLERANCE_M = 1e-13
 
 
-@njit(cache=True)
+@jit
 def _body_event(mode, position, stroke, force_at_rest):
     if mode == FREE:
         return (min(position, stroke - position) + CONTACT_TOLERANCE_M) / stroke
@@ -275,7 +275,7 @@ def _body_event(mode, position, stroke, force_at_rest):
     return force_at_rest
 
 
-@njit(cache=True)
+@jit
 def event_values(s, modes, c, g):
     """Event functions; an event happens where one crosses from > 0 to <= 0."""
     g[EV_ARMATURE] = _body_event(modes[M_ARM], s[I_X], c[C_XMAX],
@@ -293,7 +293,7 @@ def event_values(s, modes, c, g):
         g[EV_SETTLE] = 1.0
 
 
-@njit(cache=True)
+@jit
 def _land(mode_index, i_pos, i_vel, stroke, s, modes):
     """A free body reaches a stop: it stays there with zero velocity (inelastic)."""
     if s[i_pos] < 0.5 * stroke:
@@ -305,7 +305,7 @@ def _land(mode_index, i_pos, i_vel, stroke, s, modes):
     s[i_vel] = 0.0
 
 
-@njit(cache=True)
+@jit
 def apply_event(kind, s, modes, c):
     """Mode change at an event; returns +1 needle opened, -1 needle closed, 0 otherwise."""
     change = 0
@@ -331,7 +331,7 @@ def apply_event(kind, s, modes, c):
     return change
 
 
-@njit(cache=True)
+@jit
 def resolve_resting(s, modes, c):
     """After a mode change at one instant: a resting body whose force already points away
     from its stop leaves it at once. Returns the needle change as ``apply_event`` does."""
@@ -351,7 +351,7 @@ def resolve_resting(s, modes, c):
     return change
 
 
-@njit(cache=True)
+@jit
 def settle_if_due(s, modes, c):
     """After a mode change: a chamber already within the settling band is held at once (its
     event function starts below zero, so no crossing would ever be seen)."""
@@ -361,7 +361,7 @@ def settle_if_due(s, modes, c):
         apply_event(EV_SETTLE, s, modes, c)
 
 
-@njit(cache=True)
+@jit
 def at_rest_after_pulse(modes):
     """Nothing can move again: pulse over, both bodies seated, chamber refilled."""
     return (modes[M_PULSE] == 0 and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT
@@ -372,7 +372,7 @@ MAX_STEP_MOVING_S = 50e-6     # keeps a step from jumping over a brief touch of 
 MAX_STEP_RESTING_S = 1e-3     # both bodies on stops, chamber held: only the current moves
 
 
-@njit(cache=True)
+@jit
 def max_step_s(modes):
     if modes[M_ARM] != FREE and modes[M_NEEDLE] != FREE and modes[M_SETTLED] == 1:
         return MAX_STEP_RESTING_S

@@ -9,12 +9,12 @@ nozzle's (``nozzle.sac_pressure_pa``): the back pressure while seated, close to 
 once the seat passage is wide open. This is what makes a real needle snap open.
 """
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 GRAVITY_M_PER_S2 = 9.80665
 
 
-@njit(cache=True)
+@jit
 def net_force_n(rail_pressure_pa, sac_pressure_pa, chamber_pressure_pa, lift_m,
                 velocity_m_per_s, guide_area_m2, seat_area_m2, piston_area_m2, mass_kg,
                 spring_rate_n_per_m, spring_preload_n, damping_n_s_per_m):

@@ -13,10 +13,10 @@ gives the sac pressure that acts on the needle's seat area (``needle.py``).
 
 import math
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 
-@njit(cache=True)
+@jit
 def seat_flow_area_m2(lift_m, seat_flow_area_per_lift_m):
     """K_I pi d_seat y sin(half angle): the flow area of the opened seat ring."""
     if lift_m <= 0.0:
@@ -24,7 +24,7 @@ def seat_flow_area_m2(lift_m, seat_flow_area_per_lift_m):
     return seat_flow_area_per_lift_m * lift_m
 
 
-@njit(cache=True)
+@jit
 def effective_flow_area_m2(seat_area_m2, holes_area_m2):
     """Two orifices in series: 1 / A^2 = 1 / A_seat^2 + 1 / A_holes^2."""
     if seat_area_m2 <= 0.0:
@@ -33,7 +33,7 @@ def effective_flow_area_m2(seat_area_m2, holes_area_m2):
                                                     + holes_area_m2 * holes_area_m2)
 
 
-@njit(cache=True)
+@jit
 def sac_pressure_pa(rail_pressure_pa, back_pressure_pa, seat_area_m2, holes_area_m2):
     """Pressure between seat and holes from continuity through the two orifices."""
     a2 = seat_area_m2 * seat_area_m2
@@ -41,7 +41,7 @@ def sac_pressure_pa(rail_pressure_pa, back_pressure_pa, seat_area_m2, holes_area
     return back_pressure_pa + (rail_pressure_pa - back_pressure_pa) * a2 / (a2 + h2)
 
 
-@njit(cache=True)
+@jit
 def mass_flow_kg_per_s(effective_area_m2, density_kg_per_m3, rail_pressure_pa,
                        back_pressure_pa):
     """Eq. 9 as a mass flow (the quantity of eq. 10 is its integral)."""

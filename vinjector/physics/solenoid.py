@@ -10,23 +10,23 @@ K_f(x) is the paper's fourth-order polynomial in the armature lift. Taking K_b(x
 and it is exactly the F/i of eq. 5.
 """
 
-from numba import njit
+from vinjector.physics._jit import jit
 
 
-@njit(cache=True)
+@jit
 def coil_resistance_ohm(resistance_20c_ohm, series_ohm, alpha_per_k, coil_temperature_c):
     """The coil part follows its temperature (copper); the series part does not."""
     return resistance_20c_ohm * (1.0 + alpha_per_k * (coil_temperature_c - 20.0)) + series_ohm
 
 
-@njit(cache=True)
+@jit
 def force_constant_n_per_a(lift_m, stroke_m, kf0, c1, c2, c3, c4):
     """K_f(x) = K_f0 (1 + c1 s + c2 s^2 + c3 s^3 + c4 s^4), s = x / stroke (eq. 4)."""
     s = lift_m / stroke_m
     return kf0 * (1.0 + s * (c1 + s * (c2 + s * (c3 + s * c4))))
 
 
-@njit(cache=True)
+@jit
 def current_derivative_a_per_s(voltage_v, current_a, resistance_ohm, inductance_h,
                                back_emf_constant, armature_velocity_m_per_s):
     """Eq. 5 with K_b = F/i = K_f(x)."""

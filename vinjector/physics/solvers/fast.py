@@ -15,10 +15,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from scipy.integrate._ivp.rk import RK45
 
 from vinjector.physics import model
+from vinjector.physics._jit import jit
 from vinjector.physics.solvers import base
 from vinjector.physics.solvers.base import N_TRACE, SolverOutput
 
@@ -37,7 +37,7 @@ N_SUMMARY = 9
  S_SAMPLES) = range(N_SUMMARY)
 
 
-@njit(cache=True)
+@jit
 def _dense(s0, h, Q, theta, out):
     t1 = theta
     t2 = t1 * theta
@@ -47,7 +47,7 @@ def _dense(s0, h, Q, theta, out):
         out[j] = s0[j] + h * (Q[j, 0] * t1 + Q[j, 1] * t2 + Q[j, 2] * t3 + Q[j, 3] * t4)
 
 
-@njit(cache=True)
+@jit
 def _sample_row(trace, row, t, s, modes, c, pulse_on):
     trace[row, 0] = t
     trace[row, 1] = c[model.C_VOLTAGE] if pulse_on else 0.0
@@ -60,7 +60,7 @@ def _sample_row(trace, row, t, s, modes, c, pulse_on):
 
 
 # nogil: the device's receive thread (and other workers) run while a shot is computed.
-@njit(cache=True, nogil=True)
+@jit(nogil=True)
 def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E, P, max_steps,
                s_out, modes_out, summary):
     n = s0.shape[0]
