@@ -28,7 +28,6 @@ the contract in ``solvers/base.py``.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -100,9 +99,26 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     return c
 
 
-@functools.lru_cache(maxsize=128)
+_CONSTANTS_CACHE: dict[tuple[int, float], tuple[InjectorParameters, np.ndarray]] = {}
+
+
 def _parameter_constants(p: InjectorParameters, nozzle_flow_loss_fraction: float
                          ) -> np.ndarray:
+    # Keyed by identity: hashing a 50-field dataclass per shot cost more than the shot's
+    # own set-up. The entry keeps the parameter set alive, so its id cannot be reused.
+    key = (id(p), nozzle_flow_loss_fraction)
+    entry = _CONSTANTS_CACHE.get(key)
+    if entry is not None and entry[0] is p:
+        return entry[1]
+    if len(_CONSTANTS_CACHE) >= 256:
+        _CONSTANTS_CACHE.clear()
+    c = _compute_parameter_constants(p, nozzle_flow_loss_fraction)
+    _CONSTANTS_CACHE[key] = (p, c)
+    return c
+
+
+def _compute_parameter_constants(p: InjectorParameters, nozzle_flow_loss_fraction: float
+                                 ) -> np.ndarray:
     """The part of the constants that depends on the parameter set only."""
     c = np.zeros(N_CONSTANTS)
     c[C_L] = p.coil_inductance_h
