@@ -97,3 +97,5 @@ def test_link_down_and_up_while_serving(vinjector_device, ecu, recorder, caplog,
               if f.arbitration_id in (0x180, 0x181, 0x190, 0x191)]
     in_log = {(m.arbitration_id, bytes(m.data)) for m in map(S.frame_message, tx)}
     assert on_bus and [f for f in on_bus if f not in in_log] == []
+    # ... and nothing is logged as sent that never reached it (sends while the link was down)
+    assert [f for f in in_log if f not in set(on_bus)] == []

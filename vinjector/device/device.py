@@ -451,9 +451,11 @@ class Device:
                 else self.codec.encode(name, signals, counter))
         msg = can.Message(arbitration_id=self.codec.spec(name).frame_id, data=data,
                           is_extended_id=False, dlc=len(data))
+        sent = False
         for attempt in range(SEND_RETRIES):
             try:
                 self.bus.send(msg, timeout=0.05)
+                sent = True
                 break
             except can.CanError as exc:
                 if attempt == SEND_RETRIES - 1:
@@ -463,7 +465,10 @@ class Device:
                     break
                 time.sleep(0.001)
         msg.timestamp = time.time()
-        self._rec.frame("tx", msg)
+        if sent:
+            # /can/tx is what reached the bus; a frame that did not is counted in
+            # send_errors (and its result or status is still logged as decided).
+            self._rec.frame("tx", msg)
         return msg
 
     def _result_scales(self) -> None:
