@@ -316,6 +316,11 @@ def test_trend_share_counts_status_and_silence_expectations(tmp_path):
     silence = rows[("6 raw", "no reply in 100 ms")]
     assert (silence.got, silence.passed) == ("1 results", False)
     assert rows[("end", "no unrequested results")].passed
+    failed = sorted((o.step, o.expectation) for o in report.outcomes if not o.passed)
+    assert failed == [("2 sweep", "Quantity increasing"),
+                      ("4 count_frames", "VINJ_Status frames in 300 ms"),
+                      ("5 expect_message", "VINJ_Status.DeviceState"),
+                      ("6 raw", "no reply in 100 ms")], report.outcomes
     assert report.failures == 4
 
 
