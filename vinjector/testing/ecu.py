@@ -122,7 +122,7 @@ class DeviceStatusReport:
         return self.signals["FramesIgnored"]
 
 
-@dataclass
+@dataclass(eq=False)      # a handle is itself: found and removed by identity, not by value
 class PendingCommand:
     """A command sent and not yet answered; ``await_result(handle)`` waits for it."""
 
