@@ -341,3 +341,30 @@ def test_a_dead_simulation_process_still_gets_every_command_answered():
         results = [ecu.inject(c, "MAIN", 800) for c in (1, 2)]
         assert [r.status for r in results] == [Status.OVERLOAD, Status.OVERLOAD]
         assert len(ecu.results) == 3
+
+
+def test_a_frame_that_could_not_be_sent_is_counted_not_logged_as_sent():
+    import can
+
+    class BrokenSendBus(can.BusABC):
+        """Receives nothing; every send fails as on a link that is down."""
+
+        def __init__(self):
+            super().__init__(channel="broken")
+
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("Network is down")
+
+        def _recv_internal(self, timeout):
+            time.sleep(min(timeout or 0.01, 0.01))
+            return None, False
+
+    rec = ListRecorder()
+    bus = BrokenSendBus()
+    with Device(bus=bus, recorder=rec) as dev:
+        time.sleep(0.35)                      # a few VINJ_Status cycles
+        stats = dev.stats()
+    bus.shutdown()
+    assert stats.send_errors >= 2
+    assert [m for d, m in rec.frames if d == "tx"] == []
+    assert rec.statuses                       # the device still says what it decided

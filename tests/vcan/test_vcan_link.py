@@ -11,7 +11,6 @@ from .vcan_support import ANSWER_TIMEOUT_S, Candump, link, require_vcan, wait_un
 require_vcan()      # skips this module unless a socketcan bus opens on vcan0
 
 import logging
-import time
 
 
 from vinjector.log import LogFile, McapRecorder
@@ -50,7 +49,6 @@ def test_link_down_and_up_while_serving(vinjector_device, ecu, recorder, caplog,
                                        tmp_path):
     caplog.set_level(logging.WARNING, logger="vinjector.device")
     dump = Candump(tmp_path / "bus.log", filters=("180:7FE", "190:7FE"))  # the device's IDs
-    dump_started = time.time()
     ecu.send_engine_state(rail_pressure_bar=RAIL_BAR)
     before = [ecu.inject(c, "MAIN", 800, timeout=ANSWER_TIMEOUT_S) for c in (1, 2)]
     assert [r.status for r in before] == [Status.OK, Status.OK]
@@ -99,8 +97,5 @@ def test_link_down_and_up_while_serving(vinjector_device, ecu, recorder, caplog,
               if f.arbitration_id in (0x180, 0x181, 0x190, 0x191)]
     in_log = {(m.arbitration_id, bytes(m.data)) for m in map(S.frame_message, tx)}
     assert on_bus and [f for f in on_bus if f not in in_log] == []
-    # ... and nothing is logged as sent that never reached it (sends while the link was
-    # down): every frame logged while candump listened was on the bus.
-    listened = {(m.arbitration_id, bytes(m.data)) for m in map(S.frame_message, tx)
-                if m.timestamp > dump_started + 0.1}
-    assert [f for f in listened if f not in set(on_bus)] == []
+    # (The converse, nothing logged as sent that failed, is a host test in
+    # tests/device: candump under emulation drops frames, so it cannot vouch for all.)
