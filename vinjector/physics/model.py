@@ -378,6 +378,19 @@ def settle_if_due(s, modes, c):
 
 
 @jit
+def handle_event(kind, restick, s, modes, c):
+    """Everything a solver does at a located event: the mode change, a resting body that
+    leaves at once, a chamber already settled. Returns the needle change (+1 opened, -1
+    closed). ``restick``: a body that went straight back into the stop it was released
+    from stays there (no immediate release)."""
+    change = apply_event(kind, s, modes, c)
+    if not restick:
+        change += resolve_resting(s, modes, c)
+    settle_if_due(s, modes, c)
+    return change
+
+
+@jit
 def at_rest_after_pulse(modes):
     """Nothing can move again: pulse over, both bodies seated, chamber refilled."""
     return (modes[M_PULSE] == 0 and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT

@@ -7,8 +7,8 @@ A solver integrates the hybrid system of ``vinjector.physics.model`` for one sho
 - ``c``: derived constants (``model.derive_constants``); ``s0``/``modes0``: the state and
   modes at the start of energizing (t = 0).
 - It integrates ``model.rhs`` between events; at a zero crossing of ``model.event_values``
-  (from > 0 to <= 0) it locates the crossing, calls ``model.apply_event`` then
-  ``model.resolve_resting`` and goes on from there. It steps exactly onto t = energizing
+  (from > 0 to <= 0) it locates the crossing, calls ``model.handle_event`` (the mode
+  change and what follows from it at the same instant) and goes on from there. It steps exactly onto t = energizing
   time and switches the PULSE mode off there.
 - It stops at ``t_stop`` or as soon as ``model.at_rest_after_pulse`` holds; past that point
   the state is known in closed form (only the coil current decays, as exp(-R t / L)), and
@@ -26,6 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from vinjector.physics import model
+from vinjector.physics._jit import jit
 
 # Columns of a sampled trace.
 TRACE_COLUMNS = ("time_s", "voltage_v", "current_a", "armature_lift_m",
@@ -54,6 +57,19 @@ class SolverOutput:
 SOLVERS = ("fast", "reference")
 
 
+@jit
+def write_trace_row(trace, row, t, s, c, pulse_on):
+    """One sample of the trace at time ``t`` from state ``s``."""
+    trace[row, T_TIME] = t
+    trace[row, T_VOLTAGE] = c[model.C_VOLTAGE] if pulse_on else 0.0
+    trace[row, T_CURRENT] = s[model.I_CURRENT]
+    trace[row, T_X] = s[model.I_X]
+    trace[row, T_PW] = s[model.I_PW]
+    trace[row, T_Y] = s[model.I_Y]
+    trace[row, T_RATE] = model.injection_rate_kg_per_s(s, c)
+    trace[row, T_MASS] = s[model.I_MASS]
+
+
 def get_solver(name: str):
     if name == "fast":
         from vinjector.physics.solvers.fast import solve
@@ -68,8 +84,6 @@ def fill_at_rest(trace: np.ndarray, start: int, t_rest: float, s_rest: np.ndarra
                  c: np.ndarray) -> None:
     """Trace rows from ``start`` on, past the point of rest: the current decays, the rest
     holds still (voltage is off: the pulse is over)."""
-    from vinjector.physics import model
-
     if start >= len(trace):
         return
     t = trace[start:, T_TIME]
@@ -84,8 +98,6 @@ def fill_at_rest(trace: np.ndarray, start: int, t_rest: float, s_rest: np.ndarra
 
 
 def state_after_rest(t_rest: float, s_rest: np.ndarray, t: float, c: np.ndarray) -> np.ndarray:
-    from vinjector.physics import model
-
     s = s_rest.copy()
     tau = c[model.C_L] / c[model.C_R]
     s[model.I_CURRENT] = s_rest[model.I_CURRENT] * np.exp(-(t - t_rest) / tau)

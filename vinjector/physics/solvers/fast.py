@@ -47,18 +47,6 @@ def _dense(s0, h, Q, theta, out):
         out[j] = s0[j] + h * (Q[j, 0] * t1 + Q[j, 1] * t2 + Q[j, 2] * t3 + Q[j, 3] * t4)
 
 
-@jit
-def _sample_row(trace, row, t, s, modes, c, pulse_on):
-    trace[row, 0] = t
-    trace[row, 1] = c[model.C_VOLTAGE] if pulse_on else 0.0
-    trace[row, 2] = s[model.I_CURRENT]
-    trace[row, 3] = s[model.I_X]
-    trace[row, 4] = s[model.I_PW]
-    trace[row, 5] = s[model.I_Y]
-    trace[row, 6] = model.injection_rate_kg_per_s(s, c)
-    trace[row, 7] = s[model.I_MASS]
-
-
 # nogil: the device's receive thread (and other workers) run while a shot is computed.
 @jit(nogil=True)
 def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E, P, max_steps,
@@ -88,7 +76,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     row = 0
     sampling = sample_dt > 0.0
     if sampling and n_rows > 0:
-        _sample_row(trace, 0, 0.0, s, modes, c, modes[model.M_PULSE] == 1)
+        base.write_trace_row(trace, 0, 0.0, s, c, modes[model.M_PULSE] == 1)
         row = 1
 
     change = model.resolve_resting(s, modes, c)
@@ -215,7 +203,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
                 theta = (ts - t) / h
                 _dense(s, h, Q, theta, s_ev)
                 pulse_on = modes[model.M_PULSE] == 1 and ts < et
-                _sample_row(trace, row, ts, s_ev, modes, c, pulse_on)
+                base.write_trace_row(trace, row, ts, s_ev, c, pulse_on)
                 row += 1
 
         if kind >= 0:
@@ -226,10 +214,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             events += 1
             was_free_arm = modes[model.M_ARM] == model.FREE
             was_free_needle = modes[model.M_NEEDLE] == model.FREE
-            change = model.apply_event(kind, s, modes, c)
-            if not restick:
-                change += model.resolve_resting(s, modes, c)
-            model.settle_if_due(s, modes, c)
+            change = model.handle_event(kind, restick, s, modes, c)
             if change > 0 and math.isnan(soi):
                 soi = t
             if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:

@@ -23,19 +23,6 @@ ATOL_SCALE = 1e-2      # the shared absolute tolerances, tightened
 MAX_STRETCHES = 10_000
 
 
-def _trace_row(t, s, modes, c, pulse_on):
-    row = np.empty(N_TRACE)
-    row[base.T_TIME] = t
-    row[base.T_VOLTAGE] = c[model.C_VOLTAGE] if pulse_on else 0.0
-    row[base.T_CURRENT] = s[model.I_CURRENT]
-    row[base.T_X] = s[model.I_X]
-    row[base.T_PW] = s[model.I_PW]
-    row[base.T_Y] = s[model.I_Y]
-    row[base.T_RATE] = model.injection_rate_kg_per_s(s, c)
-    row[base.T_MASS] = s[model.I_MASS]
-    return row
-
-
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
           sample_interval_s: float = 0.0, rtol: float = RTOL) -> SolverOutput:
     s = np.asarray(s0, dtype=np.float64).copy()
@@ -46,7 +33,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     trace = np.zeros((rows, N_TRACE))
     row = 0
     if rows:
-        trace[0] = _trace_row(0.0, s, modes, c, modes[model.M_PULSE] == 1)
+        base.write_trace_row(trace, 0, 0.0, s, c, modes[model.M_PULSE] == 1)
         row = 1
 
     t = 0.0
@@ -109,8 +96,8 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         if rows:
             while row < rows and row * sample_interval_s <= t_new:
                 ts = row * sample_interval_s
-                trace[row] = _trace_row(ts, sol.sol(ts), modes, c,
-                                        modes[model.M_PULSE] == 1 and ts < et)
+                base.write_trace_row(trace, row, ts, np.asarray(sol.sol(ts), dtype=np.float64),
+                                     c, modes[model.M_PULSE] == 1 and ts < et)
                 row += 1
         for tt in sol.t:
             peak = max(peak, model.injection_rate_kg_per_s(sol.sol(tt), c))
@@ -135,10 +122,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         t = t_new
         events_count += 1
         was_free = (modes[model.M_ARM] == model.FREE, modes[model.M_NEEDLE] == model.FREE)
-        change = model.apply_event(kind, s, modes, c)
-        if not restick:
-            change += model.resolve_resting(s, modes, c)
-        model.settle_if_due(s, modes, c)
+        change = model.handle_event(kind, restick, s, modes, c)
         if change > 0 and math.isnan(soi):
             soi = t
         if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:
