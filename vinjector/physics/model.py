@@ -22,7 +22,7 @@ Events are zero crossings, from positive to non-positive, of ``event_values``:
 The pulse edge (t = energizing time) is a breakpoint every solver must step onto exactly;
 there it switches the PULSE mode off.
 
-Every solver integrates ``rhs`` between events and calls ``apply_event`` at each; that is
+Every solver integrates ``rhs`` between events and calls ``handle_event`` at each; that is
 the contract in ``solvers/base.py``.
 """
 
