@@ -4,6 +4,8 @@ documented, and round-trips through TOML."""
 import re
 from pathlib import Path
 
+import pytest
+
 from vinjector import InjectorParameters, default_parameters
 from vinjector.physics.parameters import default_sources, parameter_info
 
@@ -57,3 +59,16 @@ def test_partial_toml_keeps_the_rest(tmp_path):
     p = InjectorParameters.from_toml(path, base=default_parameters())
     assert p.coil_temperature_c == 90.0
     assert p.nozzle_hole_diameter_m == default_parameters().nozzle_hole_diameter_m
+
+
+def test_shipped_set_is_what_calibrate_finds():
+    """The default set's calibrated values are reproduced by a fresh fit from the starting
+    set (provenance: nobody edited the file by hand)."""
+    from vinjector.physics.calibration import FREE_PARAMETERS, calibrate
+
+    fit = calibrate(start=InjectorParameters())
+    shipped = default_parameters()
+    for name in FREE_PARAMETERS:
+        assert fit.values[name] == pytest.approx(getattr(shipped, name), rel=1e-3)
+    others = set(parameter_info()) - set(FREE_PARAMETERS)
+    assert all(getattr(shipped, n) == getattr(InjectorParameters(), n) for n in others)
