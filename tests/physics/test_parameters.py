@@ -72,3 +72,10 @@ def test_shipped_set_is_what_calibrate_finds():
         assert fit.values[name] == pytest.approx(getattr(shipped, name), rel=1e-3)
     others = set(parameter_info()) - set(FREE_PARAMETERS)
     assert all(getattr(shipped, n) == getattr(InjectorParameters(), n) for n in others)
+
+
+def test_parameters_doc_is_current():
+    from vinjector.physics.parameters import parameters_markdown
+
+    assert DOCS.read_text() == parameters_markdown(), (
+        "docs/parameters.md is stale: regenerate it as its header says")

@@ -319,5 +319,38 @@ def default_sources() -> dict[str, str]:
 
 _DEFAULT_CACHE: InjectorParameters | None = None
 
+PARAMETERS_DOC_HEADER = """# Parameters
+
+Every number the model uses, SI units, the unit in the name. *default* is the shipped
+calibrated set (`vinjector/data/default_parameters.toml`); *source* says where the value
+comes from: `paper` (Shamdani et al. 2006, read from its text or figures), `source` (a public
+source, named), `literature` (a typical value for Bosch-type solenoid injectors), `prototype`
+(the starting set of `shared/reference/parameters.md`, which reproduced Table 1 in a throw-away
+prototype), `calibrated` (fitted by `vinjector calibrate` to Table 1's measured column),
+`numerics` (a property of the model's numerics, not of the injector).
+
+A parameter file is TOML with a `[parameters]` table of `name = value` (any subset; the rest
+keep the default) and optionally `[sources]` and `[meta]`; unknown names are refused with the
+closest known name. `vinjector calibrate --out my.toml` writes a complete one.
+
+This page is generated: `python -c "from vinjector.physics.parameters import
+parameters_markdown; print(parameters_markdown(), end='')" > docs/parameters.md`.
+
+| name | default | allowed range | source | meaning |
+|---|---|---|---|---|
+"""
+
+
+def parameters_markdown() -> str:
+    """docs/parameters.md (a test keeps the file equal to this)."""
+    params = default_parameters()
+    sources = default_sources()
+    rows = []
+    for name, info in parameter_info().items():
+        low, high = info["range"]
+        rows.append(f"| `{name}` | {getattr(params, name):.6g} | {low:g} .. {high:g} | "
+                    f"{sources[name]} | {info['description']} |")
+    return PARAMETERS_DOC_HEADER + "\n".join(rows) + "\n"
+
 # Index of each parameter in the array handed to the compiled model.
 P = {name: index for index, name in enumerate(parameter_names())}
