@@ -29,6 +29,22 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
+    def _get_value(self, action, arg_string):
+        # argparse replaces a type function's ValueError by "invalid <function> value";
+        # ours name the value and what was expected, so pass their words on.
+        try:
+            return super()._get_value(action, arg_string)
+        except argparse.ArgumentError:
+            type_func = self._registry_get("type", action.type, action.type)
+            if type_func in (int, float, str) or not callable(type_func):
+                raise       # argparse's own words are clear for these
+            try:
+                type_func(arg_string)
+            except (ValueError, argparse.ArgumentTypeError) as exc:
+                if str(exc):
+                    raise argparse.ArgumentError(action, str(exc)) from None
+            raise
+
 
 def build_parser() -> argparse.ArgumentParser:
     from vinjector import __version__
