@@ -7,10 +7,14 @@ per cylinder, answers every command exactly once with ``VINJ_InjectionResult`` +
 every 100 ms. See ``docs/device.md`` and the DBC's comments for the contract.
 
 Threads: a receiver (checks, decodes, answers rejections at once, queues accepted
-commands), a simulator (one shot after another, in reception order) and a timer (the
-cyclic status, and in ``realtime`` timing the results at their due time). Queues are
-bounded: a command that finds ``queue_limit`` commands waiting, or ``max_in_flight``
-results pending, is answered OVERLOAD.
+commands) and a timer (the cyclic status, and in ``realtime`` timing the results at their
+due time). With one in-process worker (the default) the receiver also simulates: it takes
+every frame already waiting on the bus into its queue, then simulates the oldest queued
+command, so a command costs no hand-off between threads (two Python threads handing work
+to each other across CPUs pay for it in GIL traffic: measured here, it doubled the CPU time
+per command). With ``workers > 1`` or ``simulation="process"`` each worker is a thread of
+its own. Queues are bounded: a command that finds ``queue_limit`` commands waiting, or
+``max_in_flight`` results pending, is answered OVERLOAD.
 """
 
 from __future__ import annotations
@@ -274,6 +278,8 @@ class Device:
         self._timer_stop = False
         self._accepting = True
         self._threads: list[threading.Thread] = []
+        # The receiver simulates itself unless there are several workers or child processes.
+        self._inline = self.workers == 1 and simulation == "thread"
         self._started = False
         self._stopped = False
         self._t0_perf = 0.0
@@ -331,7 +337,7 @@ class Device:
         self._record_metadata()
         self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-rx",
                                            daemon=True)
-        self._worker_threads = [
+        self._worker_threads = [] if self._inline else [
             threading.Thread(target=self._worker_loop, args=(w,), name=f"vinjector-sim{w}",
                              daemon=True) for w in range(self.workers)]
         self._timer_thread = threading.Thread(target=self._timer_loop, name="vinjector-timer",
@@ -365,6 +371,8 @@ class Device:
             self._drain_deadline = time.perf_counter() + self.drain_timeout_s
             for cv in self._queue_cvs:
                 cv.notify_all()
+        if self._inline:
+            self._run_queued_until_empty()
         for thread in self._worker_threads:
             thread.join(timeout)
         self._backends.close()
@@ -572,17 +580,44 @@ class Device:
 
     def _rx_loop(self) -> None:
         bus = self.bus
+        queue = self._queues[0]
+        inline = self._inline
         while not self._rx_stop.is_set():
+            # Inline: with commands queued, only take what is already waiting, then simulate.
+            wait = 0.0 if inline and queue else 0.05
             try:
-                msg = bus.recv(timeout=0.05)
+                msg = bus.recv(timeout=wait)
+                while msg is not None:
+                    self._handle(msg)
+                    if not inline:
+                        break
+                    msg = bus.recv(timeout=0.0)
             except Exception as exc:  # noqa: BLE001 - a bus error must not end the device
                 if self._rx_stop.is_set():
                     break
                 log.warning("receive error: %s", exc)
                 time.sleep(0.01)
                 continue
-            if msg is not None:
-                self._handle(msg)
+            if inline and queue:
+                with self._queue_lock:
+                    job = queue.popleft() if queue else None
+                if job is not None:
+                    self._simulate(job)
+
+    def _run_queued_until_empty(self) -> None:
+        """Stopping with inline simulation: simulate what is queued until the drain
+        deadline, answer the rest OVERLOAD (what a worker thread does when it stops)."""
+        queue = self._queues[0]
+        while True:
+            with self._queue_lock:
+                if not queue:
+                    return
+                job = queue.popleft()
+            if time.perf_counter() > self._drain_deadline:
+                self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
+                             job.rx_time_s, reason="device stopping: not simulated in time")
+            else:
+                self._simulate(job)
 
     def _drain_bus(self) -> None:
         """Answer what is still in the receive buffer (called while stopping)."""
@@ -768,7 +803,8 @@ class Device:
                                f"allowed number is {self.max_in_flight}")
                 else:
                     queue.append(job)
-                    self._queue_cvs[w].notify()
+                    if not self._inline:
+                        self._queue_cvs[w].notify()
                     record.update(status="ACCEPTED", reason="")
                     self._rec.command(record)
                     return
