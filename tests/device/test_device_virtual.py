@@ -368,3 +368,21 @@ def test_a_frame_that_could_not_be_sent_is_counted_not_logged_as_sent():
     assert stats.send_errors >= 2
     assert [m for d, m in rec.frames if d == "tx"] == []
     assert rec.statuses                       # the device still says what it decided
+
+
+def test_freeze_gc_moves_the_loaded_libraries_out_of_the_collector_only_when_asked():
+    import gc
+
+    before = gc.get_freeze_count()
+    with Device(interface="virtual", channel="gc-default", timing="immediate"):
+        assert gc.get_freeze_count() == before         # in-process default: hands off
+    try:
+        with Device(interface="virtual", channel="gc-freeze", timing="immediate",
+                    freeze_gc=True) as dev, \
+                EcuClient(interface="virtual", channel="gc-freeze") as ecu:
+            assert gc.get_freeze_count() > max(before, 10_000)   # numba, scipy, cantools...
+            ecu.send_engine_state(800)
+            assert ecu.inject(1, "MAIN", 800).status == Status.OK
+            assert dev.stats().shots_simulated == 1
+    finally:
+        gc.unfreeze()

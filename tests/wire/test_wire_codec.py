@@ -186,3 +186,40 @@ def test_custom_dbc_missing_message_is_refused(tmp_path):
         Codec(str(broken))
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_database(tmp_path / "nope.dbc")
+
+
+def test_fast_packing_matches_cantools_for_every_message():
+    """The hot path packs frames with int arithmetic; cantools is the oracle."""
+    import random
+
+    codec = Codec()
+    rng = random.Random(7)
+    for spec in codec.specs.values():
+        assert spec.layout is not None, spec.name       # the packaged DBC is all simple
+        for _ in range(200):
+            raw = {name: rng.randrange(mask + 1) for name, _, mask in spec.layout}
+            expected = spec.message.encode(raw, scaling=False, strict=False)
+            assert bytes(spec.pack(raw)) == expected, (spec.name, raw)
+            assert spec.unpack(expected) == spec.message.decode(
+                expected, decode_choices=False, scaling=False)
+        data = bytes(rng.randrange(256) for _ in range(8))
+        assert spec.unpack(data) == spec.message.decode(data, decode_choices=False,
+                                                        scaling=False)
+
+
+def test_a_dbc_with_big_endian_signals_falls_back_to_cantools(tmp_path):
+    db = cantools.database.load_file(os.path.join(ROOT, "dbc", "vinjector.dbc"))
+    msg = db.get_message_by_name("ECU_InjectionCmd")
+    sig = msg.get_signal_by_name("StartDelay")
+    sig.byte_order = "big_endian"
+    sig.start = 47        # big-endian start bit of the same bytes 5..7
+    msg.refresh()
+    path = tmp_path / "be.dbc"
+    path.write_text(db.as_dbc_string())
+    codec = Codec(str(path))
+    spec = codec.spec("ECU_InjectionCmd")
+    assert spec.layout is None
+    data = codec.encode("ECU_InjectionCmd", {"Cylinder": 2, "PulseType": "MAIN",
+                                             "EnergizingTime": 800, "StartDelay": 70000}, 3)
+    values = codec.decode("ECU_InjectionCmd", data)
+    assert values["StartDelay"] == 70000 and values["EnergizingTime"] == 800

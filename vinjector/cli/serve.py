@@ -103,7 +103,8 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,
                 queue_limit=args.queue_limit, workers=args.workers,
-                simulation=args.simulation)
+                simulation=args.simulation,
+                freeze_gc=True)      # our own process: no full-collection stalls later
 
 
 def run(args) -> int:

@@ -20,6 +20,7 @@ its own. Queues are bounded: a command that finds ``queue_limit`` commands waiti
 from __future__ import annotations
 
 import collections
+import gc
 import heapq
 import itertools
 import logging
@@ -181,6 +182,10 @@ class Device:
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
       kernel (socketcan); other interfaces see all frames and count unknown ones.
     - ``status_period_s``: period of ``VINJ_Status`` (default 0.1 s, the DBC's cycle time).
+    - ``freeze_gc``: at start, collect garbage once and ``gc.freeze()`` what is alive, so
+      Python's full collections (15-70 ms with the model's libraries loaded, measured) do
+      not stall the device later; process-wide, so off by default for in-process use and
+      on in ``vinjector serve``.
 
     Use as a context manager, or ``start()`` / ``stop()``. ``stats()`` returns the counters;
     ``parameters`` the per-injector ``InjectorParameters``.
@@ -204,12 +209,13 @@ class Device:
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0, workers: int = 1,
-                 simulation: str = "thread") -> None:
+                 simulation: str = "thread", freeze_gc: bool = False) -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
         if simulation not in BACKENDS:
             raise ValueError(f"simulation = {simulation!r} is not one of: {', '.join(BACKENDS)}")
         self.simulation = simulation
+        self.freeze_gc = bool(freeze_gc)
         if not 1 <= workers <= 8:
             raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
         if queue_limit < 1:
@@ -330,6 +336,12 @@ class Device:
         if self.kernel_filters and supports_kernel_filters(self.bus):
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
                                   for i in (self._id_cmd, self._id_engine, self._id_fault)])
+        if self.freeze_gc:
+            # A full cyclic collection walks every object in the process (numba, scipy and
+            # cantools make hundreds of thousands): measured 15-70 ms, a stall in which no
+            # command is answered. Collect now, then leave what exists out of later sweeps.
+            gc.collect()
+            gc.freeze()
         self._t0_perf = time.perf_counter()
         self._t0_wall_ns = time.time_ns()
         self._state = DeviceState.NO_ENGINE_STATE
@@ -473,7 +485,7 @@ class Device:
                     break
                 time.sleep(0.001)
         msg.timestamp = time.time()
-        if sent:
+        if sent and self._recording:
             # /can/tx is what reached the bus; a frame that did not is counted in
             # send_errors (and its result or status is still logged as decided).
             self._rec.frame("tx", msg)
@@ -633,7 +645,8 @@ class Device:
     def _handle(self, msg: can.Message) -> None:
         now = self.now_s()
         try:
-            self._rec.frame("rx", msg)
+            if self._recording:
+                self._rec.frame("rx", msg)
             if msg.is_error_frame:
                 self._ignore("error frame")
                 return
@@ -867,7 +880,8 @@ class Device:
         self._last_start[index] = job.start_time_s
         with self._stats_lock:
             self._stats.shots_simulated += 1
-        self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
+        if self._recording:
+            self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
         status = Status.INJECTOR_FAULT if fault_is_reported(job.fault) else Status.OK
         reason = self._fault_types[index].name if status == Status.INJECTOR_FAULT else ""
         if self.timing == "immediate":

@@ -239,9 +239,29 @@ class MessageSpec:
     signals: dict[str, SignalSpec] = field(repr=False)
 
     value_names: frozenset = field(default=frozenset(), repr=False)
+    # (name, shift, mask) per signal where every signal is a little-endian unsigned integer
+    # (the packaged DBC): packed with int arithmetic, ten times faster than the generic
+    # encoder on the device's hot path. None: cantools encodes and decodes this message.
+    layout: tuple[tuple[str, int, int], ...] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.value_names = frozenset(n for n in self.signals if n != "CRC")
+
+    def pack(self, raw: Mapping[str, int]) -> bytearray:
+        """The frame's bytes from raw signal values (masked to their bits)."""
+        if self.layout is None:
+            return bytearray(self.message.encode(dict(raw), scaling=False, strict=False))
+        word = 0
+        for name, shift, mask in self.layout:
+            word |= (raw[name] & mask) << shift
+        return bytearray(word.to_bytes(self.length, "little"))
+
+    def unpack(self, data: bytes) -> dict[str, int]:
+        """Raw signal values of ``data`` (``length`` bytes)."""
+        if self.layout is None:
+            return self.message.decode(data, decode_choices=False, scaling=False)
+        word = int.from_bytes(data, "little")
+        return {name: (word >> shift) & mask for name, shift, mask in self.layout}
 
     @property
     def counter_spec(self) -> SignalSpec:
@@ -306,8 +326,14 @@ class Codec:
         if counter.length != 4:
             raise ValueError(f"DBC message {message.name}: Counter must be 4 bits")
         signals = {s.name: _signal_spec(s) for s in message.signals}
+        simple = all(s.byte_order == "little_endian" and not s.is_signed and not s.is_float
+                     and not s.is_multiplexer and s.multiplexer_ids is None
+                     for s in message.signals)
+        layout = tuple((s.name, s.start, (1 << s.length) - 1) for s in message.signals) \
+            if simple else None
         return MessageSpec(name=message.name, frame_id=message.frame_id, length=message.length,
-                           crc_index=crc.start // 8, message=message, signals=signals)
+                           crc_index=crc.start // 8, message=message, signals=signals,
+                           layout=layout)
 
     # ---- lookup -----------------------------------------------------------------------
     def spec(self, name_or_id: str | int) -> MessageSpec:
@@ -352,7 +378,7 @@ class Codec:
         sigs = spec.signals
         raw = {k: sigs[k].to_raw(name, v, check) for k, v in values.items()}
         raw["CRC"] = 0
-        data = bytearray(spec.message.encode(raw, scaling=False, strict=False))
+        data = spec.pack(raw)
         data[spec.crc_index] = (e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
                                 if crc is None else crc & 0xFF)
         return bytes(data)
@@ -362,7 +388,7 @@ class Codec:
         checks: the device's own frames on its hot path). CRC filled in."""
         spec = self.specs[name]
         values = dict(raw, Counter=counter, CRC=0)
-        data = bytearray(spec.message.encode(values, scaling=False, strict=False))
+        data = spec.pack(values)
         data[spec.crc_index] = e2e.e2e_crc(spec.frame_id, data, spec.crc_index)
         return bytes(data)
 
@@ -386,7 +412,7 @@ class Codec:
         data cut): for echoing fields of a frame that failed its checks."""
         spec = self.spec(name_or_id)
         buf = bytes(data[: spec.length]).ljust(spec.length, b"\0")
-        return spec.message.decode(buf, decode_choices=False, scaling=False)
+        return spec.unpack(buf)
 
     def decode(self, name_or_id: str | int, data: bytes, *, check: bool = True,
                check_crc: bool = True) -> dict[str, Any]:
@@ -404,7 +430,7 @@ class Codec:
             self.check_length(spec, data)
             if check_crc:
                 self.check_crc(spec, data)
-            raw = spec.message.decode(data, decode_choices=False, scaling=False)
+            raw = spec.unpack(data)
             for sig_name, value in raw.items():
                 if sig_name not in E2E_SIGNALS:
                     spec.signals[sig_name].check_raw(spec.name, value)

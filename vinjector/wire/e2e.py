@@ -55,9 +55,13 @@ def e2e_crc(data_id: int, payload: bytes | bytearray, crc_index: int = 0) -> int
     without the byte at ``crc_index``."""
     if not 0 <= data_id <= 0xFFFF:
         raise ValueError(f"data ID {data_id:#x} is outside the allowed range 0x0..0xffff")
-    payload = bytes(payload)
-    body = payload[:crc_index] + payload[crc_index + 1 :]
-    return crc8_sae_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + body)
+    table = _TABLE
+    crc = table[CRC8_SAE_J1850_INIT ^ (data_id & 0xFF)]
+    crc = table[crc ^ (data_id >> 8)]
+    for index, byte in enumerate(payload):
+        if index != crc_index:
+            crc = table[crc ^ byte]
+    return crc ^ CRC8_SAE_J1850_XOROUT
 
 
 def protect(data_id: int, payload: bytes | bytearray, counter: int, crc_index: int = 0,
