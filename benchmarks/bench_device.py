@@ -15,8 +15,10 @@ Two things about the machine are measured beside the device, because they bound 
 device can show on it:
 
 * Freezes. A probe process (real-time priority where allowed, so nothing in this machine
-  delays it) sleeps 0.2 ms at a time and records every wake-up later than 1 ms: those are
-  stretches in which the virtual machine did not run. Each command's latency is printed
+  delays it) sleeps 1 ms at a time and records every wake-up more than 1 ms late: those
+  are stretches in which the virtual machine did not run (shorter ones go unseen and count
+  against the device). A timer wake-up costs about 40 us of CPU on this VM, so the probe
+  wakes no more often than the ECU sends. Each command's latency is printed
   twice: over all commands (the target's figure), and over the commands whose send-to-result
   window overlaps no freeze (what the device itself costs).
 * Pacing. The ECU sends on a fixed schedule. When the sender is found more than 2 ms behind
@@ -62,9 +64,9 @@ gaps = []
 import select
 while not select.select([sys.stdin], [], [], 0)[0]:
     a = time.perf_counter()
-    time.sleep(0.0002)
+    time.sleep(0.001)
     b = time.perf_counter()
-    if b - a > threshold:
+    if b - a > 0.001 + threshold:
         gaps.append((a, b))
 for a, b in gaps:
     print(f"{a!r} {b!r}")

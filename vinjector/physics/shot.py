@@ -115,7 +115,7 @@ def simulate_shot(
         raise ModelRangeError(
             f"sample_interval_s = {dt:g} s gives {t_stop / dt:.0f} trace rows over "
             f"{t_stop:g} s; at most {MAX_TRACE_ROWS} are allowed")
-    out = get_solver(solver)(c, s0, modes0, t_stop, dt)
+    out = get_solver(solver)(c, s0, modes0, t_stop, dt, trace_to_rest=duration_s is None)
 
     trace = None
     if out.trace is not None:

@@ -2,7 +2,7 @@
 
 A solver integrates the hybrid system of ``vinjector.physics.model`` for one shot:
 
-``solve(c, s0, modes0, t_stop, sample_interval_s) -> SolverOutput``
+``solve(c, s0, modes0, t_stop, sample_interval_s, trace_to_rest=False) -> SolverOutput``
 
 - ``c``: derived constants (``model.derive_constants``); ``s0``/``modes0``: the state and
   modes at the start of energizing (t = 0).
@@ -12,7 +12,9 @@ A solver integrates the hybrid system of ``vinjector.physics.model`` for one sho
   time and switches the PULSE mode off there.
 - It stops at ``t_stop`` or as soon as ``model.at_rest_after_pulse`` holds; past that point
   the state is known in closed form (only the coil current decays, as exp(-R t / L)), and
-  the solver fills the rest of the trace and the final state at ``t_stop`` with it.
+  the solver fills the rest of the trace and the final state at ``t_stop`` with it. With
+  ``trace_to_rest`` a solver may end the trace at the first sample at or past rest instead
+  of filling it to ``t_stop`` (the caller cuts it there anyway).
 - It records the first needle opening (start of injection), the last closing (end of
   injection) and the peak injection rate, and samples the trace every
   ``sample_interval_s`` from its dense output (none when it is 0).

@@ -276,10 +276,12 @@ def trace_rows(t_stop: float, sample_interval_s: float) -> int:
 
 
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
-          sample_interval_s: float = 0.0, rtol: float = RTOL,
+          sample_interval_s: float = 0.0, trace_to_rest: bool = False, rtol: float = RTOL,
           max_steps: int = MAX_STEPS) -> SolverOutput:
     rows = trace_rows(t_stop, sample_interval_s)
-    trace = np.zeros((rows, N_TRACE))
+    # empty, not zeros: a shot followed to rest touches only its first rows of the buffer
+    # (the pages of the rest are never faulted in); rows not written are set below.
+    trace = np.empty((rows, N_TRACE))
     s_out = np.empty(model.N_STATE)
     modes_out = np.empty(model.N_MODES, dtype=np.int64)
     summary = np.empty(N_SUMMARY)
@@ -291,10 +293,17 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     filled = int(summary[S_SAMPLES])
     state = s_out
     if at_rest:
+        if rows and trace_to_rest:
+            # A shot followed to rest is cut one sample past it: filling the whole settle
+            # window first cost more than the shot (20 ms at 10 us is 2,000 rows).
+            rows = min(rows, int(math.ceil(t_end / sample_interval_s)) + 1)
+            trace = trace[:rows]
         if rows:
             trace[filled:, 0] = np.arange(filled, rows) * sample_interval_s
             base.fill_at_rest(trace, filled, t_end, s_out, c)
         state = base.state_after_rest(t_end, s_out, max(t_stop, t_end), c)
+    elif filled < rows:
+        trace[filled:] = 0.0
     if int(summary[S_STEPS]) >= max_steps:
         raise RuntimeError(f"fast solver took more than {MAX_STEPS} steps for one shot")
     return SolverOutput(
