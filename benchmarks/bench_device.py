@@ -263,6 +263,9 @@ def main(argv=None) -> int:
     ap.add_argument("--log", default=None, help="also record to this MCAP file")
     ap.add_argument("--trace-interval-us", type=float, default=10.0,
                     help="trace sample interval with --log (default 10 us; 0 = none)")
+    ap.add_argument("--traces-in-device", action="store_true",
+                    help="with --log: the device computes the traces and hands them to the "
+                         "recorder (default: the log's writer process recomputes them)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -278,8 +281,12 @@ def main(argv=None) -> int:
     if args.log:
         from vinjector.log.mcap_recorder import McapRecorder
 
-        recorder = McapRecorder(args.log)
-        trace = args.trace_interval_us * 1e-6 or None
+        # The recorder recomputes each trace in its writer process (traces_in_writer);
+        # --traces-in-device makes the device compute and hand them over instead.
+        interval = args.trace_interval_us * 1e-6 or None
+        recorder = McapRecorder(args.log, trace_interval_s=interval,
+                                traces_in_writer=not args.traces_in_device)
+        trace = interval if args.traces_in_device else None
     affinity = sorted(os.sched_getaffinity(0))
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
           f"injectors, simulation {args.simulation} x {args.workers}, MAIN "

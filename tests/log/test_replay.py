@@ -205,3 +205,37 @@ def test_verify_reproduces_pilot_main_interaction(tmp_path):
     assert shots[1]["inputs"]["initial_state"] is not None  # continued from a moving injector
     report = verify(path)
     assert report.ok and report.shots == 4 and report.shots_with_trace == 4
+
+
+def test_traces_recomputed_by_the_writer_match_traces_made_by_the_device(tmp_path):
+    """The default recorder has its writer process recompute every trace from the shot's
+    exact inputs (the device then simulates without traces): the same traces as when the
+    device computes them, for shots that continue from the previous pulse too."""
+    from vinjector.device import Device
+    from vinjector.log.mcap_recorder import McapRecorder
+    from vinjector.physics import Injector, default_parameters
+
+    probe = McapRecorder(tmp_path / "probe.mcap")
+    assert probe.computes_traces
+    assert Device(recorder=probe, channel="traces-probe").trace_interval_s is None
+    probe.close()
+
+    params = default_parameters()
+    pulses = [(0.0, 300e-6), (0.0008, 700e-6), (0.01, 1500e-6)]    # pilot, main (overlap)
+    logs = {}
+    for name, in_writer in (("writer", True), ("device", False)):
+        rec = McapRecorder(tmp_path / f"{name}.mcap", traces_in_writer=in_writer)
+        assert rec.computes_traces is in_writer
+        rec.injector_parameters(1, params)
+        inj = Injector(params)
+        for start, et in pulses:
+            shot = inj.fire(start, et, 900e5, sample_interval_s=None if in_writer else 10e-6)
+            rec.shot(1, 1_700_000_000_000_000_000 + int(start * 1e9), shot)
+        rec.close()
+        logs[name] = [(m.topic, m.data) for m in LogFile(tmp_path / f"{name}.mcap").messages()
+                      if m.topic in ("/injector/1/trace", "/injector/1/shot")]
+    assert len(logs["writer"]) == 2 * len(pulses)
+    assert logs["writer"] == logs["device"]
+    for name in logs:
+        report = verify(tmp_path / f"{name}.mcap")
+        assert report.ok and report.shots_with_trace == len(pulses), report

@@ -92,13 +92,20 @@ def _make_recorder(args):
         from vinjector.log.mcap_recorder import McapRecorder
     except ImportError as exc:
         raise UsageError(f"--log {args.log}: MCAP logging is not available ({exc})") from None
-    return McapRecorder(args.log)
+    return McapRecorder(args.log, trace_interval_s=_trace_interval_s(args) or None)
 
 
-def _device_kwargs(args, recorder) -> dict[str, Any]:
+def _trace_interval_s(args) -> float:
     trace = args.trace_interval
     if trace is None:
         trace = 10e-6 if args.log else 0.0
+    return trace
+
+
+def _device_kwargs(args, recorder) -> dict[str, Any]:
+    # With --log the recorder has the interval and recomputes the traces in its writer
+    # process; the device then simulates without them.
+    trace = None if args.log else _trace_interval_s(args)
     return dict(dbc=args.dbc, injectors=args.injectors, params=args.params,
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,

@@ -168,7 +168,9 @@ class Device:
       ``metadata("injector.N.parameters", ...)`` per injector and ``attachment`` of the
       DBC. The device does not close it.
     - ``trace_interval_s``: sample interval of the shot traces handed to
-      ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace).
+      ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace;
+      and none if ``recorder.computes_traces``: the recorder recomputes each trace from the
+      shot's exact inputs, off the device's process, as ``McapRecorder`` does).
     - ``workers``: simulation threads (default 1); cylinder ``c`` goes to worker
       ``(c - 1) % workers``, so each injector's pulses stay in order.
     - ``simulation``: ``"thread"`` (default: the injectors live in this process) or
@@ -233,7 +235,9 @@ class Device:
         self.recorder = recorder if recorder is not None else Recorder()
         self._rec = _SafeRecorder(self.recorder)
         self._recording = type(self.recorder) is not Recorder   # the base records nothing
-        if trace_interval_s is None:
+        if trace_interval_s is None and not getattr(self.recorder, "computes_traces", False):
+            # (a recorder that computes traces itself, from each shot's exact inputs, gets
+            # the shots without: McapRecorder does so in its writer process)
             trace_interval_s = getattr(self.recorder, "trace_interval_s", None)
         self.trace_interval_s = trace_interval_s
         self.queue_limit = int(queue_limit)

@@ -78,6 +78,13 @@ class McapRecorder(Recorder):
     :param trace_interval_s: the trace sample interval the device should use for the shots
         it reports here (the device reads ``recorder.trace_interval_s``); None: no traces.
     :param writer: ``"process"`` (default) or ``"thread"``.
+    :param traces_in_writer: with the process writer and a ``trace_interval_s``, the device
+        computes its shots without traces and the writer process recomputes each trace from
+        the shot's exact logged inputs and parameters (the model is deterministic, and
+        sampling does not change its steps: the recomputed summary is checked against the
+        logged one). Sampling, stacking and pickling ~11 kB of trace per shot then cost the
+        device's process nothing. Shots handed in with a trace are written as they are.
+        Default True; ``computes_traces`` tells whether it is in effect.
     :param compression: ``"zstd"`` (default), ``"lz4"`` or ``""``.
     :param run_metadata: extra entries for the ``vinjector`` metadata record.
     :param writer_nice: niceness added to the writer process (default 10): where CPUs are
@@ -97,6 +104,7 @@ class McapRecorder(Recorder):
         compression: str = "zstd",
         run_metadata: dict[str, Any] | None = None,
         writer_nice: int = 10,
+        traces_in_writer: bool = True,
     ) -> None:
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -112,6 +120,8 @@ class McapRecorder(Recorder):
         self.trace_samples = bool(trace_samples)
         self.trace_interval_s = trace_interval_s
         self.writer = writer
+        self.computes_traces = bool(traces_in_writer and writer == "process"
+                                    and trace_interval_s)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._sent: Counter[str] = Counter()
         self._dropped: Counter[str] = Counter()
@@ -273,7 +283,9 @@ class McapRecorder(Recorder):
         if kind == _FRAME:
             return ("frame", t, item[2], S.frame_tuple(item[3], item[2] == "rx"))
         if kind == _SHOT:
-            return shot_item(t, item[2], item[3], item[4], self._params)
+            return shot_item(t, item[2], item[3], item[4], self._params,
+                             recompute_trace_s=self.trace_interval_s if self.computes_traces
+                             else None)
         if kind in (_COMMAND, _RESULT, _STATUS):
             return (_KIND_NAMES[kind], t, item[2])  # made JSON-able by the writer
         if kind == _METADATA:

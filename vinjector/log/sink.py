@@ -64,6 +64,8 @@ class McapSink:
             self._file = output
             self._owns_file = False
         self.trace_samples = trace_samples
+        self._injector_params: dict[int, Any] = {}
+        self.traces_not_recomputed = 0
         self._writer = Writer(
             self._file, chunk_size=int(chunk_size), compression=COMPRESSIONS[compression]
         )
@@ -160,11 +162,39 @@ class McapSink:
             self._shot(*item[1:])
         elif kind == "metadata":
             self.add_metadata(item[2], item[3])
+            self._note_parameters(item[2], item[3])
         elif kind == "attachment":
             self.add_attachment(t, item[2], item[3], item[4])
         else:
             raise ValueError(f"unknown item kind {kind!r}")
         self.written[kind] += 1
+
+    def _note_parameters(self, name: str, data: dict[str, str]) -> None:
+        """Keep each injector's parameter set (metadata ``injector.N.parameters``) for
+        recomputing traces."""
+        parts = str(name).split(".")
+        if len(parts) == 3 and parts[0] == "injector" and parts[2] == "parameters" \
+                and parts[1].isdigit():
+            from vinjector.log.replay import parse_metadata_number
+            from vinjector.physics import InjectorParameters
+
+            try:
+                self._injector_params[int(parts[1])] = InjectorParameters.from_dict(
+                    {k: parse_metadata_number(v) for k, v in data.items()})
+            except (ValueError, TypeError):
+                self._injector_params.pop(int(parts[1]), None)
+
+    def _recompute(self, injector: int, shot: dict[str, Any], interval_s: float):
+        params = self._injector_params.get(injector)
+        trace = None
+        if params is not None:
+            try:
+                trace = recompute_trace(shot, params, interval_s)
+            except Exception:  # noqa: BLE001 - a log without this trace beats no log
+                trace = None
+        if trace is None:
+            self.traces_not_recomputed += 1
+        return trace
 
     def _shot(
         self,
@@ -188,6 +218,22 @@ class McapSink:
             )
             name = S.parameters_metadata_name(injector) + ("" if pid == 1 else f".{pid}")
             self.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+            try:
+                from vinjector.physics import InjectorParameters
+
+                self._injector_params[injector] = InjectorParameters.from_dict(values)
+            except (ValueError, TypeError):
+                pass
+        if isinstance(trace, tuple) and trace and trace[0] == RECOMPUTE:
+            interval = trace[1]
+            trace = self._recompute(injector, shot, interval)
+            shot["has_trace"] = trace is not None
+            if trace is not None:
+                # The logged inputs say how the logged trace was made: simulate_shot(**inputs)
+                # reproduces summary and trace.
+                shot["inputs"] = dict(shot.get("inputs") or {}, sample_interval_s=interval)
+                if isinstance(shot.get("result"), dict) and "inputs" in shot["result"]:
+                    shot["result"] = dict(shot["result"], inputs=shot["inputs"])
         shot = S.jsonable(shot)
         inputs = shot.get("inputs") or {}
         shot["energizing_time_us"] = _scaled(inputs.get("energizing_time_s"), 1e6)
@@ -270,10 +316,31 @@ class ParamsTracker:
         return pid, (pid, values)
 
 
+RECOMPUTE = "recompute"
+
+
+def recompute_trace(shot: dict[str, Any], params: Any, interval_s: float) -> np.ndarray | None:
+    """The trace of a logged shot, recomputed from its exact inputs (stacked as
+    ``S.TRACE_SIGNALS``); None when the recomputed summary differs from the logged one."""
+    from vinjector.physics import simulate_shot
+
+    inputs = dict(shot.get("inputs") or {})
+    inputs["sample_interval_s"] = interval_s
+    again = simulate_shot(params=params, **inputs)
+    logged = shot.get("result") or {}
+    summary = again.to_dict()
+    if any(summary.get(k) != logged.get(k) for k in logged if k != "inputs"):
+        return None
+    tr = again.trace
+    return np.stack([np.asarray(getattr(tr, name), dtype=float) for name in S.TRACE_SIGNALS])
+
+
 def shot_item(
-    t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker
+    t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker,
+    recompute_trace_s: float | None = None,
 ) -> tuple:
-    """A ``ShotResult`` as a plain ``"shot"`` item."""
+    """A ``ShotResult`` as a plain ``"shot"`` item. A result without a trace, with
+    ``recompute_trace_s``, asks the sink to recompute the trace at that interval."""
     injector = int(injector)
     start_time_ns = int(start_time_ns)
     p = getattr(result, "params", None)
@@ -294,7 +361,7 @@ def shot_item(
         "energizing_time_us": None,  # filled in by the sink from the inputs
         "rail_pressure_bar": None,
         "injected": _bool_or_none(getattr(result, "injected", None)),
-        "has_trace": trace_obj is not None,
+        "has_trace": trace_obj is not None or bool(recompute_trace_s),
     }
     trace = None
     if trace_obj is not None:
@@ -302,6 +369,8 @@ def shot_item(
         arrays = list(trace.values())
         if all(a is not None for a in arrays) and len({len(a) for a in arrays}) == 1:
             trace = np.stack([np.asarray(a, dtype=float) for a in arrays])  # one pickle buffer
+    elif recompute_trace_s:
+        trace = (RECOMPUTE, float(recompute_trace_s))
     return ("shot", t, injector, start_time_ns, shot, trace, new_params)
 
 
