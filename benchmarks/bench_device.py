@@ -323,7 +323,21 @@ def main(argv=None) -> int:
               flush=True)
         stats = getattr(recorder, "stats", None)
         if callable(stats):
-            print(f"log stats: {stats()}", flush=True)
+            st = stats()
+            print(f"log: dropped {st['dropped_total']}, writer queue at most "
+                  f"{st['max_queue_depth']} items behind", flush=True)
+        from vinjector.log.reader import LogFile
+
+        counts: dict[str, int] = {}
+        for topic, c in LogFile(args.log).topics().items():
+            kind = topic.rsplit("/", 1)[-1]
+            counts[kind] = counts.get(kind, 0) + c
+        commands = main_run["commands"] + sum(s["commands"] for s in report["steps"])
+        print(f"in the file (read back): {counts.get('command', 0)} commands, "
+              f"{counts.get('result', 0)} results, {counts.get('shot', 0)} shots, "
+              f"{counts.get('trace', 0)} traces, {counts.get('rx', 0)} frames received, "
+              f"{counts.get('tx', 0)} sent; commands sent by the ECU {commands}, "
+              f"shots simulated {shots}", flush=True)
     if args.json:
         print(json.dumps(report, indent=2))
     return 0

@@ -42,6 +42,13 @@ def _pool(n: int = 64):
     return pool
 
 
+def _without_traces(pool):
+    """The same shots as the device computes them when the writer recomputes traces."""
+    from vinjector import simulate_shot
+
+    return [simulate_shot(params=None, **dict(r.inputs, sample_interval_s=None)) for r in pool]
+
+
 def _pct(a) -> str:
     a = np.asarray(a) * 1e6
     return f"p50 {np.percentile(a, 50):7.1f}  p99 {np.percentile(a, 99):7.1f}  max {a.max():8.1f} us"
@@ -111,22 +118,28 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
 
     # peak throughput: enqueue everything at once, time until the file is closed
     m = int(min(n, 5000))
-    path2 = os.path.join(directory, "peak.mcap")
-    rec = McapRecorder(path2, writer=writer)
-    t = pc()
-    for i in range(m):
-        inj = 1 + i % 4
-        rec.frame("rx", rx)
-        rec.command(dict(cmd, cylinder=inj))
-        rec.shot(inj, time.time_ns(), pool[i % len(pool)])
-        rec.result(dict(res, cylinder=inj))
-        rec.frame("tx", tx)
-        rec.frame("tx", tx)
-    rec.close()
-    elapsed = pc() - t
-    size2 = os.path.getsize(path2)
-    print(f"  peak write throughput: {m / elapsed:.0f} commands/s with traces "
-          f"({m * 6 / elapsed:.0f} items/s, {size2 / elapsed / 1e6:.1f} MB/s to disk)")
+    bare = _without_traces(pool)
+    for label, shots in (("traces handed in", pool), ("traces recomputed by the writer", bare)):
+        path2 = os.path.join(directory, "peak.mcap")
+        rec = McapRecorder(path2, writer=writer)
+        for inj in range(1, 5):
+            rec.injector_parameters(inj, default_parameters())
+        t = pc()
+        for i in range(m):
+            inj = 1 + i % 4
+            rec.frame("rx", rx)
+            rec.command(dict(cmd, cylinder=inj))
+            rec.shot(inj, time.time_ns(), shots[i % len(shots)])
+            rec.result(dict(res, cylinder=inj))
+            rec.frame("tx", tx)
+            rec.frame("tx", tx)
+        rec.close()
+        elapsed = pc() - t
+        size2 = os.path.getsize(path2)
+        traces = sum(c for topic, c in LogFile(path2).topics().items() if topic.endswith("/trace"))
+        print(f"  peak write throughput, {label}: {m / elapsed:.0f} commands/s "
+              f"({m * 6 / elapsed:.0f} items/s, {size2 / elapsed / 1e6:.1f} MB/s to disk; "
+              f"{traces}/{m} traces in the file)")
 
 
 def bench_process_cost(writer: str, directory: str, n: int = 2000, rounds: int = 3) -> None:

@@ -78,6 +78,9 @@ class McapRecorder(Recorder):
     :param trace_interval_s: the trace sample interval the device should use for the shots
         it reports here (the device reads ``recorder.trace_interval_s``); None: no traces.
     :param writer: ``"process"`` (default) or ``"thread"``.
+    :param writer_idle_priority: run the writer process under Linux's ``SCHED_IDLE``
+        policy (default True): it gets a CPU only when nothing else wants one, so it never
+        delays the device; the queue absorbs its lag (and counts drops if it overflows).
     :param traces_in_writer: with the process writer and a ``trace_interval_s``, the device
         computes its shots without traces and the writer process recomputes each trace from
         the shot's exact logged inputs and parameters (the model is deterministic, and
@@ -105,6 +108,7 @@ class McapRecorder(Recorder):
         run_metadata: dict[str, Any] | None = None,
         writer_nice: int = 10,
         traces_in_writer: bool = True,
+        writer_idle_priority: bool = True,
     ) -> None:
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -155,6 +159,7 @@ class McapRecorder(Recorder):
             "trace_samples": self.trace_samples,
             "flush_interval_s": self.flush_interval_s,
             "nice": int(writer_nice),
+            "idle_priority": bool(writer_idle_priority),
             "metadata": [(S.METADATA_RUN, run)],
         }
         if writer == "process":

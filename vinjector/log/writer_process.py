@@ -98,6 +98,11 @@ def _main() -> int:
             os.nice(nice)
         except OSError:
             pass
+    if config.get("idle_priority") and hasattr(os, "SCHED_IDLE"):
+        try:  # run only on a CPU nothing else wants: the device never waits for the log
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
     try:
         from vinjector.log.sink import McapSink
 
