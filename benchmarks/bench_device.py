@@ -27,7 +27,10 @@ device can show on it:
   command at once (``--pacing catch-up``). The number of moves is printed.
 
 CPU time per command (process, device threads, ECU threads) is printed from the kernel's
-per-thread accounting.
+per-thread accounting. The device runs as ``vinjector serve`` runs it (``freeze_gc=True``:
+the loaded libraries out of Python's cyclic collector); with ``--log`` as ``serve --log``
+does (the writer process at idle priority recomputes the traces), and the file is read back
+and counted at the end.
 """
 
 from __future__ import annotations
@@ -286,6 +289,7 @@ def main(argv=None) -> int:
         interval = args.trace_interval_us * 1e-6 or None
         recorder = McapRecorder(args.log, trace_interval_s=interval,
                                 traces_in_writer=not args.traces_in_device)
+        log_started = time.perf_counter()
         trace = interval if args.traces_in_device else None
     affinity = sorted(os.sched_getaffinity(0))
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
@@ -317,6 +321,7 @@ def main(argv=None) -> int:
               f"{best if best is None else round(best)} cmd/s (target >= 2000)", flush=True)
     if recorder is not None:
         recorder.close()
+        log_span = time.perf_counter() - log_started
         size = os.path.getsize(args.log)
         shots = main_run["shots_simulated"] + sum(s["shots_simulated"] for s in report["steps"])
         print(f"log: {size / 1e6:.1f} MB, {size / max(shots, 1) / 1e3:.1f} kB per shot",
@@ -324,8 +329,12 @@ def main(argv=None) -> int:
         stats = getattr(recorder, "stats", None)
         if callable(stats):
             st = stats()
+            written = sum(st["written"].values()) or sum(st["sent"].values())
             print(f"log: dropped {st['dropped_total']}, writer queue at most "
-                  f"{st['max_queue_depth']} items behind", flush=True)
+                  f"{st['max_queue_depth']} items behind; written {written} items, "
+                  f"{size / 1e6:.1f} MB in {log_span:.1f} s from start to closed file "
+                  f"({written / log_span:.0f} items/s, {size / log_span / 1e6:.2f} MB/s)",
+                  flush=True)
         from vinjector.log.reader import LogFile
 
         counts: dict[str, int] = {}
