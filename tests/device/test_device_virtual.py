@@ -386,3 +386,23 @@ def test_freeze_gc_moves_the_loaded_libraries_out_of_the_collector_only_when_ask
             assert dev.stats().shots_simulated == 1
     finally:
         gc.unfreeze()
+
+
+def test_an_unexpected_error_in_the_simulation_path_still_answers_and_the_device_serves_on():
+    with Device(interface="virtual", channel="internal-error", timing="immediate") as dev, \
+            EcuClient(interface="virtual", channel="internal-error") as ecu:
+        ecu.send_engine_state(800)
+        real = dev._backends.for_worker
+        calls = []
+
+        def broken(w):
+            calls.append(w)
+            if len(calls) == 1:
+                raise RuntimeError("boom")
+            return real(w)
+
+        dev._backends.for_worker = broken
+        first = ecu.inject(1, "MAIN", 800)
+        assert first.status == Status.OVERLOAD
+        assert ecu.inject(2, "MAIN", 800).status == Status.OK
+        assert dev.stats().results_sent == 2 and dev.stats().overruns == 1

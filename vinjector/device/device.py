@@ -618,7 +618,7 @@ class Device:
                 with self._queue_lock:
                     job = queue.popleft() if queue else None
                 if job is not None:
-                    self._simulate(job)
+                    self._simulate_guarded(job)
 
     def _run_queued_until_empty(self) -> None:
         """Stopping with inline simulation: simulate what is queued until the drain
@@ -633,7 +633,7 @@ class Device:
                 self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                              job.rx_time_s, reason="device stopping: not simulated in time")
             else:
-                self._simulate(job)
+                self._simulate_guarded(job)
 
     def _drain_bus(self) -> None:
         """Answer what is still in the receive buffer (called while stopping)."""
@@ -846,7 +846,20 @@ class Device:
                 self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                              job.rx_time_s, reason="device stopping: not simulated in time")
                 continue
+            self._simulate_guarded(job)
+
+    def _simulate_guarded(self, job: _Job) -> None:
+        """``_simulate``, and should anything in it fail unexpectedly, still an answer (the
+        thread that runs it is the receiver or a worker: it must not die)."""
+        try:
             self._simulate(job)
+        except Exception as exc:  # noqa: BLE001
+            log.exception("internal error on %s", job.record)
+            try:
+                self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
+                             job.rx_time_s, reason=f"internal error: {exc}")
+            except Exception:  # noqa: BLE001
+                log.exception("cannot answer %s", job.record)
 
     def _simulate(self, job: _Job) -> None:
         index = job.cylinder - 1
