@@ -1,8 +1,10 @@
 """An injector with a memory: pulses that overlap the previous one continue from its state."""
 
+import numpy as np
 import pytest
 
 from vinjector import Injector, simulate_shot
+from vinjector.physics.result import InjectorState
 
 
 def test_well_separated_pulses_equal_single_shots():
@@ -75,3 +77,64 @@ def test_a_pulse_long_after_a_shot_that_never_came_to_rest():
     assert later.quantity_mg == pytest.approx(first.quantity_mg, rel=1e-3)
     healed = inj.fire(10.0, 1e-3, 500e5)
     assert healed.quantity_mg >= 0.0
+
+
+def _rerun_state(inj, dt):
+    """The state dt after the last pulse's start by re-running that whole shot."""
+    last = inj._last
+    inputs = dict(last.inputs, duration_s=dt, sample_interval_s=None)
+    return simulate_shot(params=inj.params, **inputs).final_state
+
+
+@pytest.mark.parametrize("first_et_s, gap_s, second_et_s, rail_pa", [
+    (0.8e-3, 1.6e-3, 2e-3, 800e5),     # main while the pilot's needle still closes
+    (0.5e-3, 0.9e-3, 1e-3, 1500e5),
+    (2e-3, 2.2e-3, 0.3e-3, 1800e5),    # post right after a long main
+    (0.3e-3, 0.45e-3, 0.8e-3, 1000e5),  # during the first pulse's current decay
+])
+def test_continuing_from_restart_points_equals_rerunning_the_previous_shot(
+        first_et_s, gap_s, second_et_s, rail_pa):
+    inj = Injector()
+    first = inj.fire(0.0, first_et_s, rail_pa)
+    assert first.restart_points is not None and len(first.restart_points) > 2
+    assert gap_s < first.end_time_s                       # really a continuation
+    rerun = simulate_shot(second_et_s, rail_pa, initial_state=_rerun_state(inj, gap_s))
+    second = inj.fire(gap_s, second_et_s, rail_pa)
+    assert second.quantity_mg == pytest.approx(rerun.quantity_mg, rel=1e-6)
+    assert second.start_of_injection_s == pytest.approx(rerun.start_of_injection_s, abs=1e-8)
+    assert second.end_of_injection_s == pytest.approx(rerun.end_of_injection_s, abs=1e-8)
+
+
+def test_a_shot_continued_from_any_restart_point_reaches_the_same_state():
+    """Mid-flight (needle open, armature moving back): a continuation from each restart
+    point before that time lands on the state the uninterrupted shot has there."""
+    et, rail = 1e-3, 900e5
+    shot = simulate_shot(et, rail, restart_points=True)
+    points = shot.restart_points
+    times = points[:, 0]
+    assert times[0] == 0.0 and (times[1:] > times[:-1]).all()
+    assert times[-1] <= shot.end_time_s
+    probe = 0.5 * (shot.start_of_injection_s + shot.end_of_injection_s) + 0.3e-3
+    there = simulate_shot(et, rail, duration_s=probe).final_state
+    assert there.needle_lift_m > 1e-6                     # a moving injector, not a rest
+    n = 0
+    for k in np.flatnonzero(times < probe)[::5]:
+        row = points[k]
+        state = InjectorState.from_arrays(row[1:8], row[8:].astype(np.int64))
+        pulse = max(et - row[0], 0.0) if row[8 + 3] == 1 else 0.0
+        cont = simulate_shot(pulse, rail, initial_state=state, duration_s=probe - row[0])
+        got = cont.final_state
+        assert got.needle_lift_m == pytest.approx(there.needle_lift_m, rel=1e-4)
+        assert got.armature_lift_m == pytest.approx(there.armature_lift_m, rel=1e-4,
+                                                    abs=1e-9)
+        assert got.chamber_pressure_pa == pytest.approx(there.chamber_pressure_pa, rel=1e-4)
+        assert got.current_a == pytest.approx(there.current_a, rel=1e-4, abs=1e-4)
+        n += 1
+    assert n >= 5
+
+
+def test_the_reference_solver_keeps_no_restart_points_and_reruns():
+    inj = Injector(solver="reference")
+    first = inj.fire(0.0, 0.8e-3, 800e5)
+    assert first.restart_points is None
+    assert inj.state_at(1.2e-3, 800e5) == _rerun_state(inj, 1.2e-3)

@@ -14,6 +14,7 @@ Both offer ``fire(index, start_time_s, energizing_time_s, rail_pressure_pa, **kw
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import threading
 from typing import Any, Sequence
@@ -68,7 +69,9 @@ def _child(conn, parameters, solver, trace_interval_s) -> None:  # pragma: no co
                 injectors[index].reset()
                 conn.send(("ok", None))
             else:
-                conn.send(("ok", injectors[index].fire(*args, **kwargs)))
+                shot = injectors[index].fire(*args, **kwargs)
+                # the restart points stay with the child's injector; the parent needs none
+                conn.send(("ok", dataclasses.replace(shot, restart_points=None)))
         except ValueError as exc:
             conn.send(("ValueError", str(exc)))
         except Exception as exc:  # noqa: BLE001

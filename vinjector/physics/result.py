@@ -161,6 +161,9 @@ class ShotResult:
     solver: str
     trace: ShotTrace | None = field(default=None, repr=False)
     steps: int = 0
+    # Rows of (t, state, modes) from which this shot can be continued (``simulate_shot(...,
+    # restart_points=True)``, fast solver); not part of the result's summary.
+    restart_points: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def injected(self) -> bool:

@@ -53,6 +53,7 @@ def simulate_shot(
     fault: InjectorFault | dict | None = None,
     initial_state: InjectorState | dict | None = None,
     duration_s: float | None = None,
+    restart_points: bool = False,
 ) -> ShotResult:
     """Simulate one injection: a square pulse of ``energizing_time_s`` at ``rail_pressure_pa``.
 
@@ -60,7 +61,9 @@ def simulate_shot(
     followed until everything is at rest again (at most ``SETTLE_WINDOW_S`` after the
     pulse); with it, exactly that long (``final_state`` is then the state at
     ``duration_s``, for continuing with the next pulse). ``sample_interval_s`` asks for the
-    full trace. Inputs outside the model's range raise ``ValueError`` naming the value.
+    full trace. ``restart_points`` keeps states along the way in the result (fast solver),
+    from which ``Injector`` continues a later pulse; it changes nothing else. Inputs outside
+    the model's range raise ``ValueError`` naming the value.
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver = {solver!r} is not one of {', '.join(SOLVERS)}")
@@ -115,7 +118,8 @@ def simulate_shot(
         raise ModelRangeError(
             f"sample_interval_s = {dt:g} s gives {t_stop / dt:.0f} trace rows over "
             f"{t_stop:g} s; at most {MAX_TRACE_ROWS} are allowed")
-    out = get_solver(solver)(c, s0, modes0, t_stop, dt, trace_to_rest=duration_s is None)
+    out = get_solver(solver)(c, s0, modes0, t_stop, dt, trace_to_rest=duration_s is None,
+                             restart_points=restart_points)
 
     trace = None
     if out.trace is not None:
@@ -159,6 +163,7 @@ def simulate_shot(
         solver=solver,
         trace=trace,
         steps=out.steps,
+        restart_points=out.restart_points,
     )
 
 
@@ -211,13 +216,30 @@ class Injector:
             # next pulse starts from it.
             return last.final_state
         inputs = dict(last.inputs, duration_s=max(dt, 1e-12), sample_interval_s=None)
+        points = last.restart_points
+        if points is not None and len(points):
+            # Continue from the last restart point at or before dt rather than re-running the
+            # whole previous shot (a few steps instead of hundreds).
+            k = int(np.searchsorted(points[:, 0], dt, side="right")) - 1
+            if k >= 0:
+                row = points[k]
+                t_k = float(row[0])
+                n = model.N_STATE
+                state = InjectorState.from_arrays(row[1:1 + n], row[1 + n:].astype(np.int64))
+                if dt - t_k <= 0.0:
+                    return state
+                pulse_on = int(row[1 + n + model.M_PULSE]) == 1
+                et = last.inputs["energizing_time_s"]
+                inputs.update(initial_state=state, duration_s=dt - t_k,
+                              energizing_time_s=max(et - t_k, 0.0) if pulse_on else 0.0)
         return simulate_shot(params=self.params, **inputs).final_state
 
     def fire(self, start_time_s: float, energizing_time_s: float, rail_pressure_pa: float,
              **kwargs: Any) -> ShotResult:
         state = self.state_at(start_time_s, rail_pressure_pa)
         result = simulate_shot(energizing_time_s, rail_pressure_pa, self.params,
-                               solver=self.solver, initial_state=state, **kwargs)
+                               solver=self.solver, initial_state=state,
+                               restart_points=True, **kwargs)
         self._last_start_s = float(start_time_s)
         self._last = result
         return result

@@ -2,7 +2,8 @@
 
 A solver integrates the hybrid system of ``vinjector.physics.model`` for one shot:
 
-``solve(c, s0, modes0, t_stop, sample_interval_s, trace_to_rest=False) -> SolverOutput``
+``solve(c, s0, modes0, t_stop, sample_interval_s, trace_to_rest=False, restart_points=False)
+-> SolverOutput``
 
 - ``c``: derived constants (``model.derive_constants``); ``s0``/``modes0``: the state and
   modes at the start of energizing (t = 0).
@@ -15,6 +16,10 @@ A solver integrates the hybrid system of ``vinjector.physics.model`` for one sho
   the solver fills the rest of the trace and the final state at ``t_stop`` with it. With
   ``trace_to_rest`` a solver may end the trace at the first sample at or past rest instead
   of filling it to ``t_stop`` (the caller cuts it there anyway).
+- With ``restart_points`` a solver may return states along the way (``restart_points`` of
+  the output: time, state, modes), from which the shot can be continued exactly as from an
+  initial state; ``vinjector.Injector`` uses them to find the state where a later pulse
+  starts without re-running the whole shot. A solver that returns none is asked to re-run.
 - It records the first needle opening (start of injection), the last closing (end of
   injection) and the peak injection rate, and samples the trace every
   ``sample_interval_s`` from its dense output (none when it is 0).
@@ -54,6 +59,9 @@ class SolverOutput:
     steps: int
     rejected_steps: int
     events: int
+    # (k, 1 + N_STATE + N_MODES) rows of (t, state, modes), in time order, or None: points
+    # from which the shot can be continued (solve(..., restart_points=True); optional).
+    restart_points: np.ndarray | None = None
 
 
 SOLVERS = ("fast", "reference")

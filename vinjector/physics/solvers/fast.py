@@ -32,9 +32,27 @@ _P = np.ascontiguousarray(RK45.P, dtype=np.float64)
 RTOL = 1e-5
 MAX_STEPS = 200_000
 
-N_SUMMARY = 9
+N_SUMMARY = 10
 (S_T_END, S_SOI, S_EOI, S_PEAK, S_STEPS, S_REJECTED, S_EVENTS, S_AT_REST,
- S_SAMPLES) = range(N_SUMMARY)
+ S_SAMPLES, S_RESTARTS) = range(N_SUMMARY)
+
+# Restart points: (t, state, modes) rows written along the way, at most this far apart in
+# simulated time and after every event, so that a later pulse of the same injector can
+# continue from the nearest one instead of re-running the whole shot (base.RESTART_*).
+RESTART_INTERVAL_S = 25e-6
+MAX_RESTARTS = 2048
+
+
+@jit
+def _keep_restart(restarts, k, t, s, modes):
+    if k >= restarts.shape[0]:
+        return k
+    restarts[k, 0] = t
+    for j in range(s.shape[0]):
+        restarts[k, 1 + j] = s[j]
+    for j in range(modes.shape[0]):
+        restarts[k, 1 + s.shape[0] + j] = modes[j]
+    return k + 1
 
 
 @jit
@@ -50,7 +68,7 @@ def _dense(s0, h, Q, theta, out):
 # nogil: the device's receive thread (and other workers) run while a shot is computed.
 @jit(nogil=True)
 def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E, P, max_steps,
-               s_out, modes_out, summary):
+               s_out, modes_out, summary, restarts):
     n = s0.shape[0]
     n_stages = 7
     s = s0.copy()
@@ -87,6 +105,8 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     model.event_values(s, modes, c, g_old)
     h = 1e-6
     at_rest = False
+    n_restarts = _keep_restart(restarts, 0, t, s, modes)
+    t_restart = t
 
     while steps < max_steps:
         if model.at_rest_after_pulse(modes):
@@ -234,6 +254,8 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
                 h = 1e-9
             else:
                 h = max(theta_ev * h, 1e-9)
+            n_restarts = _keep_restart(restarts, n_restarts, t, s, modes)
+            t_restart = t
             continue
 
         t = t_end_step
@@ -251,6 +273,9 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             modes[model.M_PULSE] = 0
             model.rhs(t, s, modes, c, K[0])
             model.event_values(s, modes, c, g_old)
+        if t - t_restart >= RESTART_INTERVAL_S:
+            n_restarts = _keep_restart(restarts, n_restarts, t, s, modes)
+            t_restart = t
         factor = 10.0 if err == 0.0 else min(10.0, max(0.2, 0.9 * err ** -0.2))
         h *= factor
 
@@ -267,6 +292,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     summary[S_EVENTS] = events
     summary[S_AT_REST] = 1.0 if at_rest else 0.0
     summary[S_SAMPLES] = row
+    summary[S_RESTARTS] = n_restarts
 
 
 def trace_rows(t_stop: float, sample_interval_s: float) -> int:
@@ -276,7 +302,8 @@ def trace_rows(t_stop: float, sample_interval_s: float) -> int:
 
 
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
-          sample_interval_s: float = 0.0, trace_to_rest: bool = False, rtol: float = RTOL,
+          sample_interval_s: float = 0.0, trace_to_rest: bool = False,
+          restart_points: bool = False, rtol: float = RTOL,
           max_steps: int = MAX_STEPS) -> SolverOutput:
     rows = trace_rows(t_stop, sample_interval_s)
     # empty, not zeros: a shot followed to rest touches only its first rows of the buffer
@@ -285,9 +312,11 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     s_out = np.empty(model.N_STATE)
     modes_out = np.empty(model.N_MODES, dtype=np.int64)
     summary = np.empty(N_SUMMARY)
+    restarts = np.empty((MAX_RESTARTS if restart_points else 0,
+                         1 + model.N_STATE + model.N_MODES))
     _integrate(c, np.asarray(s0, dtype=np.float64), np.asarray(modes0, dtype=np.int64),
                float(t_stop), float(sample_interval_s), trace, rtol, base.ABS_TOL,
-               _A, _B, _C, _E, _P, max_steps, s_out, modes_out, summary)
+               _A, _B, _C, _E, _P, max_steps, s_out, modes_out, summary, restarts)
     t_end = summary[S_T_END]
     at_rest = bool(summary[S_AT_REST])
     filled = int(summary[S_SAMPLES])
@@ -312,4 +341,5 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         peak_rate_kg_per_s=float(summary[S_PEAK]), state=state, modes=modes_out,
         quantity_kg=float(s_out[model.I_MASS]), trace=trace if rows else None,
         steps=int(summary[S_STEPS]), rejected_steps=int(summary[S_REJECTED]),
-        events=int(summary[S_EVENTS]))
+        events=int(summary[S_EVENTS]),
+        restart_points=restarts[: int(summary[S_RESTARTS])].copy() if restart_points else None)

@@ -25,8 +25,9 @@ MAX_STRETCHES = 10_000
 
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
           sample_interval_s: float = 0.0, trace_to_rest: bool = False,
-          rtol: float = RTOL) -> SolverOutput:
-    # trace_to_rest: the whole trace is filled; the caller cuts it (allowed by the contract).
+          restart_points: bool = False, rtol: float = RTOL) -> SolverOutput:
+    # trace_to_rest: the whole trace is filled; the caller cuts it. restart_points: none are
+    # returned; a continuation re-runs the shot (both allowed by the contract).
     s = np.asarray(s0, dtype=np.float64).copy()
     modes = np.asarray(modes0, dtype=np.int64).copy()
     et = c[model.C_ET]
