@@ -290,6 +290,18 @@ MISTAKES = {
         EnergizingTime = 1000
         counter = "jumps"
         """, 7, ["unknown counter 'jumps'", "did you mean 'jump'"]),
+    "unknown interface in only_on": ("""\
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        only_on = ["virtual", "socketkan"]
+        """, 4, ["unknown python-can interface 'socketkan'", "did you mean 'socketcan'"]),
+    "only_on not a name": ("""\
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        only_on = 3
+        """, 4, ["`only_on` must be an interface name"]),
     "no steps": ("""\
         [scenario]
         name = "empty"

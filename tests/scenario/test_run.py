@@ -334,3 +334,45 @@ def test_the_documented_example_passes():
     assert mistakes == []
     report = run_scenario(scenario)
     assert report.passed, format_table(report, only_failures=True)
+
+
+def test_only_on_runs_a_step_on_the_named_interfaces_and_skips_it_elsewhere(tmp_path):
+    text = textwrap.dedent("""\
+        [device]
+        injectors = 1
+        timing = "immediate"
+        [[steps]]
+        kind = "engine_state"
+        RailPressure = "500bar"
+        [[steps]]
+        kind = "inject"
+        label = "here"
+        only_on = "virtual"
+        Cylinder = 1
+        PulseType = "MAIN"
+        EnergizingTime = "1ms"
+        expect = { Status = "OK" }
+        [[steps]]
+        kind = "inject"
+        label = "not here"
+        only_on = ["socketcan"]
+        Cylinder = 1
+        PulseType = "MAIN"
+        EnergizingTime = "1ms"
+        expect = { Status = "OUT_OF_RANGE" }     # would fail if it ran
+        """)
+    scenario, mistakes = parse_text(text, "only_on.toml")
+    assert mistakes == []
+    report = run_scenario(scenario)
+    assert report.passed, format_table(report)
+    skipped = [o for o in report.outcomes if o.skipped]
+    assert [o.step for o in skipped] == ["3 not here"]
+    assert "skipped on virtual" in skipped[0].got
+    assert report.commands_sent == 1
+    table = format_table(report)
+    assert "skipped" in table and "1 steps skipped on this interface" in table
+    junit = tmp_path / "j.xml"
+    write_junit([report], junit)
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert suite.get("skipped") == "1"
+    assert len(suite.findall("testcase/skipped")) == 1

@@ -171,6 +171,7 @@ class Step:
     label: str
 
     kind = "step"
+    only_on = ()  # interface names the step runs on (set by the parser); () = all
 
     @property
     def title(self) -> str:

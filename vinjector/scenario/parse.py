@@ -54,7 +54,7 @@ STEP_KINDS = (
     "count_frames",
 )
 TRENDS = ("increasing", "decreasing", "non-decreasing", "non-increasing")
-_COMMON_STEP_KEYS = ("kind", "label")
+_COMMON_STEP_KEYS = ("kind", "label", "only_on")
 _REPLY_KEYS = ("deadline", "reply")
 
 
@@ -610,10 +610,13 @@ class _Parser:
             label = ""
         line = self.line(path)
         before = len(self.mistakes)
+        only_on = self.only_on(raw, path)
         try:
             step = getattr(self, "step_" + kind)(i, line, label or kind, raw, path)
         except _Skip:
             step = None
+        if step is not None and only_on:
+            step.only_on = only_on
         # Later steps may refer to this one's single reply by its label.
         if label and (kind == "raw" or (kind == "inject" and raw.get("repeat", 1) == 1)):
             if label in self.ref_labels:
@@ -621,6 +624,26 @@ class _Parser:
                              "references need unique labels")
             self.ref_labels[label] = i
         return step if len(self.mistakes) == before else None
+
+    def only_on(self, raw: dict, path) -> tuple[str, ...]:
+        """``only_on = "virtual"`` or a list: python-can interface names the step runs on
+        (elsewhere it is reported as skipped)."""
+        if "only_on" not in raw:
+            return ()
+        value = raw["only_on"]
+        names = [value] if isinstance(value, str) else value
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+            self.mistake(path + ("only_on",), "`only_on` must be an interface name or a list "
+                         "of them", '`only_on = ["virtual", "udp_multicast"]`')
+            return ()
+        import can
+
+        known = sorted(can.interfaces.VALID_INTERFACES)
+        for name in names:
+            if name not in known:
+                self.mistake(path + ("only_on",), f"unknown python-can interface {name!r}",
+                             _suggest(name, known) or "e.g. virtual, socketcan, udp_multicast")
+        return tuple(names)
 
     # -- one method per kind ---------------------------------------------------------
 

@@ -19,6 +19,7 @@ class Outcome:
     line: int | None = None
     detail: str = ""  # longer text for a failure (which result, which value)
     time_s: float = 0.0
+    skipped: bool = False  # a step marked ``only_on`` other interfaces: not run here
 
 
 @dataclass
@@ -57,7 +58,7 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
             _clip(o.expectation, 36),
             _clip(o.expected, width),
             _clip(o.got, width),
-            "pass" if o.passed else "FAIL",
+            "skipped" if o.skipped else "pass" if o.passed else "FAIL",
         ))
     if only_failures and not rows:
         return _summary(report)
@@ -72,10 +73,12 @@ def format_table(report: ScenarioReport, only_failures: bool = False, width: int
 
 
 def _summary(report: ScenarioReport) -> str:
-    total = len(report.outcomes)
+    skipped = sum(o.skipped for o in report.outcomes)
+    total = len(report.outcomes) - skipped
     verdict = "PASSED" if report.passed else "FAILED"
     summary = (f"{report.name}: {verdict} — {total - report.failures}/{total} expectations hold"
-               f", {report.commands_sent} commands, {report.results_received} results, "
+               + (f" ({skipped} steps skipped on this interface)" if skipped else "")
+               + f", {report.commands_sent} commands, {report.results_received} results, "
                f"{report.duration_s:.1f} s")
     if report.error:
         summary += f"\n{report.name}: ERROR: {report.error}"
@@ -93,7 +96,8 @@ def write_junit(reports: list[ScenarioReport], path: str | Path) -> None:
         tests = len(rep.outcomes) + (1 if rep.error else 0)
         suite = ET.SubElement(root, "testsuite", name=rep.name, tests=str(tests),
                               failures=str(rep.failures), errors=str(1 if rep.error else 0),
-                              skipped="0", time=f"{rep.duration_s:.3f}", file=str(rep.path))
+                              skipped=str(sum(o.skipped for o in rep.outcomes)),
+                              time=f"{rep.duration_s:.3f}", file=str(rep.path))
         totals["tests"] += tests
         totals["failures"] += rep.failures
         totals["errors"] += 1 if rep.error else 0
@@ -104,7 +108,9 @@ def write_junit(reports: list[ScenarioReport], path: str | Path) -> None:
             if o.line:
                 attrs["line"] = str(o.line)
             case = ET.SubElement(suite, "testcase", attrs)
-            if not o.passed:
+            if o.skipped:
+                ET.SubElement(case, "skipped", message=o.got)
+            elif not o.passed:
                 fail = ET.SubElement(case, "failure", type="ExpectationFailed",
                                      message=f"expected {o.expected}, got {o.got}")
                 fail.text = o.detail or f"expected {o.expected}, got {o.got}"

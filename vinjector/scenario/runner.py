@@ -81,9 +81,20 @@ def _in_process_device(scenario: Scenario, interface: str, channel: str, db, rec
         device.stop()
 
 
+def interface_name(bus: can.BusABC) -> str | None:
+    """python-can's name of the interface a bus belongs to (``"virtual"``, ...)."""
+    cls = type(bus)
+    for name, (module, class_name) in can.interfaces.BACKENDS.items():
+        if class_name == cls.__name__ and cls.__module__.startswith(module):
+            return name
+    return None
+
+
 class Runner:
-    def __init__(self, scenario: Scenario, link: Link, wire: Wire, progress: _Progress):
+    def __init__(self, scenario: Scenario, link: Link, wire: Wire, progress: _Progress,
+                 interface: str | None = None):
         self.s = scenario
+        self.interface = interface
         self.link = link
         self.wire = wire
         self.progress = progress
@@ -221,7 +232,13 @@ class Runner:
         try:
             for step in self.s.steps:
                 self.progress.step(step)
-                getattr(self, "do_" + step.kind)(step)
+                if step.only_on and self.interface not in step.only_on:
+                    self.report.outcomes.append(Outcome(
+                        step.title, "only on " + ", ".join(step.only_on), "-",
+                        f"skipped on {self.interface or 'this bus'}", True, step.line,
+                        skipped=True))
+                else:
+                    getattr(self, "do_" + step.kind)(step)
                 self.progress.update()
             self.final_checks()
         except (can.CanError, RuntimeError, OSError, ValueError) as exc:
@@ -490,7 +507,7 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
                                         "application/toml")
             except Exception:  # noqa: BLE001 - the log is secondary
                 pass
-        runner = Runner(scenario, link, wire, bar)
+        runner = Runner(scenario, link, wire, bar, interface_name(bus))
         try:
             report = runner.run()
         finally:
