@@ -1,6 +1,7 @@
 """g) Shipped scenarios on vcan0: the device and the runner on python-can's socketcan
-interface. ``bad-input.toml`` is the one whose counts differ by bus (the kernel's filters keep
-unknown IDs from the device): its ``only_on`` steps are skipped here and the rest must hold.
+interface. ``bad-input.toml`` is the one that differs by bus (the kernel keeps unknown IDs
+and FD frames from the device's classic socket): its ``only_on`` steps are skipped here and
+the rest must hold.
 Deadlines are stretched for the lane's emulated CPU; nothing here asserts latency."""
 
 from __future__ import annotations
@@ -40,5 +41,6 @@ def test_bad_input_scenario_holds_on_socketcan():
     table = format_table(report)
     assert report.passed, table
     skipped = [o for o in report.outcomes if o.skipped]
-    assert [o.expectation for o in skipped] == ["only on virtual, udp_multicast"], table
-    assert "skipped on socketcan" in skipped[0].got
+    assert [o.step.split(" ", 1)[1] for o in skipped] == [
+        "FD frame", "rejections counted", "unknown ID and error frame counted too"], table
+    assert all(o.got == "skipped on socketcan" for o in skipped)
