@@ -65,7 +65,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--queue-limit", type=int, default=128,
                    help="commands waiting for simulation before OVERLOAD (default 128)")
     p.add_argument("--workers", type=int, default=1,
-                   help="simulation threads, cylinders shared among them (default 1)")
+                   help="simulation workers, cylinders shared among them (default 1: the "
+                        "receiving thread simulates; more: a thread each)")
     p.add_argument("--simulation", choices=("thread", "process"), default="thread",
                    help="compute shots in the device's threads (default) or in child "
                         "processes (no GIL contention, several cores; slower start)")

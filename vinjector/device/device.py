@@ -171,8 +171,9 @@ class Device:
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace;
       and none if ``recorder.computes_traces``: the recorder recomputes each trace from the
       shot's exact inputs, off the device's process, as ``McapRecorder`` does).
-    - ``workers``: simulation threads (default 1); cylinder ``c`` goes to worker
-      ``(c - 1) % workers``, so each injector's pulses stay in order.
+    - ``workers``: simulation workers (default 1: the receiving thread simulates itself,
+      no hand-off per command); with more, each is a thread of its own and cylinder ``c``
+      goes to worker ``(c - 1) % workers``, so each injector's pulses stay in order.
     - ``simulation``: ``"thread"`` (default: the injectors live in this process) or
       ``"process"`` (each worker's injectors live in a child process: the model then holds
       no GIL the receiver needs, and workers use several cores; about a second more
