@@ -204,9 +204,9 @@ def bench_device(seconds: float, rate: float, writer: str | None, directory: str
             while time.perf_counter() < due:
                 time.sleep(max(0.0, due - time.perf_counter() - 0.0002))
             ecu.send_command(1 + i % 4, "MAIN", 300 + (i % 50) * 10, 0)
-        ecu.wait_for(lambda: len(ecu.results) >= n, timeout=10.0)
+        ecu.wait_for(lambda: ecu.results_received >= n, timeout=10.0)
         stats = device.stats()
-        received = len(ecu.results)
+        received = ecu.results_received
         ecu_lat = [r.latency_s for r in ecu.results if r.latency_s is not None]
     if writer is None:
         print(f"== device, no log (traces at 10 us still computed), immediate timing, "

@@ -376,3 +376,62 @@ def test_only_on_runs_a_step_on_the_named_interfaces_and_skips_it_elsewhere(tmp_
     suite = ET.parse(junit).getroot().find("testsuite")
     assert suite.get("skipped") == "1"
     assert len(suite.findall("testcase/skipped")) == 1
+
+
+def test_a_stream_forgets_its_commands_once_tallied(monkeypatch):
+    """A long stream must not keep every command: each is tallied and dropped."""
+    import gc
+    import weakref
+
+    from vinjector.scenario import link as link_module
+
+    refs = []
+    alive_midway = []
+    original = link_module.Link.send_command
+
+    def tracked(self, *args, **kwargs):
+        p = original(self, *args, **kwargs)
+        refs.append(weakref.ref(p))
+        if len(refs) == 300:
+            gc.collect()
+            alive_midway.append(sum(r() is not None for r in refs))
+        return p
+
+    monkeypatch.setattr(link_module.Link, "send_command", tracked)
+    text = textwrap.dedent("""\
+        [device]
+        injectors = 2
+        timing = "immediate"
+        [[steps]]
+        kind = "engine_state"
+        RailPressure = "500bar"
+        [[steps]]
+        kind = "stream"
+        rate = 400
+        count = 400
+        cylinders = [1, 2]
+        PulseType = "MAIN"
+        EnergizingTime = "1ms"
+        expect = { Status = "OK", Quantity = { min = 1 } }
+        """)
+    scenario, mistakes = parse_text(text, "forget.toml")
+    assert mistakes == []
+    report = run_scenario(scenario)
+    assert report.passed, format_table(report)
+    assert len(refs) == 400
+    # 300 sent, answered within a millisecond or so: only those still in flight are kept
+    assert alive_midway and alive_midway[0] < 50, alive_midway
+
+
+def test_the_ecu_helper_keeps_the_last_results_and_counts_them_all():
+    from vinjector.device import Device
+    from vinjector.testing import EcuClient
+
+    with Device(interface="virtual", channel="keep-results", timing="immediate"), \
+            EcuClient(interface="virtual", channel="keep-results", keep_results=3) as ecu:
+        ecu.send_engine_state(800)
+        got = [ecu.inject(1 + i % 4, "MAIN", 500 + 100 * i) for i in range(5)]
+        assert ecu.results_received == 5
+        assert list(ecu.results) == got[-3:]
+    with pytest.raises(ValueError, match="keep_results = 0"):
+        EcuClient(interface="virtual", channel="keep-results", keep_results=0)

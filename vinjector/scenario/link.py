@@ -11,6 +11,7 @@ counter), and giving up on commands that are not answered in time.
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from dataclasses import dataclass, field
@@ -128,8 +129,11 @@ class Link:
 
         self.wire = wire
         self.recorder = recorder
-        self.ecu = EcuClient(bus=bus, codec=wire.codec)
-        self.frames: list[tuple[float, int, bytes]] = []  # every frame received
+        self.ecu = EcuClient(bus=bus, codec=wire.codec, keep_results=10_000)
+        # Every frame received in the last frames_keep_s (the runner widens it to its longest
+        # window): a long run keeps a bounded log.
+        self.frames: collections.deque[tuple[float, int, bytes]] = collections.deque()
+        self.frames_keep_s = 120.0
         self._frames_cv = threading.Condition()
         self.ecu.on_frame = self._on_frame
         self.engine_signals: dict[str, float] | None = None
@@ -142,12 +146,21 @@ class Link:
         if self.recorder is not None:
             self.recorder.frame("rx", msg)
         with self._frames_cv:
-            self.frames.append((t, msg.arbitration_id, bytes(msg.data)))
+            frames = self.frames
+            frames.append((t, msg.arbitration_id, bytes(msg.data)))
+            while frames[0][0] < t - self.frames_keep_s:
+                frames.popleft()
             self._frames_cv.notify_all()
 
     @property
     def results_count(self) -> int:
-        return len(self.ecu.results)
+        return self.ecu.results_received
+
+    def results_since(self, count: int) -> list:
+        """The results received after ``results_count`` was ``count``."""
+        with self.ecu._lock:
+            new = self.ecu.results_received - count
+            return list(self.ecu.results)[-new:] if new > 0 else []
 
     @property
     def unmatched(self) -> list:

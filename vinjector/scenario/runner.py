@@ -10,6 +10,7 @@ command was answered exactly once and that no result came that nobody asked for.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import itertools
 import os
@@ -90,6 +91,75 @@ def interface_name(bus: can.BusABC) -> str | None:
     return None
 
 
+class _Check:
+    """One expectation's side of a tally."""
+
+    __slots__ = ("bad", "bad_first", "first_value", "nums", "num_first", "num_min",
+                 "num_max", "nums_differ")
+
+    def __init__(self) -> None:
+        self.bad = 0
+        self.bad_first: list[tuple[str, Any]] = []     # (tag, value), the first five
+        self.first_value: Any = None
+        self.nums = 0
+        self.num_first = self.num_min = self.num_max = None
+        self.nums_differ = False
+
+
+class _Tally:
+    """What ``check_replies`` reports over a step's commands, gathered one command at a time
+    in the order they were sent, so that a long step (a stream, many engine cycles) need not
+    keep its commands once they are answered or lost."""
+
+    def __init__(self, expect: ReplyExpect, matchers: list[Matcher | None]) -> None:
+        self.expect = expect
+        self.matchers = matchers
+        self.checks = [_Check() for _ in matchers]
+        self.n = 0
+        self.answered = 0
+        self.latency_max: float | None = None
+        self.missing = 0
+        self.first_missing: tuple[str, float] | None = None
+        self.late = 0
+        self.worst_late: tuple[float, str] | None = None
+
+    def add(self, p: Pending) -> None:
+        self.n += 1
+        # A reply after the command was given up on (lost_after) counts as lost.
+        if not (p.answered and p.latency_s <= p.lost_after):
+            self.missing += 1
+            if self.first_missing is None:
+                self.first_missing = (p.tag, p.lost_after)
+            return
+        self.answered += 1
+        latency = p.latency_s
+        if latency is not None and (self.latency_max is None or latency > self.latency_max):
+            self.latency_max = latency
+        deadline = self.expect.deadline_s
+        if deadline is not None and latency > deadline:
+            self.late += 1
+            if self.worst_late is None or latency > self.worst_late[0]:
+                self.worst_late = (latency, p.tag)
+        for e, m, c in zip(self.expect.expectations, self.matchers, self.checks):
+            if m is None:
+                continue
+            v = p.signals.get(e.signal)
+            if self.answered == 1:
+                c.first_value = v
+            if not m.check(v):
+                c.bad += 1
+                if len(c.bad_first) < 5:
+                    c.bad_first.append((p.tag, v))
+            if isinstance(v, (int, float)):
+                if c.nums == 0:
+                    c.num_first = c.num_min = c.num_max = v
+                else:
+                    c.nums_differ = c.nums_differ or v != c.num_first
+                    c.num_min = min(c.num_min, v)
+                    c.num_max = max(c.num_max, v)
+                c.nums += 1
+
+
 class Runner:
     def __init__(self, scenario: Scenario, link: Link, wire: Wire, progress: _Progress,
                  interface: str | None = None):
@@ -99,7 +169,7 @@ class Runner:
         self.wire = wire
         self.progress = progress
         self.report = ScenarioReport(scenario.name, str(scenario.path or ""))
-        self.all_pending: list[Pending] = []
+        self.commands_sent = 0
         self.replies: dict[str, Pending] = {}  # label -> the single reply of that step
         self.result_sigs = names.result_signals(wire.db)
 
@@ -110,7 +180,7 @@ class Runner:
 
     def command(self, signals, tag="", group=0) -> Pending:
         p = self.link.send_command(signals, tag, group, self.lost_after(signals))
-        self.all_pending.append(p)
+        self.commands_sent += 1
         self.progress.update()
         return p
 
@@ -124,83 +194,99 @@ class Runner:
         sig = self.result_sigs.get("PulseType")
         return _fmt(pt, physical_choices(sig)) if sig is not None and pt is not None else ""
 
+    def tally(self, expect: ReplyExpect) -> "_Tally":
+        """A tally of replies against ``expect`` (its references resolved now)."""
+        return _Tally(expect, [self.resolve_quietly(e) for e in expect.expectations])
+
     def check_replies(self, step: Step, pendings: list[Pending], expect: ReplyExpect,
                       what: str = "", t_step: float = 0.0) -> None:
         """One outcome per expectation over all ``pendings`` (plus the reply itself)."""
+        tally = self.tally(expect)
+        for p in pendings:
+            tally.add(p)
+        self.report_tally(step, tally, what, t_step)
+
+    def report_tally(self, step: Step, tally: "_Tally", what: str = "",
+                     t_step: float = 0.0) -> None:
+        expect = tally.expect
         prefix = f"{what}: " if what else ""
-        n = len(pendings)
-        # A reply after the command was given up on (lost_after) counts as lost.
-        answered = [p for p in pendings if p.answered and p.latency_s <= p.lost_after]
+        n = tally.n
         elapsed = time.perf_counter() - t_step if t_step else 0.0
-        lat = [p.latency_s for p in answered if p.latency_s is not None]
-        got = f"{len(answered)}/{n}"
-        if lat:
-            got += f", max {max(lat) * 1e3:.1f} ms"
+        got = f"{tally.answered}/{n}"
+        if tally.latency_max is not None:
+            got += f", max {tally.latency_max * 1e3:.1f} ms"
         detail = ""
-        missing = [p for p in pendings if not (p.answered and p.latency_s <= p.lost_after)]
-        if missing:
-            first = missing[0]
-            detail = (f"{len(missing)} of {n} not answered within "
-                      f"{_ms(first.lost_after)} (first: {first.tag or 'command'})")
+        if tally.missing:
+            tag, lost_after = tally.first_missing
+            detail = (f"{tally.missing} of {n} not answered within "
+                      f"{_ms(lost_after)} (first: {tag or 'command'})")
         if expect.deadline_s is not None:
-            late = [p for p in answered if p.latency_s > expect.deadline_s]
-            ok = not missing and not late
-            if late:
-                worst = max(late, key=lambda p: p.latency_s)
-                detail += (f"{'; ' if detail else ''}{len(late)} late, worst "
-                           f"{worst.latency_s * 1e3:.2f} ms ({worst.tag or 'command'})")
+            ok = not tally.missing and not tally.late
+            if tally.late:
+                latency, tag = tally.worst_late
+                detail += (f"{'; ' if detail else ''}{tally.late} late, worst "
+                           f"{latency * 1e3:.2f} ms ({tag or 'command'})")
             self.add(step, prefix + f"reply within {_ms(expect.deadline_s)}",
                      f"{n}/{n} in {_ms(expect.deadline_s)}", got, ok, expect.line, detail,
                      elapsed)
         else:
-            self.add(step, prefix + "answered", f"{n}/{n}", got, not missing, expect.line,
-                     detail, elapsed)
-        for e in expect.expectations:
-            values = []
-            bad = []
-            m = self.resolve(step, e, prefix, elapsed)
+            self.add(step, prefix + "answered", f"{n}/{n}", got, not tally.missing,
+                     expect.line, detail, elapsed)
+        answered = tally.answered
+        for e, m, c in zip(expect.expectations, tally.matchers, tally.checks):
             if m is None:
+                self.resolve(step, e, prefix, elapsed)      # adds the failed outcome
                 continue
-            for p in answered:
-                v = p.signals.get(e.signal)
-                values.append(v)
-                if not m.check(v):
-                    bad.append((p, v))
             share_ok = True
             if m.at_least is not None and answered:
-                share_ok = (len(answered) - len(bad)) >= m.at_least * n - 1e-9
+                share_ok = (answered - c.bad) >= m.at_least * n - 1e-9
             if not answered:
                 got, ok = "no reply", False
-            elif len(answered) == 1:
-                got, ok = m.format(values[0]), not bad
-            elif bad and m.at_least is not None:
-                got = (f"{len(answered) - len(bad)}/{n} "
-                       f"({(len(answered) - len(bad)) / n * 100:.2f} %), first other "
-                       f"{m.format(bad[0][1])}")
+            elif answered == 1:
+                got, ok = m.format(c.first_value), not c.bad
+            elif c.bad and m.at_least is not None:
+                got = (f"{answered - c.bad}/{n} "
+                       f"({(answered - c.bad) / n * 100:.2f} %), first other "
+                       f"{m.format(c.bad_first[0][1])}")
                 ok = share_ok
-            elif bad:
-                got, ok = f"{len(bad)}/{len(answered)} differ, first {m.format(bad[0][1])}", False
+            elif c.bad:
+                got, ok = f"{c.bad}/{answered} differ, first {m.format(c.bad_first[0][1])}", False
             else:
-                nums = [v for v in values if isinstance(v, (int, float))]
-                if len(set(nums)) == 1:
-                    got = f"{len(answered)}× {m.format(nums[0])}"
+                if c.nums and not c.nums_differ:
+                    got = f"{answered}× {m.format(c.num_first)}"
                 else:
-                    got = f"{len(answered)}× in {_fmt(min(nums))}..{_fmt(max(nums))}"
+                    got = f"{answered}× in {_fmt(c.num_min)}..{_fmt(c.num_max)}"
                 ok = True
             if m.at_least is not None and answered:
                 ok = share_ok  # lost commands count against the share too
             detail = ""
-            if bad:
-                detail = "; ".join(f"{p.tag or 'result'}: {e.signal} = {m.format(v)}"
-                                   for p, v in bad[:5])
-                if len(bad) > 5:
-                    detail += f"; ... {len(bad) - 5} more"
+            if c.bad:
+                detail = "; ".join(f"{tag or 'result'}: {e.signal} = {m.format(v)}"
+                                   for tag, v in c.bad_first)
+                if c.bad > 5:
+                    detail += f"; ... {c.bad - 5} more"
             expected = m.describe()
             if e.matcher.has_refs:
                 refs = sorted({str(v).split("×")[0] for v in (e.matcher.value,
                                e.matcher.minimum, e.matcher.maximum) if isinstance(v, Ref)})
                 expected = f"{expected} ({', '.join(refs)})"
             self.add(step, prefix + e.signal, expected, got, ok, e.line, detail, elapsed)
+
+    def resolve_quietly(self, e) -> Matcher | None:
+        """``e``'s matcher with its references filled in, or None (no outcome added)."""
+        if not e.matcher.has_refs:
+            return e.matcher
+
+        def lookup(label):
+            p = self.replies.get(label)
+            if p is None or e.signal not in p.signals:
+                raise KeyError(label)
+            return p.signals[e.signal]
+
+        try:
+            return e.matcher.resolve(lookup)
+        except KeyError:
+            return None
 
     def resolve(self, step, e, prefix="", elapsed=0.0) -> Matcher | None:
         """``e``'s matcher with references to earlier replies filled in; None (and a failed
@@ -225,10 +311,29 @@ class Runner:
     def wait(self, pendings: list[Pending]) -> None:
         self.link.wait_answered(pendings)
 
+    def settle(self, inflight: "collections.deque[Pending]", tallies: list[_Tally],
+               everything: bool = False) -> None:
+        """Hand the oldest commands that are answered or given up on to their tally
+        (``tallies[p.group]``) and forget them; with ``everything``, wait for the rest."""
+        if everything:
+            self.wait(list(inflight))
+        now = time.perf_counter()
+        while inflight:
+            p = inflight[0]
+            if not everything and not p.answered and now <= p.t_sent + p.lost_after:
+                break
+            inflight.popleft()
+            self.wait([p])          # its result as numbers, or the client stops waiting
+            tallies[p.group].add(p)
+
     # -- steps -----------------------------------------------------------------------
 
     def run(self) -> ScenarioReport:
         t0 = time.perf_counter()
+        # The frame log must reach back over the longest window a step looks at.
+        windows = [getattr(st, name, 0.0) or 0.0 for st in self.s.steps
+                   for name in ("during_s", "within_s")]
+        self.link.frames_keep_s = max([120.0] + [w + 10.0 for w in windows])
         try:
             for step in self.s.steps:
                 self.progress.step(step)
@@ -247,7 +352,7 @@ class Runner:
             with contextlib.suppress(Exception):
                 self.link.ecu.stop_engine_state()
             self.report.duration_s = time.perf_counter() - t0
-            self.report.commands_sent = len(self.all_pending)
+            self.report.commands_sent = self.commands_sent
             self.report.results_received = self.link.results_count
         return self.report
 
@@ -288,7 +393,8 @@ class Runner:
             time.sleep(self.s.defaults.settle_s)
         slot_s = 120.0 / step.speed_rpm / len(step.firing_order)
         t0 = time.perf_counter()
-        pend: list[Pending] = []
+        tallies = [self.tally(step.expect.merged(pulse.expect)) for pulse in step.pattern]
+        inflight: collections.deque[Pending] = collections.deque()
         k = 0
         for cycle in range(step.cycles):
             for cyl in step.firing_order:
@@ -306,12 +412,11 @@ class Runner:
                     sig["StartDelay"] = round(start)
                     prev_end = start + sig.get("EnergizingTime", 0.0)
                     tag = f"cycle {cycle + 1} cyl {cyl} {self.pulse_name(sig)}"
-                    pend.append(self.command(sig, tag, group=j))
-        self.wait(pend)
-        for j, pulse in enumerate(step.pattern):
-            group = [p for p in pend if p.group == j]
-            expect = step.expect.merged(pulse.expect)
-            self.check_replies(step, group, expect, self.pulse_name(pulse.signals), t0)
+                    inflight.append(self.command(sig, tag, group=j))
+                self.settle(inflight, tallies)
+        self.settle(inflight, tallies, everything=True)
+        for pulse, tally in zip(step.pattern, tallies):
+            self.report_tally(step, tally, self.pulse_name(pulse.signals), t0)
 
     def do_sweep(self, step: SweepStep) -> None:
         t0 = time.perf_counter()
@@ -354,7 +459,7 @@ class Runner:
             if p is None:
                 raise RuntimeError(f"step {step.title}: the frame cannot be paired with a "
                                    "reply (only frames on the command ID can)")
-            self.all_pending.append(p)
+            self.commands_sent += 1
             self.progress.update()
             self.wait([p])
             self.replies[step.label] = p
@@ -366,7 +471,7 @@ class Runner:
             window = step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
             time.sleep(window)
             # Nothing else is outstanding between steps, so any result now is a reply.
-            new = self.link.ecu.results[before:]
+            new = self.link.results_since(before)
             detail = f"first: {_signals_text(new[0].signals)}" if new else ""
             self.add(step, f"no reply in {_ms(window)}", "none",
                      f"{len(new)} results" if new else "none", not new, step.expect.line,
@@ -375,7 +480,9 @@ class Runner:
 
     def do_stream(self, step: StreamStep) -> None:
         t0 = time.perf_counter()
-        pend = []
+        tallies = [self.tally(step.expect)]
+        inflight: collections.deque[Pending] = collections.deque()
+        first_sent = last_sent = 0.0
         period = 1.0 / step.rate_hz
         cyls = step.cylinders
         late_sends = 0
@@ -388,11 +495,15 @@ class Runner:
                 late_sends += 1
             sig = dict(step.signals)
             sig["Cylinder"] = cyls[k % len(cyls)]
-            pend.append(self.command(sig, f"#{k + 1} cyl {sig['Cylinder']}"))
-        self.wait(pend)
-        span = pend[-1].t_sent - pend[0].t_sent if len(pend) > 1 else 0.0
-        achieved = (len(pend) - 1) / span if span > 0 else step.rate_hz
-        self.check_replies(step, pend, step.expect, t_step=t0)
+            p = self.command(sig, f"#{k + 1} cyl {sig['Cylinder']}")
+            first_sent = p.t_sent if k == 0 else first_sent
+            last_sent = p.t_sent
+            inflight.append(p)
+            self.settle(inflight, tallies)
+        self.settle(inflight, tallies, everything=True)
+        span = last_sent - first_sent if step.count > 1 else 0.0
+        achieved = (step.count - 1) / span if span > 0 else step.rate_hz
+        self.report_tally(step, tallies[0], t_step=t0)
         ok = achieved >= 0.95 * step.rate_hz
         self.add(step, "rate sent", f">= {_fmt(0.95 * step.rate_hz)}/s",
                  f"{achieved:.0f}/s", ok, None,

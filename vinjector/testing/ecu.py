@@ -152,7 +152,8 @@ class EcuClient:
 
     def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
                  channel: Any = None, bus_kwargs: dict[str, Any] | None = None,
-                 dbc: Any = None, codec: Codec | None = None) -> None:
+                 dbc: Any = None, codec: Codec | None = None,
+                 keep_results: int = 100_000) -> None:
         self.codec = codec if codec is not None else Codec(dbc)
         self._bus_given = bus
         self.bus_config = (bus_config(interface, channel, **(bus_kwargs or {}))
@@ -170,8 +171,14 @@ class EcuClient:
         self._half: dict[tuple[str, int], collections.deque] = collections.defaultdict(
             collections.deque)
         self._half_status: dict[str, Any] | None = None
-        self.results: list[InjectionResult] = []
-        """Every complete result received, in arrival order."""
+        if keep_results < 1:
+            raise ValueError(f"keep_results = {keep_results} is outside the allowed range >= 1")
+        self.results: collections.deque[InjectionResult] = collections.deque(
+            maxlen=int(keep_results))
+        """The complete results received, in arrival order: the last ``keep_results``
+        (default 100,000; about 1.5 kB each), so a long run does not grow without bound."""
+        self.results_received = 0
+        """How many complete results came in all."""
         self.unmatched: list[InjectionResult] = []
         """Results that no sent command was waiting for."""
         self.statuses: list[DeviceStatusReport] = []
@@ -517,6 +524,7 @@ class EcuClient:
             injection_duration_us=None if isinstance(duration, str) else duration,
             signals=merged, received_time=now)
         self.results.append(result)
+        self.results_received += 1
         cyl_raw = self.codec.spec(RESULT).signals["Cylinder"].raw_by_name.get(
             result.cylinder, result.cylinder)
         pulse_raw = self.codec.spec(RESULT).signals["PulseType"].raw_by_name.get(
