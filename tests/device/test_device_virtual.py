@@ -406,3 +406,21 @@ def test_an_unexpected_error_in_the_simulation_path_still_answers_and_the_device
         assert first.status == Status.OVERLOAD
         assert ecu.inject(2, "MAIN", 800).status == Status.OK
         assert dev.stats().results_sent == 2 and dev.stats().overruns == 1
+
+
+def test_a_peak_and_hold_parameter_file_drives_the_device(tmp_path):
+    """Pilot-sized pulses with a peak-and-hold driver set in a --params file."""
+    from vinjector import InjectorParameters, default_parameters, simulate_shot
+
+    path = tmp_path / "ph.toml"
+    path.write_text("[parameters]\ndrive_peak_current_a = 19.0\n")
+    params = InjectorParameters.from_toml(path, base=default_parameters())
+    with Device(interface="virtual", channel="ph-device", timing="immediate",
+                params=str(path), injectors=1) as dev, \
+            EcuClient(interface="virtual", channel="ph-device") as ecu:
+        ecu.send_engine_state(800)
+        result = ecu.inject(1, "PILOT1", 200)
+        assert dev.parameters[0].drive_peak_current_a == 19.0
+    expected = simulate_shot(200e-6, 800e5, params)
+    assert result.status == Status.OK and expected.quantity_mg > 0.5
+    assert result.quantity_mg == pytest.approx(round(expected.quantity_mg, 2), abs=1e-9)

@@ -19,8 +19,11 @@ Events are zero crossings, from positive to non-positive, of ``event_values``:
   0: armature  FREE: min(x, x_max - x); SEAT: -F(x=0); TOP: F(x=x_max)
   1: needle    same with y and Y_max
   2: settling  |P_eq - P_W| - SETTLE_FRACTION P_L while both bodies rest on stops
-The pulse edge (t = energizing time) is a breakpoint every solver must step onto exactly;
-there it switches the PULSE mode off.
+  3: current   peak-and-hold only: the current reaching the peak (boost), the hold level
+               (drop, rise) or zero (quench)
+The drive's clock edges (``next_breakpoint_s``: the end of energizing, and with
+peak-and-hold the end of the peak) are breakpoints every solver must step onto exactly;
+there ``switch_at_breakpoint`` changes the drive phase (M_PULSE).
 
 Every solver integrates ``rhs`` between events and calls ``handle_event`` at each; that is
 the contract in ``solvers/base.py``.
@@ -45,8 +48,16 @@ STATE_NAMES = ("current_a", "armature_lift_m", "armature_velocity_m_per_s",
 SEAT, FREE, TOP = 0, 1, 2
 N_MODES = 4
 M_ARM, M_NEEDLE, M_SETTLED, M_PULSE = range(N_MODES)
-N_EVENTS = 3
-EV_ARMATURE, EV_NEEDLE, EV_SETTLE = 0, 1, 2
+N_EVENTS = 4
+EV_ARMATURE, EV_NEEDLE, EV_SETTLE, EV_CURRENT = 0, 1, 2, 3
+
+# Drive phases (M_PULSE). The paper's square pulse uses ON (supply voltage) and OFF (coil
+# short-circuited through its resistance). Peak-and-hold: ON is the boost up to the peak
+# current, PEAK and HOLD hold a current (an ideal chopper: di/dt = 0), DROP clamps down to
+# the hold current, RISE drives the supply voltage up to it, QUENCH clamps to zero at the end
+# of energizing, OPEN is the open circuit after it (no current can flow back: a diode).
+(PULSE_OFF, PULSE_ON, PULSE_PEAK, PULSE_DROP, PULSE_RISE, PULSE_HOLD, PULSE_QUENCH,
+ PULSE_OPEN) = range(8)
 
 # Within this fraction of rail pressure of its balance the chamber is held there: 0.05 bar at
 # 500 bar, far below anything the bodies' forces notice, and well above the solvers'
@@ -66,8 +77,8 @@ LOCK_NONE, LOCK_CLOSED, LOCK_OPEN = 0, 1, 2
  C_M1, C_XMAX, C_K1, C_F1PRE, C_D1, C_S1, C_A0, C_A1, C_V0, C_PR, C_PL, C_PB,
  C_M2, C_AP, C_AG, C_AS, C_SEAT_PER_LIFT, C_AH, C_K2, C_F2PRE, C_D2, C_YMAX,
  C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL,
- C_PW_OPEN) = range(43)
-N_CONSTANTS = 43
+ C_PW_OPEN, C_IPEAK, C_VBOOST, C_TPEAK, C_IHOLD, C_VCLAMP) = range(48)
+N_CONSTANTS = 48
 
 
 def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
@@ -96,6 +107,12 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     # The armature rests only on its seat or its stop, so the held chamber pressure is one
     # of two values: rail pressure, or this one.
     c[C_PW_OPEN] = equilibrium_chamber_pressure_pa(c[C_XMAX], c)
+    # Peak-and-hold (C_IPEAK > 0); an open coil carries nothing whatever the driver does.
+    c[C_IPEAK] = p.drive_peak_current_a
+    c[C_VBOOST] = 0.0 if coil_open else p.drive_boost_voltage_v
+    c[C_TPEAK] = p.drive_peak_time_s
+    c[C_IHOLD] = p.drive_hold_current_a
+    c[C_VCLAMP] = 0.0 if coil_open else p.drive_clamp_voltage_v
     return c
 
 
@@ -158,14 +175,122 @@ def _compute_parameter_constants(p: InjectorParameters, nozzle_flow_loss_fractio
 
 @jit
 def voltage_v(modes, c):
-    """The paper's square control pulse (Fig. 3).
+    """The drive voltage of the phases that drive a voltage (the paper's square pulse,
+    Fig. 3: supply voltage while on, 0 after).
 
-    On or off by mode rather than by time, so a step that ends exactly on the pulse edge
-    sees the left-hand value in all its stages.
+    By mode rather than by time, so a step that ends exactly on the pulse edge sees the
+    left-hand value in all its stages.
     """
-    if modes[M_PULSE] == 1:
+    phase = modes[M_PULSE]
+    if phase == PULSE_ON:
+        return c[C_VBOOST] if c[C_IPEAK] > 0.0 else c[C_VOLTAGE]
+    if phase == PULSE_RISE:
         return c[C_VOLTAGE]
+    if phase == PULSE_DROP or phase == PULSE_QUENCH:
+        return -c[C_VCLAMP]
     return 0.0
+
+
+@jit
+def current_held(modes):
+    """The driver holds the current (PEAK, HOLD) or the circuit is open (OPEN)."""
+    phase = modes[M_PULSE]
+    return phase == PULSE_PEAK or phase == PULSE_HOLD or phase == PULSE_OPEN
+
+
+@jit
+def pulse_on(modes):
+    """Energizing (any drive phase before the end of the energizing time)."""
+    return PULSE_ON <= modes[M_PULSE] <= PULSE_HOLD
+
+
+@jit
+def coil_voltage_v(s, modes, c):
+    """What the driver applies across the coil: for a held current, what holding it takes
+    (R i + back e.m.f.; the average of the chopped voltage); for the trace."""
+    phase = modes[M_PULSE]
+    if phase == PULSE_PEAK or phase == PULSE_HOLD:
+        kf = solenoid.force_constant_n_per_a(s[I_X], c[C_XMAX], c[C_KF0], c[C_F1], c[C_F2],
+                                             c[C_F3], c[C_F4]) * c[C_FORCE_SCALE]
+        vx = s[I_VX] if modes[M_ARM] == FREE else 0.0
+        return c[C_R] * s[I_CURRENT] + kf * vx
+    return voltage_v(modes, c)
+
+
+@jit
+def current_event_value(s, modes, c):
+    """Event function of the drive: the current reaching what ends its phase."""
+    if c[C_IPEAK] <= 0.0:
+        return 1.0
+    phase = modes[M_PULSE]
+    i = s[I_CURRENT]
+    scale = c[C_IPEAK]
+    if phase == PULSE_ON:
+        return (c[C_IPEAK] - i) / scale
+    if phase == PULSE_DROP:
+        return (i - c[C_IHOLD]) / scale
+    if phase == PULSE_RISE:
+        return (c[C_IHOLD] - i) / scale
+    if phase == PULSE_QUENCH:
+        return i / scale
+    return 1.0
+
+
+@jit
+def _advance_drive(s, modes, c):
+    phase = modes[M_PULSE]
+    if phase == PULSE_ON:
+        modes[M_PULSE] = PULSE_PEAK
+        s[I_CURRENT] = c[C_IPEAK]
+    elif phase == PULSE_DROP or phase == PULSE_RISE:
+        modes[M_PULSE] = PULSE_HOLD
+        s[I_CURRENT] = c[C_IHOLD]
+    elif phase == PULSE_QUENCH:
+        modes[M_PULSE] = PULSE_OPEN
+        s[I_CURRENT] = 0.0
+
+
+@jit
+def settle_drive(s, modes, c):
+    """A drive phase whose end already holds (its event function is not positive) moves
+    on at once: no crossing would ever be seen."""
+    for _ in range(4):
+        if current_event_value(s, modes, c) > 0.0:
+            return
+        _advance_drive(s, modes, c)
+
+
+@jit
+def next_breakpoint_s(modes, c):
+    """The next time at which the drive changes by the clock (peak time, end of
+    energizing), from the start of energizing; inf when none is ahead."""
+    phase = modes[M_PULSE]
+    if PULSE_ON <= phase <= PULSE_HOLD:
+        if (c[C_IPEAK] > 0.0 and (phase == PULSE_ON or phase == PULSE_PEAK)
+                and c[C_TPEAK] < c[C_ET]):
+            return c[C_TPEAK]
+        return c[C_ET]
+    return math.inf
+
+
+@jit
+def switch_at_breakpoint(t, s, modes, c):
+    """The drive's change at a breakpoint reached at ``t``; True if the phase changed."""
+    phase = modes[M_PULSE]
+    if not PULSE_ON <= phase <= PULSE_HOLD:
+        return False
+    if t >= c[C_ET]:
+        if c[C_IPEAK] > 0.0:
+            modes[M_PULSE] = PULSE_QUENCH
+        else:
+            modes[M_PULSE] = PULSE_OFF
+    elif (c[C_IPEAK] > 0.0 and (phase == PULSE_ON or phase == PULSE_PEAK)
+          and t >= c[C_TPEAK]):
+        modes[M_PULSE] = PULSE_DROP if s[I_CURRENT] > c[C_IHOLD] else PULSE_RISE
+    else:
+        return False
+    settle_drive(s, modes, c)
+    return True
 
 
 @jit
@@ -245,8 +370,11 @@ def rhs(t, s, modes, c, ds):
     kf = solenoid.force_constant_n_per_a(s[I_X], c[C_XMAX], c[C_KF0], c[C_F1], c[C_F2],
                                          c[C_F3], c[C_F4]) * c[C_FORCE_SCALE]
     vx = s[I_VX] if modes[M_ARM] == FREE else 0.0
-    ds[I_CURRENT] = solenoid.current_derivative_a_per_s(voltage_v(modes, c), s[I_CURRENT], c[C_R],
-                                                       c[C_L], kf, vx)
+    if current_held(modes):
+        ds[I_CURRENT] = 0.0
+    else:
+        ds[I_CURRENT] = solenoid.current_derivative_a_per_s(voltage_v(modes, c), s[I_CURRENT],
+                                                           c[C_R], c[C_L], kf, vx)
     # Armature (eq. 6)
     if modes[M_ARM] == FREE:
         ds[I_X] = vx
@@ -307,6 +435,7 @@ def event_values(s, modes, c, g):
                         - SETTLE_FRACTION * c[C_PL])
     else:
         g[EV_SETTLE] = 1.0
+    g[EV_CURRENT] = current_event_value(s, modes, c)
 
 
 @jit
@@ -341,9 +470,11 @@ def apply_event(kind, s, modes, c):
                 change = 1
             modes[M_NEEDLE] = FREE
             modes[M_SETTLED] = 0
-    else:
+    elif kind == EV_SETTLE:
         s[I_PW] = held_chamber_pressure_pa(modes, c)
         modes[M_SETTLED] = 1
+    else:
+        _advance_drive(s, modes, c)
     return change
 
 
@@ -387,14 +518,15 @@ def handle_event(kind, restick, s, modes, c):
     if not restick:
         change += resolve_resting(s, modes, c)
     settle_if_due(s, modes, c)
+    settle_drive(s, modes, c)
     return change
 
 
 @jit
 def at_rest_after_pulse(modes):
     """Nothing can move again: pulse over, both bodies seated, chamber refilled."""
-    return (modes[M_PULSE] == 0 and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT
-            and modes[M_SETTLED] == 1)
+    return ((modes[M_PULSE] == PULSE_OFF or modes[M_PULSE] == PULSE_OPEN)
+            and modes[M_ARM] == SEAT and modes[M_NEEDLE] == SEAT and modes[M_SETTLED] == 1)
 
 
 MAX_STEP_MOVING_S = 50e-6     # keeps a step from jumping over a brief touch of a stop

@@ -73,6 +73,28 @@ class InjectorParameters:
     force_map_c3: float = _p(0.05, "literature", "force map coefficient c3", -5.0, 5.0)
     force_map_c4: float = _p(0.05, "literature", "force map coefficient c4", -5.0, 5.0)
 
+    # --- peak-and-hold drive (off by default: the paper drives a plain voltage pulse) ---
+    drive_peak_current_a: float = _p(
+        0.0, "paper: none (its pulse is a plain 15 V square); 18-20 A in real engines "
+        "(parameters.md)", "peak-and-hold drive: the boost runs until this current and the "
+        "driver holds it until drive_peak_time_s; 0 = the paper's square voltage pulse",
+        0.0, 100.0)
+    drive_boost_voltage_v: float = _p(
+        65.0, "source: parameters.md, Bosch boosters 50-100 V",
+        "peak-and-hold: voltage of the boost that pulls the current in", 0.0, 400.0)
+    drive_peak_time_s: float = _p(
+        0.4e-3, "source: parameters.md, the peak lasts roughly 0.3-0.5 ms",
+        "peak-and-hold: from the start of energizing until the drive falls to the hold "
+        "current", 0.0, 20e-3)
+    drive_hold_current_a: float = _p(
+        12.5, "source: parameters.md, 12-13 A held by chopping",
+        "peak-and-hold: current held from drive_peak_time_s to the end of energizing (the "
+        "supply voltage raises it, the clamp lowers it)", 0.0, 100.0)
+    drive_clamp_voltage_v: float = _p(
+        65.0, "literature: fast discharge into the boost capacitor (the boost voltage)",
+        "peak-and-hold: reverse voltage that brings the current down to the hold level and to "
+        "zero at the end of energizing", 0.0, 400.0)
+
     # --- armature / solenoid plunger (paper eq. 6) ---
     armature_mass_kg: float = _p(4e-3, "literature: 2-5 g", "armature mass m1", 1e-5, 1.0)
     armature_stroke_m: float = _p(

@@ -98,8 +98,10 @@ def simulate_shot(
 
     state = initial_state if initial_state is not None else InjectorState.at_rest(pl)
     s0 = state.state_vector()
+    # No pulse: the coil is off (the paper: short-circuited; peak-and-hold: clamped to zero).
+    off = model.PULSE_QUENCH if params.drive_peak_current_a > 0.0 else model.PULSE_OFF
     modes0 = np.array([state.armature_mode, state.needle_mode, int(state.chamber_settled),
-                       1 if et > 0.0 else 0], dtype=np.int64)
+                       model.PULSE_ON if et > 0.0 else off], dtype=np.int64)
     if modes0[model.M_SETTLED]:
         if modes0[model.M_ARM] == model.SEAT:
             s0[model.I_PW] = pl      # a refilled chamber follows the rail
@@ -217,7 +219,9 @@ class Injector:
             return last.final_state
         inputs = dict(last.inputs, duration_s=max(dt, 1e-12), sample_interval_s=None)
         points = last.restart_points
-        if points is not None and len(points):
+        # (Peak-and-hold: a restart point does not carry the drive's phase within the pulse,
+        # so such a shot is re-run.)
+        if points is not None and len(points) and self.params.drive_peak_current_a <= 0.0:
             # Continue from the last restart point at or before dt rather than re-running the
             # whole previous shot (a few steps instead of hundreds).
             k = int(np.searchsorted(points[:, 0], dt, side="right")) - 1

@@ -68,10 +68,18 @@ SOLVERS = ("fast", "reference")
 
 
 @jit
-def write_trace_row(trace, row, t, s, c, pulse_on):
-    """One sample of the trace at time ``t`` from state ``s``."""
+def write_trace_row(trace, row, t, s, c, modes, pulse_over):
+    """One sample of the trace at time ``t`` from state ``s`` in drive phase ``modes``;
+    ``pulse_over``: the sample is at or past the end of energizing (the step that ends there
+    is still in an energizing phase)."""
     trace[row, T_TIME] = t
-    trace[row, T_VOLTAGE] = c[model.C_VOLTAGE] if pulse_on else 0.0
+    if pulse_over and model.pulse_on(modes):
+        if c[model.C_IPEAK] > 0.0 and s[model.I_CURRENT] > 0.0:
+            trace[row, T_VOLTAGE] = -c[model.C_VCLAMP]
+        else:
+            trace[row, T_VOLTAGE] = 0.0
+    else:
+        trace[row, T_VOLTAGE] = model.coil_voltage_v(s, modes, c)
     trace[row, T_CURRENT] = s[model.I_CURRENT]
     trace[row, T_X] = s[model.I_X]
     trace[row, T_PW] = s[model.I_PW]

@@ -94,12 +94,13 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     row = 0
     sampling = sample_dt > 0.0
     if sampling and n_rows > 0:
-        base.write_trace_row(trace, 0, 0.0, s, c, modes[model.M_PULSE] == 1)
+        base.write_trace_row(trace, 0, 0.0, s, c, modes, False)
         row = 1
 
     change = model.resolve_resting(s, modes, c)
     if change > 0:
         soi = 0.0
+    model.settle_drive(s, modes, c)
     flight_max = s[model.I_Y]
     model.rhs(t, s, modes, c, K[0])
     model.event_values(s, modes, c, g_old)
@@ -114,9 +115,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             break
         if t >= t_stop:
             break
-        t_target = t_stop
-        if modes[model.M_PULSE] == 1 and et < t_stop:
-            t_target = et
+        t_target = min(t_stop, model.next_breakpoint_s(modes, c))
         h_cap = model.max_step_s(modes)
         if h > h_cap:
             h = h_cap
@@ -125,9 +124,10 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             h = t_target - t
             hit_target = True
         if h <= 0.0:
-            # Already on the breakpoint: switch the pulse off.
-            modes[model.M_PULSE] = 0
+            # Already on the breakpoint: the drive's phase changes there.
+            model.switch_at_breakpoint(t, s, modes, c)
             model.rhs(t, s, modes, c, K[0])
+            model.event_values(s, modes, c, g_old)
             h = 1e-6
             continue
 
@@ -178,7 +178,8 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
         kind = -1
         restick = False
         for e in range(model.N_EVENTS):
-            if g_old[e] == 0.0 and g_new[e] < 0.0 and e != model.EV_SETTLE:
+            if (g_old[e] == 0.0 and g_new[e] < 0.0 and e != model.EV_SETTLE
+                    and e != model.EV_CURRENT):
                 # A body released from a stop went straight back into it: its force did
                 # not really point away (round-off at equilibrium). It stays on the stop.
                 theta_ev = 0.0
@@ -222,8 +223,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
                     break
                 theta = (ts - t) / h
                 _dense(s, h, Q, theta, s_ev)
-                pulse_on = modes[model.M_PULSE] == 1 and ts < et
-                base.write_trace_row(trace, row, ts, s_ev, c, pulse_on)
+                base.write_trace_row(trace, row, ts, s_ev, c, modes, ts >= et)
                 row += 1
 
         if kind >= 0:
@@ -269,8 +269,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             peak = rate
         if modes[model.M_NEEDLE] == model.FREE and s[model.I_Y] > flight_max:
             flight_max = s[model.I_Y]
-        if hit_target and modes[model.M_PULSE] == 1 and t >= et:
-            modes[model.M_PULSE] = 0
+        if hit_target and t >= t_target and model.switch_at_breakpoint(t, s, modes, c):
             model.rhs(t, s, modes, c, K[0])
             model.event_values(s, modes, c, g_old)
         if t - t_restart >= RESTART_INTERVAL_S:

@@ -36,7 +36,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     trace = np.zeros((rows, N_TRACE))
     row = 0
     if rows:
-        base.write_trace_row(trace, 0, 0.0, s, c, modes[model.M_PULSE] == 1)
+        base.write_trace_row(trace, 0, 0.0, s, c, modes, False)
         row = 1
 
     t = 0.0
@@ -48,6 +48,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     at_rest = False
     if model.resolve_resting(s, modes, c) > 0:
         soi = 0.0
+    model.settle_drive(s, modes, c)
     flight_max = s[model.I_Y]
     first_step = None
     g = np.empty(model.N_EVENTS)
@@ -73,10 +74,10 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
             break
         if t >= t_stop:
             break
-        if modes[model.M_PULSE] == 1 and t >= et:
-            modes[model.M_PULSE] = 0
+        if t >= model.next_breakpoint_s(modes, c):
+            model.switch_at_breakpoint(t, s, modes, c)
             continue
-        t_end = min(et, t_stop) if modes[model.M_PULSE] == 1 else t_stop
+        t_end = min(model.next_breakpoint_s(modes, c), t_stop)
         # Only events whose function is positive now can fire (a body that has just left
         # a stop starts at g = 0 and must first open its gap).
         model.event_values(s, modes, c, g)
@@ -100,7 +101,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
             while row < rows and row * sample_interval_s <= t_new:
                 ts = row * sample_interval_s
                 base.write_trace_row(trace, row, ts, np.asarray(sol.sol(ts), dtype=np.float64),
-                                     c, modes[model.M_PULSE] == 1 and ts < et)
+                                     c, modes, ts >= et)
                 row += 1
         for tt in sol.t:
             peak = max(peak, model.injection_rate_kg_per_s(sol.sol(tt), c))
@@ -121,7 +122,8 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
                 s = y.copy()
                 t_new = t_new + nudge
                 break
-        restick = (t_new == t and g_start[kind] == 0.0)
+        restick = (t_new == t and g_start[kind] == 0.0
+                   and kind in (model.EV_ARMATURE, model.EV_NEEDLE))
         t = t_new
         events_count += 1
         was_free = (modes[model.M_ARM] == model.FREE, modes[model.M_NEEDLE] == model.FREE)
