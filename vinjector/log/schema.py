@@ -395,6 +395,48 @@ def drop_none(value: Any) -> Any:
     return value
 
 
+def _plain(value: Any) -> Any:
+    """``drop_none(jsonable(value))`` in one pass."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            v = _plain(v)
+            if v is not None:
+                out[str(k)] = v
+        return out
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [_plain(v) for v in value]
+    return drop_none(jsonable(value))
+
+
+def record(value: Any, schema: dict[str, Any] | None = None) -> Any:
+    """``conform(drop_none(jsonable(value)), schema)`` in one pass: what the writer does to
+    every record (three walks over each nested shot summary cost more than its JSON)."""
+    if not isinstance(value, dict):
+        return _plain(value)
+    props = (schema.get("properties") or {}) if schema else {}
+    out = {}
+    for key, v in value.items():
+        sub = props.get(key)
+        t = sub.get("type") if sub is not None else None
+        if t == "object" and isinstance(v, dict):
+            v = record(v, sub)
+        else:
+            v = _plain(v)
+            if v is None:
+                continue
+            if t == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = str(v)
+        out[str(key)] = v
+    return out
+
+
 def conform(value: Any, schema: dict[str, Any]) -> Any:
     """Fit a (JSON-able, None-free) record to its schema where a declared string field
     holds a number (e.g. a raw pulse type that has no choice name): it becomes its text."""

@@ -153,10 +153,10 @@ class McapSink:
             self.add(topic, S.FRAME_SCHEMA, t, frame)
         elif kind in ("command", "result"):
             schema = S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA
-            rec = S.conform(S.drop_none(S.jsonable(item[2])), schema)
+            rec = S.record(item[2], schema)
             self.add(record_topic(rec, kind), schema, record_time(rec, t), rec)
         elif kind == "status":
-            rec = S.conform(S.drop_none(S.jsonable(item[2])), S.STATUS_SCHEMA)
+            rec = S.record(item[2], S.STATUS_SCHEMA)
             self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
         elif kind == "shot":
             self._shot(*item[1:])
@@ -234,11 +234,10 @@ class McapSink:
                 shot["inputs"] = dict(shot.get("inputs") or {}, sample_interval_s=interval)
                 if isinstance(shot.get("result"), dict) and "inputs" in shot["result"]:
                     shot["result"] = dict(shot["result"], inputs=shot["inputs"])
-        shot = S.jsonable(shot)
         inputs = shot.get("inputs") or {}
-        shot["energizing_time_us"] = _scaled(inputs.get("energizing_time_s"), 1e6)
-        shot["rail_pressure_bar"] = _scaled(inputs.get("rail_pressure_pa"), 1e-5)
-        shot = S.conform(S.drop_none(shot), S.SHOT_SCHEMA)
+        shot["energizing_time_us"] = _scaled(S.jsonable(inputs.get("energizing_time_s")), 1e6)
+        shot["rail_pressure_bar"] = _scaled(S.jsonable(inputs.get("rail_pressure_pa")), 1e-5)
+        shot = S.record(shot, S.SHOT_SCHEMA)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
         if trace is None:
             return
