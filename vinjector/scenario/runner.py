@@ -196,7 +196,7 @@ class Runner:
 
     def tally(self, expect: ReplyExpect) -> "_Tally":
         """A tally of replies against ``expect`` (its references resolved now)."""
-        return _Tally(expect, [self.resolve_quietly(e) for e in expect.expectations])
+        return _Tally(expect, [self.resolve_quietly(e)[0] for e in expect.expectations])
 
     def check_replies(self, step: Step, pendings: list[Pending], expect: ReplyExpect,
                       what: str = "", t_step: float = 0.0) -> None:
@@ -272,10 +272,11 @@ class Runner:
                 expected = f"{expected} ({', '.join(refs)})"
             self.add(step, prefix + e.signal, expected, got, ok, e.line, detail, elapsed)
 
-    def resolve_quietly(self, e) -> Matcher | None:
-        """``e``'s matcher with its references filled in, or None (no outcome added)."""
+    def resolve_quietly(self, e) -> tuple[Matcher | None, str | None]:
+        """(``e``'s matcher with references to earlier replies filled in, None), or (None,
+        the label of the referenced step that has no reply)."""
         if not e.matcher.has_refs:
-            return e.matcher
+            return e.matcher, None
 
         def lookup(label):
             p = self.replies.get(label)
@@ -284,29 +285,19 @@ class Runner:
             return p.signals[e.signal]
 
         try:
-            return e.matcher.resolve(lookup)
-        except KeyError:
-            return None
+            return e.matcher.resolve(lookup), None
+        except KeyError as exc:
+            return None, exc.args[0]
 
     def resolve(self, step, e, prefix="", elapsed=0.0) -> Matcher | None:
-        """``e``'s matcher with references to earlier replies filled in; None (and a failed
-        outcome) when a referenced step has no reply."""
-        if not e.matcher.has_refs:
-            return e.matcher
-
-        def lookup(label):
-            p = self.replies.get(label)
-            if p is None or e.signal not in p.signals:
-                raise KeyError(label)
-            return p.signals[e.signal]
-
-        try:
-            return e.matcher.resolve(lookup)
-        except KeyError as exc:
+        """``e``'s matcher with references filled in; None (and a failed outcome) when a
+        referenced step has no reply."""
+        matcher, missing = self.resolve_quietly(e)
+        if matcher is None:
             self.add(step, prefix + e.signal, e.matcher.describe(), "no reference value",
-                     False, e.line, f"step {exc.args[0]!r} has no {e.signal} to compare with",
+                     False, e.line, f"step {missing!r} has no {e.signal} to compare with",
                      elapsed)
-            return None
+        return matcher
 
     def wait(self, pendings: list[Pending]) -> None:
         self.link.wait_answered(pendings)
