@@ -12,6 +12,7 @@ import sys
 
 SUBCOMMANDS = [
     "shot",
+    "injectors",
     "validate",
     "calibrate",
     "sensitivity",

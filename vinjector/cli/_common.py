@@ -62,13 +62,22 @@ def _default(obj: Any) -> Any:
 
 
 def add_params_argument(parser) -> None:
+    parser.add_argument("--injector", metavar="NAME",
+                        help="injector preset to start from (vinjector injectors lists them; "
+                        "default: paper)")
     parser.add_argument("--params", metavar="FILE.toml",
-                        help="parameter set (default: the calibrated set shipped with vinjector)")
+                        help="parameter TOML over the preset (default: the preset as it is)")
 
 
-def load_params(path: str | None):
+def load_params(path: str | None, injector: str | None = None):
+    """The parameter set a command runs: ``--params`` over ``--injector`` (default paper)."""
     from vinjector.physics import InjectorParameters, default_parameters
 
+    base = default_parameters() if injector is None else InjectorParameters.preset(injector)
     if path is None:
-        return default_parameters()
-    return InjectorParameters.from_toml(path, base=default_parameters())
+        return base
+    return InjectorParameters.from_toml(path, base=base)
+
+
+def params_from_args(args):
+    return load_params(getattr(args, "params", None), getattr(args, "injector", None))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime
 
-from vinjector.cli._common import add_params_argument, load_params, print_json, table
+from vinjector.cli._common import add_params_argument, params_from_args, print_json, table
 
 
 def add_subparser(subparsers) -> None:
@@ -26,7 +26,7 @@ def run(args) -> int:
     from vinjector.physics import InjectorParameters
     from vinjector.physics.calibration import calibrate
 
-    start = InjectorParameters() if args.from_defaults else load_params(args.params)
+    start = InjectorParameters() if args.from_defaults else params_from_args(args)
     fit = calibrate(start=start)
     stamp = datetime.date.today().isoformat()
     sources = {name: f"calibrated: vinjector calibrate {stamp}, Table 1 measured column "

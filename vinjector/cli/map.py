@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 
-from vinjector.cli._common import add_params_argument, load_params, print_json
+from vinjector.cli._common import add_params_argument, params_from_args, print_json
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
 
 
@@ -36,7 +36,7 @@ def run(args) -> int:
     rails = parse_range(args.rail, parse_pressure_pa)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers} must be at least 1")
-    params = load_params(args.params)
+    params = params_from_args(args)
     with tqdm(total=len(ets) * len(rails), unit="shot", desc="map",
               disable=None) as bar:
         cmap = characteristic_map(params, ets, rails, workers=args.workers,

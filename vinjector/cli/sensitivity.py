@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from vinjector.cli._common import (add_params_argument, duration_arg, load_params, pressure_arg,
-                                   print_json, table)
+from vinjector.cli._common import (add_params_argument, duration_arg, params_from_args,
+                                   pressure_arg, print_json, table)
 
 
 def add_subparser(subparsers) -> None:
@@ -29,7 +29,7 @@ def run(args) -> int:
 
     if not 0 < args.step < 0.5:
         raise ValueError(f"--step {args.step} is outside (0, 0.5)")
-    params = load_params(args.params)
+    params = params_from_args(args)
     ours = sensitivity_table(params, args.et, args.rail, args.step)
     paper = validation_data()["table2"]
     if args.json:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import csv
 
-from vinjector.cli._common import (add_params_argument, duration_arg, load_params, pressure_arg,
-                                   print_json, table)
+from vinjector.cli._common import (add_params_argument, duration_arg, params_from_args,
+                                   pressure_arg, print_json, table)
 
 
 def add_subparser(subparsers) -> None:
@@ -39,7 +39,7 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     from vinjector.physics import simulate_shot
 
-    params = load_params(args.params)
+    params = params_from_args(args)
     duration = args.duration
     if duration is None and args.plot:
         duration = max(15e-3, args.et + 10e-3)

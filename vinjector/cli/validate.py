@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from vinjector.cli._common import add_params_argument, load_params, print_json, table
+from vinjector.cli._common import add_params_argument, params_from_args, print_json, table
 
 
 def add_subparser(subparsers) -> None:
@@ -32,7 +32,7 @@ def run(args) -> int:
     from vinjector.physics.validation import (figure_checks, leave_one_out_checks,
                                               table1_checks)
 
-    params = load_params(args.params)
+    params = params_from_args(args)
     t1 = table1_checks(params, args.solver)
     figs = figure_checks(params, args.solver)
     loo = [] if args.no_loo else leave_one_out_checks(params)

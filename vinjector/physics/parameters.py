@@ -9,7 +9,7 @@ carries where it came from:
 - ``calibrated``: fitted to the paper's Table 1 (measured column) by ``vinjector calibrate``.
 
 The dataclass defaults are the uncalibrated starting set; ``default_parameters()`` returns
-the calibrated set shipped in ``vinjector/data/default_parameters.toml``.
+the calibrated ``paper`` preset shipped in ``vinjector/data/presets/paper.toml``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -237,18 +236,35 @@ class InjectorParameters:
     @classmethod
     def from_toml(cls, path: str | Path, base: "InjectorParameters | None" = None
                   ) -> "InjectorParameters":
-        """Read ``[parameters]`` (``name = value``); ``[sources]`` is read and checked too."""
+        """Read ``[parameters]`` (``name = value``) over ``base``; ``[sources]`` is read and
+        checked too. A top-level ``preset = "NAME"`` starts from that preset instead of
+        ``base``; ``[injector]`` (a preset's description) and ``[meta]`` are free text."""
         path = Path(path)
         with path.open("rb") as fh:
             try:
                 doc = tomllib.load(fh)
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        unknown_tables = sorted(set(doc) - {"meta", "parameters", "sources"})
-        if unknown_tables:
+            except UnicodeDecodeError:
+                raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
+        unknown_keys = sorted(set(doc) - set(TOML_TABLES) - {"preset"})
+        if unknown_keys:
             raise ValueError(
-                f"{path}: unknown table(s) {', '.join(unknown_tables)}; expected "
-                "[meta], [parameters], [sources]")
+                f"{path}: unknown table(s) {', '.join(unknown_keys)}; expected "
+                "preset = \"NAME\", [meta], [injector], [parameters], [sources]")
+        for table in TOML_TABLES:
+            if not isinstance(doc.get(table, {}), dict):
+                raise ValueError(f"{path}: {table} = {doc[table]!r} is not a table; expected "
+                                 f"[{table}] with name = value lines")
+        if "preset" in doc:
+            from vinjector.physics.presets import preset
+
+            if not isinstance(doc["preset"], str):
+                raise ValueError(f"{path}: preset = {doc['preset']!r} is not a preset name")
+            try:
+                base = preset(doc["preset"])
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from None
         values = doc.get("parameters", {})
         for table in ("parameters", "sources"):
             unknown = sorted(set(doc.get(table, {})) - set(parameter_names()))
@@ -259,11 +275,21 @@ class InjectorParameters:
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
 
+    @classmethod
+    def preset(cls, name: str) -> "InjectorParameters":
+        """A named injector preset (``vinjector injectors`` lists them)."""
+        from vinjector.physics.presets import preset
+
+        return preset(name)
+
     def to_toml(self, path: str | Path, sources: dict[str, str] | None = None,
-                meta: dict[str, str] | None = None) -> None:
+                meta: dict[str, str] | None = None,
+                injector: dict[str, Any] | None = None) -> None:
         import tomli_w
 
         doc: dict[str, Any] = {}
+        if injector:
+            doc["injector"] = dict(injector)
         if meta:
             doc["meta"] = dict(meta)
         doc["parameters"] = self.to_dict()
@@ -309,42 +335,28 @@ def _unknown_message(names: list[str]) -> str:
     return f"unknown parameter name {', '.join(parts)}; see docs/parameters.md for the names"
 
 
-DEFAULT_PARAMETERS_FILE = "default_parameters.toml"
+TOML_TABLES = ("meta", "injector", "parameters", "sources")
+DEFAULT_PRESET = "paper"
 
 
 def default_parameters() -> InjectorParameters:
-    """The calibrated default set (``vinjector/data/default_parameters.toml``).
+    """The physics' default set: the ``paper`` preset, calibrated to the paper's Table 1
+    (``vinjector/data/presets/paper.toml``)."""
+    from vinjector.physics.presets import preset
 
-    Falls back to the uncalibrated starting set only when the data file is absent (which is
-    the case only while ``vinjector calibrate`` writes it for the first time).
-    """
-    global _DEFAULT_CACHE
-    if _DEFAULT_CACHE is None:
-        data = resources.files("vinjector") / "data" / DEFAULT_PARAMETERS_FILE
-        if data.is_file():
-            with resources.as_file(data) as path:
-                _DEFAULT_CACHE = InjectorParameters.from_toml(path)
-        else:
-            _DEFAULT_CACHE = InjectorParameters()
-    return _DEFAULT_CACHE
+    return preset(DEFAULT_PRESET)
 
 
 def default_sources() -> dict[str, str]:
-    """Sources of the shipped default set, calibrated entries included."""
-    data = resources.files("vinjector") / "data" / DEFAULT_PARAMETERS_FILE
-    sources = parameter_sources()
-    if data.is_file():
-        with resources.as_file(data) as path, open(path, "rb") as fh:
-            sources.update(tomllib.load(fh).get("sources", {}))
-    return sources
+    """Sources of the default set, calibrated entries included."""
+    from vinjector.physics.presets import preset_sources
 
-
-_DEFAULT_CACHE: InjectorParameters | None = None
+    return preset_sources(DEFAULT_PRESET)
 
 PARAMETERS_DOC_HEADER = """# Parameters
 
 Every number the model uses, SI units, the unit in the name. *default* is the shipped
-calibrated set (`vinjector/data/default_parameters.toml`); *source* says where the value
+calibrated set (the `paper` preset, `vinjector/data/presets/paper.toml`); *source* says where the value
 comes from: `paper` (Shamdani et al. 2006, read from its text or figures), `source` (a public
 source, named), `literature` (a typical value for Bosch-type solenoid injectors), `prototype`
 (the starting set of `shared/reference/parameters.md`, which reproduced Table 1 in a throw-away
