@@ -1,0 +1,634 @@
+"""Calibration to a user's injector map: read MAP.csv, fit the physics to it, report.
+
+A map is rows of ``(rail_pressure_bar, energizing_time_us, quantity_mg)``: a bench
+measurement (quantity at given energizing times) and an ECU calibration table (energizing
+time for given quantities) are both just such rows.
+
+- ``read_map_csv(path)``: the rows, or ``ValueError`` naming ``file:line``, the value and
+  what was expected, before anything is simulated.
+- ``default_free_parameters(params)``: what ``fit_map`` fits unless told otherwise.
+- ``fit_map(rows, start, free)``: ``scipy.optimize.least_squares`` on the quantity residuals,
+  every shot of an evaluation spread over all cores; returns a ``MapFit``.
+- ``map_report(rows, params)``: per row the model's quantity at the row's energizing time and
+  the model's energizing time for the row's quantity (what an ECU map is judged by), with
+  errors; RMS, worst, median, 90th percentile; minimum energizing time per pressure.
+- ``model_map`` / ``model_ecu_table``: synthetic maps from a parameter set (tests, examples).
+
+Residuals are relative: ``(model - map) / max(map, QUANTITY_FLOOR_MG)``, so a 1 mg pilot
+counts as much as a 60 mg main, and a row the map gives no fuel does not divide by zero.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from scipy.optimize import brentq, least_squares
+
+from vinjector.physics.parameters import InjectorParameters, parameter_info, parameter_names
+from vinjector.physics.shot import (ENERGIZING_TIME_RANGE_S, RAIL_PRESSURE_RANGE_PA,
+                                    simulate_shot)
+
+COLUMNS = ("rail_pressure_bar", "energizing_time_us", "quantity_mg")
+RANGES = {   # what a map row may hold: the model's input range, and any plausible quantity
+    "rail_pressure_bar": (RAIL_PRESSURE_RANGE_PA[0] / 1e5, RAIL_PRESSURE_RANGE_PA[1] / 1e5),
+    "energizing_time_us": (ENERGIZING_TIME_RANGE_S[0] * 1e6, ENERGIZING_TIME_RANGE_S[1] * 1e6),
+    "quantity_mg": (0.0, 5000.0),
+}
+UNITS = {"rail_pressure_bar": "bar", "energizing_time_us": "us", "quantity_mg": "mg"}
+
+QUANTITY_FLOOR_MG = 0.5      # relative residuals, but never divided by less than this
+MIN_QUANTITY_MG = 0.1        # "the first 0.1 mg": the minimum energizing time, and the
+#                              smallest quantity a row's energizing time is inverted for
+START_FACTOR = (0.5, 2.0)    # each free parameter within this factor of its start (and
+#                              within its range)
+DIFF_STEP = 1e-3             # relative step of the finite-difference Jacobian
+ET_TOLERANCE_S = 1e-9
+RESTARTS = 4                 # least_squares restarted from where it stopped, at most
+RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction        # brentq's tolerance on an inverted energizing time
+
+# What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md):
+# the spray holes set the slope (flow at full lift), the inlet and outlet orifices how fast
+# the working chamber empties and refills (opening and closing delay), the armature preload
+# when the valve opens and closes against the magnet force.
+BASE_FREE_PARAMETERS = (
+    "nozzle_hole_diameter_m",
+    "inlet_orifice_diameter_m",
+    "outlet_orifice_diameter_m",
+    "armature_spring_preload_n",
+)
+# A peak-and-hold drive: the hold current sets how fast the armature drops at the end of the
+# pulse (the closing delay that grows the quantity with energizing time), which the preload
+# alone cannot mimic at every pressure. The peak current is left to the user (--free):
+# on a map it is almost indistinguishable from the preload.
+PEAK_AND_HOLD_FREE_PARAMETERS = ("drive_hold_current_a",)
+# A short armature stroke (ballistic armature, modern injectors): the stroke sets the
+# small-quantity region.
+SHORT_STROKE_M = 0.1e-3
+SHORT_STROKE_FREE_PARAMETERS = ("armature_stroke_m",)
+
+
+@dataclass(frozen=True)
+class MapRow:
+    """One row of a map; ``line`` is its line in the file (0 for generated rows)."""
+
+    rail_pressure_bar: float
+    energizing_time_us: float
+    quantity_mg: float
+    line: int = 0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"rail_pressure_bar": self.rail_pressure_bar,
+                "energizing_time_us": self.energizing_time_us,
+                "quantity_mg": self.quantity_mg, "line": self.line}
+
+
+# ---------------------------------------------------------------------------------------
+# MAP.csv
+
+def read_map_csv(path: str | Path) -> list[MapRow]:
+    """The rows of MAP.csv: a header naming ``COLUMNS`` (any order, other columns ignored),
+    then one row per line (blank lines skipped). Everything is checked before anything is
+    returned: a missing column, a non-number, NaN, a negative or out-of-range value raises
+    ``ValueError`` naming ``file:line``, the value and what was expected."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")     # a spreadsheet's BOM is not a name
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not UTF-8 text; expected a CSV file with the columns "
+                         f"{', '.join(COLUMNS)}") from None
+    lines = text.splitlines()
+    header_at = next((k for k, line in enumerate(lines) if line.strip()), None)
+    if header_at is None:
+        raise ValueError(f"{path}: empty; expected a header line with {', '.join(COLUMNS)} "
+                         "and at least one row")
+    delimiter = ";" if ";" in lines[header_at] and "," not in lines[header_at] else ","
+    reader = csv.reader(lines, delimiter=delimiter)
+    rows: list[MapRow] = []
+    index: dict[str, int] = {}
+    for number, cells in enumerate(reader, start=1):
+        if not any(c.strip() for c in cells):
+            continue
+        if not index:
+            names = [c.strip() for c in cells]
+            missing = [c for c in COLUMNS if c not in names]
+            if missing:
+                raise ValueError(
+                    f"{path}:{number}: missing column {', '.join(missing)}; expected a header "
+                    f"with {', '.join(COLUMNS)} (found: {', '.join(names)})")
+            index = {c: names.index(c) for c in COLUMNS}
+            width = len(names)
+            continue
+        if len(cells) < width:
+            raise ValueError(f"{path}:{number}: {len(cells)} values, expected {width} as in "
+                             "the header")
+        values = [_cell(path, number, c, cells[index[c]]) for c in COLUMNS]
+        rows.append(MapRow(*values, line=number))
+    if not rows:
+        raise ValueError(f"{path}: no rows after the header; expected at least one row of "
+                         f"{', '.join(COLUMNS)}")
+    return rows
+
+
+def _cell(path: Path, line: int, column: str, text: str) -> float:
+    low, high = RANGES[column]
+    unit = UNITS[column]
+    expected = f"expected {unit} in [{low:g}, {high:g}]"
+    try:
+        value = float(text.strip())
+    except ValueError:
+        raise ValueError(f"{path}:{line}: {column} = {text.strip()!r} is not a number; "
+                         f"{expected}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{path}:{line}: {column} = {text.strip()} is not a finite number; "
+                         f"{expected}")
+    if value < 0:
+        raise ValueError(f"{path}:{line}: {column} = {value:g} is negative; {expected}")
+    if not low <= value <= high:
+        raise ValueError(f"{path}:{line}: {column} = {value:g} is out of range; {expected}")
+    return value
+
+
+def write_map_csv(path: str | Path, rows: Sequence[MapRow]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(COLUMNS)
+        for r in rows:
+            writer.writerow([f"{r.rail_pressure_bar:g}", f"{r.energizing_time_us:.2f}",
+                             f"{r.quantity_mg:.4f}"])
+
+
+# ---------------------------------------------------------------------------------------
+# free parameters
+
+def default_free_parameters(params: InjectorParameters) -> tuple[str, ...]:
+    """The parameters ``fit_map`` fits by default for this parameter set: the four that set
+    any characteristic, plus the hold current for a peak-and-hold drive and the armature
+    stroke for a short (ballistic) armature. A square-pulse set gets no drive currents."""
+    free = list(BASE_FREE_PARAMETERS)
+    if params.drive_peak_current_a > 0.0:
+        free += PEAK_AND_HOLD_FREE_PARAMETERS
+    if params.armature_stroke_m <= SHORT_STROKE_M:
+        free += SHORT_STROKE_FREE_PARAMETERS
+    return tuple(free)
+
+
+def check_free_parameters(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` as a tuple, or ``ValueError`` naming the closest parameter to a wrong one."""
+    import difflib
+
+    known = parameter_names()
+    out: list[str] = []
+    for name in names:
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.0)
+            raise ValueError(f"--free {name!r} is not a parameter name; the closest is "
+                             f"{close[0]!r} (docs/parameters.md lists them)")
+        if name in out:
+            raise ValueError(f"--free {name!r} is named twice")
+        out.append(name)
+    if not out:
+        raise ValueError("--free names no parameter; expected NAME,NAME,...")
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------
+# evaluating shots on all cores
+
+def _quantities(job: tuple[InjectorParameters, list[tuple[float, float]]]) -> list[float]:
+    params, points = job
+    return [simulate_shot(et_s, rail_pa, params).quantity_mg for et_s, rail_pa in points]
+
+
+class _Shots:
+    """Quantities for many (parameter set, point) pairs, spread over worker processes in
+    fixed chunks (same inputs, same chunks, same results)."""
+
+    def __init__(self, workers: int | None, progress: Callable[[int], None] | None):
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.progress = progress
+        self.pool: Executor | None = None
+        self.shots = 0
+
+    def __enter__(self) -> "_Shots":
+        if self.workers > 1:
+            self.pool = ProcessPoolExecutor(max_workers=self.workers)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+    def map(self, fn, jobs: list, sizes: list[int]) -> list:
+        out = []
+        results = self.pool.map(fn, jobs) if self.pool is not None else map(fn, jobs)
+        for result, size in zip(results, sizes):
+            out.append(result)
+            self.shots += size
+            if self.progress:
+                self.progress(size)
+        return out
+
+    def quantities(self, param_sets: Sequence[InjectorParameters],
+                   points: Sequence[tuple[float, float]]) -> np.ndarray:
+        """(len(param_sets), len(points)) quantities in mg."""
+        # About four jobs per worker in all, so that uneven shots even out.
+        per_set = -(-4 * self.workers // max(1, len(param_sets))) if self.workers > 1 else 1
+        n_chunks = max(1, min(len(points), per_set))
+        bounds = np.linspace(0, len(points), n_chunks + 1).round().astype(int)
+        jobs, sizes = [], []
+        for p in param_sets:
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                jobs.append((p, list(points[a:b])))
+                sizes.append(int(b - a))
+        flat = [q for chunk in self.map(_quantities, jobs, sizes) for q in chunk]
+        return np.array(flat, dtype=float).reshape(len(param_sets), len(points))
+
+
+def _points(rows: Sequence[MapRow]) -> list[tuple[float, float]]:
+    return [(r.energizing_time_us * 1e-6, r.rail_pressure_bar * 1e5) for r in rows]
+
+
+# ---------------------------------------------------------------------------------------
+# the characteristic, inverted
+
+def _et_grid_s(max_et_s: float) -> np.ndarray:
+    """Energizing times the characteristic is scanned on before ``brentq`` refines a
+    crossing: 5 us steps over the first 0.5 ms (where pilots and the steep onset are), then
+    steps of 1/150 of the range."""
+    top = min(ENERGIZING_TIME_RANGE_S[1], max(1.5 * max_et_s, 1e-3))
+    fine = np.arange(0.0, 0.5e-3, 5e-6)
+    coarse = np.linspace(0.5e-3, top, max(2, int(math.ceil((top - 0.5e-3) / (top / 150)))))
+    return np.concatenate([fine, coarse])
+
+
+def _first_crossing_s(q_of, grid_s: np.ndarray, grid_q: np.ndarray, target_mg: float
+                      ) -> float | None:
+    """Smallest energizing time where the characteristic reaches ``target_mg`` (the first
+    crossing: a characteristic that dips later does not matter to the first answer)."""
+    above = np.nonzero(grid_q >= target_mg)[0]
+    if len(above) == 0:
+        return None
+    k = int(above[0])
+    if k == 0:
+        return float(grid_s[0])
+    return float(brentq(lambda t: q_of(t) - target_mg, grid_s[k - 1], grid_s[k],
+                        xtol=ET_TOLERANCE_S, rtol=1e-12))
+
+
+def _invert_pressure(job) -> dict[str, Any]:
+    """Per rail pressure: the scanned curve, the first-0.1-mg energizing time, and the
+    energizing time of each target quantity."""
+    params, rail_pa, targets_mg, max_et_s, solver = job
+    shots = [0]
+
+    def q_of(t: float) -> float:
+        shots[0] += 1
+        return simulate_shot(float(t), rail_pa, params, solver=solver).quantity_mg
+
+    grid = _et_grid_s(max_et_s)
+    curve = np.array([q_of(t) for t in grid])
+    if targets_mg and max(targets_mg) > curve.max():
+        grid = np.append(grid, ENERGIZING_TIME_RANGE_S[1])   # the longest pulse there is
+        curve = np.append(curve, q_of(grid[-1]))
+    min_et = _first_crossing_s(q_of, grid, curve, MIN_QUANTITY_MG)
+    ets = [_first_crossing_s(q_of, grid, curve, q) if q >= MIN_QUANTITY_MG else None
+           for q in targets_mg]
+    return {"curve_et_s": grid, "curve_mg": curve, "min_et_s": min_et, "et_s": ets,
+            "shots": shots[0]}
+
+
+# ---------------------------------------------------------------------------------------
+# the report
+
+@dataclass
+class RowReport:
+    row: MapRow
+    model_quantity_mg: float               # at the row's energizing time
+    quantity_error_mg: float
+    quantity_error_pct: float              # relative to max(map, QUANTITY_FLOOR_MG)
+    model_energizing_time_us: float | None  # for the row's quantity (None: < 0.1 mg, or
+    energizing_time_error_us: float | None  # beyond the model's reach)
+    energizing_time_error_pct: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.row.to_dict(), "model_quantity_mg": self.model_quantity_mg,
+                "quantity_error_mg": self.quantity_error_mg,
+                "quantity_error_pct": self.quantity_error_pct,
+                "model_energizing_time_us": self.model_energizing_time_us,
+                "energizing_time_error_us": self.energizing_time_error_us,
+                "energizing_time_error_pct": self.energizing_time_error_pct}
+
+
+@dataclass
+class PressureReport:
+    rail_pressure_bar: float
+    map_min_energizing_time_us: float | None     # first 0.1 mg, interpolated in the map
+    map_min_method: str                          # "interpolated" | "extrapolated" | "none"
+    model_min_energizing_time_us: float | None
+    curve_energizing_time_us: np.ndarray         # the model's characteristic (plots)
+    curve_quantity_mg: np.ndarray
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"rail_pressure_bar": self.rail_pressure_bar,
+                "map_min_energizing_time_us": self.map_min_energizing_time_us,
+                "map_min_method": self.map_min_method,
+                "model_min_energizing_time_us": self.model_min_energizing_time_us}
+
+
+@dataclass
+class MapReport:
+    rows: list[RowReport]
+    pressures: list[PressureReport]
+    shots: int
+
+    @property
+    def quantity_errors_pct(self) -> np.ndarray:
+        return np.array([r.quantity_error_pct for r in self.rows])
+
+    @property
+    def energizing_time_errors_pct(self) -> np.ndarray:
+        return np.array([r.energizing_time_error_pct for r in self.rows
+                         if r.energizing_time_error_pct is not None])
+
+    def summary(self) -> dict[str, Any]:
+        q = self.quantity_errors_pct
+        et = self.energizing_time_errors_pct
+        worst_q = int(np.argmax(np.abs(q)))
+        out: dict[str, Any] = {
+            "rows": len(self.rows),
+            "rms_quantity_error_pct": float(np.sqrt(np.mean(q ** 2))),
+            "worst_quantity_error_pct": float(q[worst_q]),
+            "worst_quantity_line": self.rows[worst_q].row.line,
+            "rows_with_energizing_time": int(len(et)),
+        }
+        if len(et):
+            with_et = [r for r in self.rows if r.energizing_time_error_pct is not None]
+            worst_et = int(np.argmax(np.abs(et)))
+            out.update({
+                "rms_energizing_time_error_pct": float(np.sqrt(np.mean(et ** 2))),
+                "worst_energizing_time_error_pct": float(et[worst_et]),
+                "worst_energizing_time_line": with_et[worst_et].row.line,
+                "median_abs_energizing_time_error_pct": float(np.median(np.abs(et))),
+                "p90_abs_energizing_time_error_pct": float(np.percentile(np.abs(et), 90)),
+            })
+        out["unreached_rows"] = sum(1 for r in self.rows if r.row.quantity_mg >=
+                                    MIN_QUANTITY_MG and r.model_energizing_time_us is None)
+        return out
+
+    def within(self, tolerance_pct: float) -> bool:
+        """The ECU criterion (``vinjector validate --map --tolerance``): every row with
+        fuel has the model's energizing time for its quantity within ``tolerance_pct``;
+        every row without fuel (below 0.1 mg) is not reached by the model before
+        ``(1 - tolerance_pct / 100)`` times its energizing time."""
+        return all(self.row_ok(r, tolerance_pct) for r in self.rows)
+
+    def row_ok(self, r: RowReport, tolerance_pct: float) -> bool:
+        if r.row.quantity_mg >= MIN_QUANTITY_MG:
+            return (r.energizing_time_error_pct is not None
+                    and abs(r.energizing_time_error_pct) <= tolerance_pct)
+        p = next(p for p in self.pressures if p.rail_pressure_bar == r.row.rail_pressure_bar)
+        first = p.model_min_energizing_time_us
+        return first is None or first >= r.row.energizing_time_us * (1 - tolerance_pct / 100)
+
+    def to_dict(self, tolerance_pct: float | None = None) -> dict[str, Any]:
+        rows = [r.to_dict() for r in self.rows]
+        if tolerance_pct is not None:
+            for d, r in zip(rows, self.rows):
+                d["ok"] = self.row_ok(r, tolerance_pct)
+        return {"summary": self.summary(), "rows": rows,
+                "pressures": [p.to_dict() for p in self.pressures], "shots": self.shots}
+
+
+def _map_min_et_us(rows: Sequence[MapRow]) -> tuple[float | None, str]:
+    """Where the map reaches 0.1 mg: interpolated between its rows, extrapolated from its
+    two shortest rows when all of them have more, none when it cannot be told."""
+    pts = sorted((r.energizing_time_us, r.quantity_mg) for r in rows)
+    for (t0, q0), (t1, q1) in zip(pts, pts[1:]):
+        if q0 < MIN_QUANTITY_MG <= q1:
+            return t0 + (MIN_QUANTITY_MG - q0) * (t1 - t0) / (q1 - q0), "interpolated"
+    if len(pts) >= 2 and pts[0][1] >= MIN_QUANTITY_MG:
+        (t0, q0), (t1, q1) = pts[0], pts[1]
+        if q1 > q0 and t1 > t0:
+            t = t0 - (q0 - MIN_QUANTITY_MG) * (t1 - t0) / (q1 - q0)
+            if t >= 0:
+                return t, "extrapolated"
+    return None, "none"
+
+
+def _quantity_error_pct(model_mg: np.ndarray, map_mg: np.ndarray) -> np.ndarray:
+    return 100.0 * (model_mg - map_mg) / np.maximum(map_mg, QUANTITY_FLOOR_MG)
+
+
+def map_report(rows: Sequence[MapRow], params: InjectorParameters, *,
+               workers: int | None = None, solver: str = "fast",
+               progress: Callable[[int], None] | None = None,
+               _shots: _Shots | None = None) -> MapReport:
+    """The model against the map, row by row and per rail pressure (no fitting)."""
+    rows = list(rows)
+    if _shots is None:
+        with _Shots(workers, progress) as shots:
+            return map_report(rows, params, solver=solver, _shots=shots)
+    shots = _shots
+    if solver == "fast":
+        q_model = shots.quantities([params], _points(rows))[0]
+    else:
+        jobs = [(params, [p]) for p in _points(rows)]
+        q_model = np.array([q[0] for q in shots.map(
+            _reference_quantities, jobs, [1] * len(jobs))])
+    rails = sorted({r.rail_pressure_bar for r in rows})
+    by_rail = {rail: [k for k, r in enumerate(rows) if r.rail_pressure_bar == rail]
+               for rail in rails}
+    max_et_s = max(r.energizing_time_us for r in rows) * 1e-6
+    jobs = [(params, rail * 1e5, [rows[k].quantity_mg for k in by_rail[rail]], max_et_s,
+             solver) for rail in rails]
+    # The progress bar counts the scan (grid) shots; brentq's few are counted afterwards.
+    sizes = [len(_et_grid_s(max_et_s))] * len(jobs)
+    inverted = shots.map(_invert_pressure, jobs, sizes)
+    et_model: list[float | None] = [None] * len(rows)
+    pressures = []
+    for rail, inv in zip(rails, inverted):
+        shots.shots += inv["shots"] - len(_et_grid_s(max_et_s))
+        for k, et in zip(by_rail[rail], inv["et_s"]):
+            et_model[k] = et
+        map_min, method = _map_min_et_us([rows[k] for k in by_rail[rail]])
+        pressures.append(PressureReport(
+            rail, map_min, method,
+            None if inv["min_et_s"] is None else inv["min_et_s"] * 1e6,
+            inv["curve_et_s"] * 1e6, inv["curve_mg"]))
+    map_q = np.array([r.quantity_mg for r in rows])
+    q_err_pct = _quantity_error_pct(q_model, map_q)
+    out = []
+    for k, r in enumerate(rows):
+        et_us = None if et_model[k] is None else et_model[k] * 1e6
+        et_err = None if et_us is None else et_us - r.energizing_time_us
+        et_pct = (None if et_err is None or r.energizing_time_us <= 0
+                  else 100.0 * et_err / r.energizing_time_us)
+        out.append(RowReport(r, float(q_model[k]), float(q_model[k] - r.quantity_mg),
+                             float(q_err_pct[k]), et_us, et_err, et_pct))
+    return MapReport(out, pressures, shots.shots)
+
+
+def _reference_quantities(job) -> list[float]:
+    params, points = job
+    return [simulate_shot(et_s, rail_pa, params, solver="reference").quantity_mg
+            for et_s, rail_pa in points]
+
+
+# ---------------------------------------------------------------------------------------
+# the fit
+
+@dataclass
+class MapFit:
+    params: InjectorParameters            # the start with the fitted values
+    start: InjectorParameters
+    free: tuple[str, ...]
+    values: dict[str, float]              # fitted value of each free parameter
+    bounds: dict[str, tuple[float, float]]
+    at_bound: list[str]                   # free parameters that ended on a bound
+    evaluations: int                      # residual evaluations (Jacobians not counted)
+    jacobians: int
+    shots: int                            # shots simulated by the fit
+    rms_quantity_error_pct: float
+    status: str                           # least_squares' message
+    report: MapReport | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "free": {n: {"start": getattr(self.start, n), "fitted": self.values[n],
+                         "change_pct": 100.0 * (self.values[n] / getattr(self.start, n) - 1)
+                         if getattr(self.start, n) else None,
+                         "bounds": list(self.bounds[n]), "at_bound": n in self.at_bound}
+                     for n in self.free},
+            "evaluations": self.evaluations, "jacobians": self.jacobians,
+            "shots": self.shots, "rms_quantity_error_pct": self.rms_quantity_error_pct,
+            "status": self.status,
+            "report": None if self.report is None else self.report.to_dict(),
+        }
+
+
+def parameter_bounds(params: InjectorParameters, name: str,
+                     factor: tuple[float, float] = START_FACTOR) -> tuple[float, float]:
+    """A free parameter's bounds: its allowed range, narrowed to ``factor`` around its start
+    (a start of 0 keeps the whole range)."""
+    low, high = parameter_info()[name]["range"]
+    x0 = getattr(params, name)
+    if x0 > 0:
+        low, high = max(low, factor[0] * x0), min(high, factor[1] * x0)
+    return float(low), float(high)
+
+
+def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
+            free: Sequence[str] | None = None, *, workers: int | None = None,
+            progress: Callable[[int], None] | None = None, report: bool = True,
+            max_evaluations: int = 60) -> MapFit:
+    """Fit ``free`` (default ``default_free_parameters(start)``) to the map's quantities.
+
+    ``scipy.optimize.least_squares`` (trust region, bounds from ``parameter_bounds``) on
+    the relative residuals; the Jacobian is forward differences, all its shots in one batch
+    over the workers. Deterministic: the same rows, start and free give the same fit.
+    """
+    rows = list(rows)
+    free = check_free_parameters(default_free_parameters(start) if free is None else free)
+    if len(rows) < len(free):
+        raise ValueError(f"the map has {len(rows)} rows for {len(free)} free parameters; "
+                         "expected at least one row per free parameter")
+    x0 = np.array([getattr(start, n) for n in free], dtype=float)
+    scale = np.where(x0 > 0, x0, [np.diff(parameter_info()[n]["range"])[0] / 10 for n in free])
+    bounds = {n: parameter_bounds(start, n) for n in free}
+    lb = np.array([bounds[n][0] for n in free]) / scale
+    ub = np.array([bounds[n][1] for n in free]) / scale
+    points = _points(rows)
+    map_q = np.array([r.quantity_mg for r in rows])
+    weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+
+    def params_of(z: np.ndarray) -> InjectorParameters:
+        return start.replace(**{n: float(v * s) for n, v, s in zip(free, z, scale)})
+
+    cache: dict[bytes, np.ndarray] = {}
+    counts = {"fun": 0, "jac": 0}
+
+    with _Shots(workers, progress) as shots:
+        def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
+            missing = [z for z in zs if z.tobytes() not in cache]
+            if missing:
+                q = shots.quantities([params_of(z) for z in missing], points)
+                for z, qz in zip(missing, q):
+                    cache[z.tobytes()] = (qz - map_q) * weight
+            return [cache[z.tobytes()] for z in zs]
+
+        def fun(z: np.ndarray) -> np.ndarray:
+            counts["fun"] += 1
+            return residuals_of([z])[0]
+
+        def jac(z: np.ndarray) -> np.ndarray:
+            counts["jac"] += 1
+            steps = DIFF_STEP * np.maximum(1.0, np.abs(z))
+            steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
+            moved = []
+            for k, h in enumerate(steps):
+                zk = z.copy()
+                zk[k] += h
+                moved.append(zk)
+            f0, *fk = residuals_of([z] + moved)
+            return np.column_stack([(f - f0) / h for f, h in zip(fk, steps)])
+
+        z = np.clip(x0 / scale, lb, ub)
+        # A trust region that collapsed on a kink of the characteristic (a body reaching
+        # its stop or not) stops the solver early; a restart from where it stopped, with a
+        # fresh radius, goes on while that still lowers the cost noticeably.
+        for _ in range(RESTARTS + 1):
+            fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
+                                ftol=1e-10, xtol=1e-8, gtol=1e-10,
+                                max_nfev=max(1, max_evaluations - counts["fun"]))
+            improved = fit.cost < (1.0 - RESTART_GAIN) * float(
+                0.5 * np.sum(residuals_of([z])[0] ** 2))
+            z = fit.x
+            if not improved or counts["fun"] >= max_evaluations:
+                break
+        params = params_of(fit.x)
+        at_bound = [n for n, z, a, b in zip(free, fit.x, lb, ub)
+                    if math.isclose(z, a, rel_tol=1e-6) or math.isclose(z, b, rel_tol=1e-6)]
+        rms = float(100.0 * np.sqrt(np.mean(fit.fun ** 2)))
+        result = MapFit(params=params, start=start, free=free,
+                        values={n: getattr(params, n) for n in free}, bounds=bounds,
+                        at_bound=at_bound, evaluations=counts["fun"],
+                        jacobians=counts["jac"], shots=shots.shots,
+                        rms_quantity_error_pct=rms, status=str(fit.message))
+        if report:
+            result.report = map_report(rows, params, _shots=shots)
+    return result
+
+
+# ---------------------------------------------------------------------------------------
+# synthetic maps
+
+def model_map(params: InjectorParameters, rail_pressures_bar: Sequence[float],
+              energizing_times_us: Sequence[float], *, workers: int | None = None
+              ) -> list[MapRow]:
+    """A bench-style map from a parameter set: the model's quantity at every rail pressure
+    and energizing time."""
+    pts = [(float(r), float(e)) for r in rail_pressures_bar for e in energizing_times_us]
+    with _Shots(workers, None) as shots:
+        q = shots.quantities([params], [(e * 1e-6, r * 1e5) for r, e in pts])[0]
+    return [MapRow(r, e, float(qk)) for (r, e), qk in zip(pts, q)]
+
+
+def model_ecu_table(params: InjectorParameters, rail_pressures_bar: Sequence[float],
+                    quantities_mg: Sequence[float], *, workers: int | None = None
+                    ) -> list[MapRow]:
+    """An ECU-style table from a parameter set: the model's energizing time for every rail
+    pressure and quantity (quantities the model does not reach below 20 ms are left out)."""
+    quantities = [float(q) for q in quantities_mg]
+    jobs = [(params, float(r) * 1e5, quantities, 3e-3, "fast") for r in rail_pressures_bar]
+    with _Shots(workers, None) as shots:
+        inverted = shots.map(_invert_pressure, jobs, [0] * len(jobs))
+    return [MapRow(float(r), et * 1e6, q)
+            for r, inv in zip(rail_pressures_bar, inverted)
+            for q, et in zip(quantities, inv["et_s"]) if et is not None]
