@@ -527,7 +527,7 @@ def parameter_bounds(params: InjectorParameters, name: str,
 def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
             free: Sequence[str] | None = None, *, workers: int | None = None,
             progress: Callable[[int], None] | None = None, report: bool = True,
-            max_evaluations: int = 60) -> MapFit:
+            max_evaluations: int = 100) -> MapFit:
     """Fit ``free`` (default ``default_free_parameters(start)``) to the map's quantities.
 
     ``scipy.optimize.least_squares`` (trust region, bounds from ``parameter_bounds``) on
