@@ -29,9 +29,18 @@ def moved(params, names, factors):
     return params.replace(**{n: getattr(params, n) * f for n, f in zip(names, factors)})
 
 
+def recovery_start(name):
+    """The preset as ECUs drive it: a square-pulse preset (the paper's) gets the
+    peak-and-hold drive, so the map covers pilots at 100-300 us as an ECU's does."""
+    params = InjectorParameters.preset(name)
+    if params.drive_peak_current_a == 0.0:
+        params = params.replace(drive_peak_current_a=19.0)
+    return params
+
+
 @pytest.fixture(scope="module")
 def recovery():
-    start = InjectorParameters.preset(RECOVERY_INJECTOR)
+    start = recovery_start(RECOVERY_INJECTOR)
     free = default_free_parameters(start)[:4]
     truth = moved(start, free, RECOVERY_MOVES)
     rows = model_ecu_table(truth, recovery_rails_bar(RECOVERY_INJECTOR),

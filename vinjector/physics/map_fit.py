@@ -268,38 +268,53 @@ def _et_grid_s(max_et_s: float) -> np.ndarray:
     return np.concatenate([fine, coarse])
 
 
-def _first_crossing_s(q_of, grid_s: np.ndarray, grid_q: np.ndarray, target_mg: float
-                      ) -> float | None:
-    """Smallest energizing time where the characteristic reaches ``target_mg`` (the first
-    crossing: a characteristic that dips later does not matter to the first answer)."""
-    above = np.nonzero(grid_q >= target_mg)[0]
-    if len(above) == 0:
+def _crossing_s(q_of, grid_s: np.ndarray, grid_q: np.ndarray, target_mg: float,
+                near_s: float | None = None) -> float | None:
+    """An energizing time where the characteristic delivers ``target_mg``: the first one, or
+    with ``near_s`` the one nearest to it (a characteristic that dips crosses a quantity
+    more than once; judging a map row by a crossing far from its own energizing time would
+    count the dip against a model that matches the row)."""
+    d = grid_q - target_mg
+    # grid intervals over which the characteristic reaches or passes the target
+    ks = np.nonzero((d[:-1] < 0) & (d[1:] >= 0) | (d[:-1] >= 0) & (d[1:] < 0))[0] + 1
+    exact = np.nonzero(d == 0)[0]           # touching it counts (a dip's bottom)
+    if d[0] >= 0:
+        ks = np.concatenate([[0], ks])
+    ks = np.union1d(ks, exact).astype(int)
+    if len(ks) == 0:
         return None
-    k = int(above[0])
-    if k == 0:
-        return float(grid_s[0])
+    if near_s is None:
+        k = int(ks[0])
+    else:
+        mid = np.where(ks > 0, 0.5 * (grid_s[ks - 1] + grid_s[ks]), grid_s[0])
+        k = int(ks[np.argmin(np.abs(mid - near_s))])
+    if k == 0 or d[k] == 0:
+        return float(grid_s[k])
     return float(brentq(lambda t: q_of(t) - target_mg, grid_s[k - 1], grid_s[k],
                         xtol=ET_TOLERANCE_S, rtol=1e-12))
 
 
 def _invert_pressure(job) -> dict[str, Any]:
     """Per rail pressure: the scanned curve, the first-0.1-mg energizing time, and the
-    energizing time of each target quantity."""
-    params, rail_pa, targets_mg, max_et_s, solver = job
+    energizing time of each target quantity (nearest to its hint, when it has one)."""
+    params, rail_pa, targets, max_et_s, solver = job
     shots = [0]
 
     def q_of(t: float) -> float:
         shots[0] += 1
         return simulate_shot(float(t), rail_pa, params, solver=solver).quantity_mg
 
-    grid = _et_grid_s(max_et_s)
+    # The rows' own energizing times join the scan: on a characteristic that dips, a
+    # crossing narrower than the grid's step is still found where the row is.
+    hints = [near for _, near in targets if near is not None]
+    grid = np.unique(np.concatenate([_et_grid_s(max_et_s), hints]))
     curve = np.array([q_of(t) for t in grid])
-    if targets_mg and max(targets_mg) > curve.max():
+    if targets and max(q for q, _ in targets) > curve.max():
         grid = np.append(grid, ENERGIZING_TIME_RANGE_S[1])   # the longest pulse there is
         curve = np.append(curve, q_of(grid[-1]))
-    min_et = _first_crossing_s(q_of, grid, curve, MIN_QUANTITY_MG)
-    ets = [_first_crossing_s(q_of, grid, curve, q) if q >= MIN_QUANTITY_MG else None
-           for q in targets_mg]
+    min_et = _crossing_s(q_of, grid, curve, MIN_QUANTITY_MG)
+    ets = [_crossing_s(q_of, grid, curve, q, near) if q >= MIN_QUANTITY_MG else None
+           for q, near in targets]
     return {"curve_et_s": grid, "curve_mg": curve, "min_et_s": min_et, "et_s": ets,
             "shots": shots[0]}
 
@@ -313,7 +328,8 @@ class RowReport:
     model_quantity_mg: float               # at the row's energizing time
     quantity_error_mg: float
     quantity_error_pct: float              # relative to max(map, QUANTITY_FLOOR_MG)
-    model_energizing_time_us: float | None  # for the row's quantity (None: < 0.1 mg, or
+    model_energizing_time_us: float | None  # for the row's quantity, the crossing nearest
+    #                                         the row's energizing time (None: < 0.1 mg, or
     energizing_time_error_us: float | None  # beyond the model's reach)
     energizing_time_error_pct: float | None
 
@@ -446,8 +462,9 @@ def map_report(rows: Sequence[MapRow], params: InjectorParameters, *,
     by_rail = {rail: [k for k, r in enumerate(rows) if r.rail_pressure_bar == rail]
                for rail in rails}
     max_et_s = max(r.energizing_time_us for r in rows) * 1e-6
-    jobs = [(params, rail * 1e5, [rows[k].quantity_mg for k in by_rail[rail]], max_et_s,
-             solver) for rail in rails]
+    jobs = [(params, rail * 1e5, [(rows[k].quantity_mg, rows[k].energizing_time_us * 1e-6)
+                                  for k in by_rail[rail]], max_et_s, solver)
+            for rail in rails]
     # The progress bar counts the scan (grid) shots; brentq's few are counted afterwards.
     sizes = [len(_et_grid_s(max_et_s))] * len(jobs)
     inverted = shots.map(_invert_pressure, jobs, sizes)
@@ -624,9 +641,11 @@ def model_ecu_table(params: InjectorParameters, rail_pressures_bar: Sequence[flo
                     quantities_mg: Sequence[float], *, workers: int | None = None
                     ) -> list[MapRow]:
     """An ECU-style table from a parameter set: the model's energizing time for every rail
-    pressure and quantity (quantities the model does not reach below 20 ms are left out)."""
+    pressure and quantity, the first energizing time that delivers it (quantities the
+    model does not reach below 20 ms are left out)."""
     quantities = [float(q) for q in quantities_mg]
-    jobs = [(params, float(r) * 1e5, quantities, 3e-3, "fast") for r in rail_pressures_bar]
+    jobs = [(params, float(r) * 1e5, [(q, None) for q in quantities], 3e-3, "fast")
+            for r in rail_pressures_bar]
     with _Shots(workers, None) as shots:
         inverted = shots.map(_invert_pressure, jobs, [0] * len(jobs))
     return [MapRow(float(r), et * 1e6, q)
