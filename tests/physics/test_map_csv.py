@@ -103,6 +103,9 @@ def _cli_cases(tmp_path):
         (["calibrate", "--map", str(good), "--workers", "0", "--out", out], "--workers 0"),
         (["calibrate", "--map", str(good), "--from-defaults", "--out", out], "--from-defaults"),
         (["calibrate", "--free", "nozzle_hole_diameter_m", "--out", out], "goes with --map"),
+        (["validate", "--map", str(good), "--solver", "reference"], "--solver reference goes"),
+        (["validate", "--tolerance", "3"], "--tolerance goes with --map"),
+        (["calibrate", "--workers", "2", "--out", out], "--workers goes with --map"),
         (["validate", "--map", str(good), "--tolerance", "-3"], "above 0"),
         (["validate", "--map", str(good), "--tolerance", "five"], "not a percentage"),
         (["calibrate", "--map", str(good), "--free", ",".join(

@@ -38,8 +38,8 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     if args.map:
         return run_map(args)
-    for option in ("free", "plot"):
-        if getattr(args, option):
+    for option in ("free", "plot", "workers"):
+        if getattr(args, option) is not None:
             raise ValueError(f"--{option} goes with --map MAP.csv (without --map, calibrate "
                              "fits the paper's Table 1)")
     from vinjector.physics import InjectorParameters

@@ -17,7 +17,7 @@ def add_subparser(subparsers) -> None:
         "(docs/calibration.md). Exits 1 when a row misses its tolerance.")
     parser.add_argument("--map", metavar="MAP.csv",
                         help="report the model against this map instead of the paper")
-    parser.add_argument("--tolerance", type=percent_arg, default=DEFAULT_TOLERANCE_PCT,
+    parser.add_argument("--tolerance", type=percent_arg, default=None,
                         metavar="PCT", help="with --map: largest energizing-time error in "
                         f"percent a row may have (default {DEFAULT_TOLERANCE_PCT:g})")
     parser.add_argument("--workers", type=int, help="with --map: processes (default: all "
@@ -57,6 +57,10 @@ def _rows(checks, with_paper=False):
 def run(args) -> int:
     if args.map:
         return run_map(args)
+    for option in ("tolerance", "workers"):
+        if getattr(args, option) is not None:
+            raise ValueError(f"--{option} goes with --map MAP.csv (the paper's validation "
+                             "has its own tolerances)")
     from vinjector.physics.validation import (figure_checks, leave_one_out_checks,
                                               table1_checks)
 
@@ -96,11 +100,18 @@ def run_map(args) -> int:
     from vinjector.physics.map_fit import map_report, read_map_csv
 
     check_workers(args.workers)
+    if args.solver != "fast" or args.no_loo:
+        # A map report simulates hundreds of shots per rail pressure (the inverted
+        # characteristic); the reference solver (4 shots/s) would take hours, and it
+        # agrees with the fast one within 0.1 % (tests/physics/test_solvers.py).
+        option = "--no-loo" if args.no_loo else f"--solver {args.solver}"
+        raise ValueError(f"{option} goes with the paper's validation, not with --map")
+    if args.tolerance is None:
+        args.tolerance = DEFAULT_TOLERANCE_PCT
     rows = read_map_csv(args.map)
     params = params_from_args(args)
     with tqdm(unit="shot", desc="validate", disable=None, leave=False) as bar:
-        report = map_report(rows, params, workers=args.workers, solver=args.solver,
-                            progress=bar.update)
+        report = map_report(rows, params, workers=args.workers, progress=bar.update)
     ok = report.within(args.tolerance)
     if args.json:
         print_json({"ok": ok, "map": args.map, "tolerance_pct": args.tolerance,
