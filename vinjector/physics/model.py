@@ -7,7 +7,10 @@ State (SI):  s = [i, x, dx/dt, P_W, y, dy/dt, m]
 Modes (the end stops as modes of their own, not stiff springs):
   armature and needle each SEAT (resting on the seat), FREE (moving) or TOP (resting on the
   lift stop); a resting body has zero velocity and leaves its stop when its net force turns
-  away from it. Impacts are inelastic. While both bodies rest on their seats the chamber
+  away from it. An impact rebounds with the stop's coefficient of restitution (the body
+  stays FREE with its velocity reversed and scaled) unless it is slower than
+  ``impact_rest_velocity_m_per_s`` or the coefficient is 0 (the paper's inelastic stops):
+  then the body rests. While both bodies rest on their seats the chamber
   refills from the rail; once P_L - P_W is below ``SETTLE_FRACTION`` P_L it is taken as
   equal to P_L (SETTLED), which removes the one stiff component of a closed injector. The
   same holds whenever both bodies rest on stops (an open injector on its plateau): the
@@ -77,8 +80,9 @@ LOCK_NONE, LOCK_CLOSED, LOCK_OPEN = 0, 1, 2
  C_M1, C_XMAX, C_K1, C_F1PRE, C_D1, C_S1, C_A0, C_A1, C_V0, C_PR, C_PL, C_PB,
  C_M2, C_AP, C_AG, C_AS, C_SEAT_PER_LIFT, C_AH, C_K2, C_F2PRE, C_D2, C_YMAX,
  C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL,
- C_PW_OPEN, C_IPEAK, C_VBOOST, C_TPEAK, C_IHOLD, C_VCLAMP) = range(48)
-N_CONSTANTS = 48
+ C_PW_OPEN, C_IPEAK, C_VBOOST, C_TPEAK, C_IHOLD, C_VCLAMP, C_E_ARM_SEAT, C_E_ARM_TOP,
+ C_E_NEEDLE_SEAT, C_E_NEEDLE_TOP, C_V_STICK, C_CURTAIN_PER_LIFT) = range(54)
+N_CONSTANTS = 54
 
 
 def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
@@ -169,6 +173,13 @@ def _compute_parameter_constants(p: InjectorParameters, nozzle_flow_loss_fractio
     c[C_RHO0], c[C_RHO1], c[C_RHO2] = (p.density_c0_kg_per_m3, p.density_c1_kg_per_m3_pa,
                                        p.density_c2_kg_per_m3_pa2)
     c[C_DPT] = p.orifice_transition_pressure_pa
+    c[C_E_ARM_SEAT] = p.armature_seat_restitution_coefficient
+    c[C_E_ARM_TOP] = p.armature_stop_restitution_coefficient
+    c[C_E_NEEDLE_SEAT] = p.needle_seat_restitution_coefficient
+    c[C_E_NEEDLE_TOP] = p.needle_stop_restitution_coefficient
+    c[C_V_STICK] = p.impact_rest_velocity_m_per_s
+    c[C_CURTAIN_PER_LIFT] = (p.valve_curtain_flow_coefficient * math.pi
+                             * p.valve_seat_diameter_m)
     c.setflags(write=False)
     return c
 
@@ -324,6 +335,19 @@ def injection_rate_kg_per_s(s, c):
 
 
 @jit
+def outlet_flow_area_m2(lift_m, c):
+    """The control valve's outlet flow area (times its flow coefficient) at this lift.
+
+    The paper: the outlet orifice S1 opens in proportion to x / x_max. A ball-seat valve
+    (``valve_curtain_flow_coefficient`` > 0): the seat curtain pi d_seat x is the smaller
+    passage at small lift, until it exceeds the orifice's area, which then limits the flow.
+    """
+    if c[C_CURTAIN_PER_LIFT] > 0.0:
+        return min(c[C_A1], c[C_CURTAIN_PER_LIFT] * lift_m)
+    return c[C_A1] * lift_m / c[C_XMAX]
+
+
+@jit
 def chamber_net_mass_flow(pw, armature_lift_m, rho_w, c):
     """Inlet minus outlet mass flow of the working chamber (eq. 7's Q_in - Q_out)."""
     pl = c[C_PL]
@@ -332,7 +356,7 @@ def chamber_net_mass_flow(pw, armature_lift_m, rho_w, c):
     lift = armature_lift_m
     if lift < 0.0:
         lift = 0.0
-    open_area = c[C_A1] * lift / c[C_XMAX]
+    open_area = outlet_flow_area_m2(lift, c)
     rho_out = rho_w if pw >= c[C_PR] else density(c[C_PR], c)
     m_out = chamber.orifice_mass_flow_kg_per_s(open_area, rho_out, pw - c[C_PR], c[C_DPT])
     return m_in - m_out
@@ -439,15 +463,26 @@ def event_values(s, modes, c, g):
 
 
 @jit
-def _land(mode_index, i_pos, i_vel, stroke, s, modes):
-    """A free body reaches a stop: it stays there with zero velocity (inelastic)."""
-    if s[i_pos] < 0.5 * stroke:
-        s[i_pos] = 0.0
-        modes[mode_index] = SEAT
-    else:
-        s[i_pos] = stroke
-        modes[mode_index] = TOP
+def _land(mode_index, i_pos, i_vel, stroke, e_seat, e_top, v_stick, s, modes):
+    """A free body reaches a stop. It rebounds with ``e`` times its impact speed (the
+    coefficient of restitution of that stop) and stays free; an impact slower than
+    ``v_stick``, or on an inelastic stop (e = 0, the paper), leaves it resting there with
+    zero velocity. Returns True for a rebound.
+
+    Each rebound is e times slower than the impact before it, so a body pressed onto a
+    stop comes to rest after at most log(v_stick / v_impact) / log(e) bounces: the
+    integrator never chatters.
+    """
+    on_seat = s[i_pos] < 0.5 * stroke
+    e = e_seat if on_seat else e_top
+    v = s[i_vel]
+    s[i_pos] = 0.0 if on_seat else stroke
+    if e > 0.0 and abs(v) > v_stick:
+        s[i_vel] = -e * v
+        return True
+    modes[mode_index] = SEAT if on_seat else TOP
     s[i_vel] = 0.0
+    return False
 
 
 @jit
@@ -456,13 +491,15 @@ def apply_event(kind, s, modes, c):
     change = 0
     if kind == EV_ARMATURE:
         if modes[M_ARM] == FREE:
-            _land(M_ARM, I_X, I_VX, c[C_XMAX], s, modes)
+            _land(M_ARM, I_X, I_VX, c[C_XMAX], c[C_E_ARM_SEAT], c[C_E_ARM_TOP],
+                  c[C_V_STICK], s, modes)
         else:
             modes[M_ARM] = FREE
             modes[M_SETTLED] = 0
     elif kind == EV_NEEDLE:
         if modes[M_NEEDLE] == FREE:
-            _land(M_NEEDLE, I_Y, I_VY, c[C_YMAX], s, modes)
+            _land(M_NEEDLE, I_Y, I_VY, c[C_YMAX], c[C_E_NEEDLE_SEAT], c[C_E_NEEDLE_TOP],
+                  c[C_V_STICK], s, modes)
             if modes[M_NEEDLE] == SEAT:
                 change = -1
         else:
@@ -476,6 +513,17 @@ def apply_event(kind, s, modes, c):
     else:
         _advance_drive(s, modes, c)
     return change
+
+
+@jit
+def rebounded(kind, s, modes):
+    """After ``handle_event(kind, ...)``: the body of that event rebounded off its stop (it
+    is free and moving; a body released from rest starts with zero velocity)."""
+    if kind == EV_ARMATURE:
+        return modes[M_ARM] == FREE and s[I_VX] != 0.0
+    if kind == EV_NEEDLE:
+        return modes[M_NEEDLE] == FREE and s[I_VY] != 0.0
+    return False
 
 
 @jit

@@ -108,6 +108,26 @@ class InjectorParameters:
         0.16, "paper: friction coefficient 0.16, read as viscous N s/m",
         "armature viscous friction f1", 0.0, 1e3)
 
+    # --- impacts on seats and stops (docs/model.md, "Impacts") ---
+    armature_seat_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0); steel on steel through a fuel film 0.2-0.5 "
+        "(literature)", "armature rebound speed / impact speed on its seat (the control "
+        "valve closing); 0 = the body stays where it lands", 0.0, 0.95)
+    armature_stop_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "armature rebound speed / impact speed on its "
+        "lift stop", 0.0, 0.95)
+    needle_seat_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "needle rebound speed / impact speed on the "
+        "nozzle seat", 0.0, 0.95)
+    needle_stop_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "needle rebound speed / impact speed on its lift "
+        "stop", 0.0, 0.95)
+    impact_rest_velocity_m_per_s: float = _p(
+        0.02, "numerics: below this impact speed a rebound is shorter than the integrator "
+        "resolves (0.02 m/s at 0.5 g and 20 N: 1 nm, 1 us); such a body sticks",
+        "impact speed below which a body stays on its stop instead of rebounding (bounds "
+        "the number of bounces)", 1e-4, 10.0)
+
     # --- working chamber and its orifices (paper eq. 7) ---
     inlet_orifice_diameter_m: float = _p(
         0.22e-3, "prototype: parameters.md starting set (real 'Z' orifice 0.20-0.25 mm)",
@@ -121,6 +141,11 @@ class InjectorParameters:
         0.30e-3, "literature: ball-valve seat of Bosch CRI control valves, 0.25-0.35 mm",
         "seat the working-chamber pressure pushes the armature's valve ball off "
         "(hydraulic force area)", 1e-5, 2e-3)
+    valve_curtain_flow_coefficient: float = _p(
+        0.0, "paper: 0, the outlet opens in proportion to x / x_max (its assumption)",
+        "ball-seat control valve: flow coefficient of the seat curtain pi d_seat x, the "
+        "outlet's flow area until it exceeds the outlet orifice's (then the orifice limits); "
+        "0 = the paper's law K1 S1 x / x_max", 0.0, 1.0)
     chamber_dead_volume_m3: float = _p(
         20e-9, "literature: 10-30 mm^3", "working-chamber volume with the needle seated",
         1e-10, 1e-5)

@@ -248,9 +248,10 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
                 flight_max = s[model.I_Y]
             released = ((not was_free_arm and modes[model.M_ARM] == model.FREE)
                         or (not was_free_needle and modes[model.M_NEEDLE] == model.FREE))
-            if released:
-                # Start tiny: a body just off its stop must see its gap open (g > 0)
-                # before a step can be long enough to carry it back.
+            bounced = model.rebounded(kind, s, modes)
+            if released or bounced:
+                # Start tiny: a body just off its stop (released, or rebounding) must see
+                # its gap open (g > 0) before a step can be long enough to carry it back.
                 h = 1e-9
             else:
                 h = max(theta_ev * h, 1e-9)

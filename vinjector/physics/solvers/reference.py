@@ -137,7 +137,7 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         peak = max(peak, model.injection_rate_kg_per_s(s, c))
         released = ((not was_free[0] and modes[model.M_ARM] == model.FREE)
                     or (not was_free[1] and modes[model.M_NEEDLE] == model.FREE))
-        first_step = 1e-9 if released else None
+        first_step = 1e-9 if released or model.rebounded(kind, s, modes) else None
     else:
         raise RuntimeError(f"reference solver needed more than {MAX_STRETCHES} stretches")
 
