@@ -12,7 +12,7 @@ from vinjector.physics.parameters import default_sources, parameter_info
 UNIT_SUFFIXES = ("_v", "_ohm", "_per_k", "_c", "_h", "_n_per_a", "_kg", "_m", "_n_per_m",
                  "_n", "_n_s_per_m", "_m3", "_pa", "_deg", "_kg_per_m3", "_kg_per_m3_pa",
                  "_kg_per_m3_pa2", "_per_pa", "_coefficient", "_count", "_c1", "_c2", "_c3",
-                 "_c4", "bulk_modulus_c1", "_a", "_s")
+                 "_c4", "bulk_modulus_c1", "_a", "_s", "_fraction")
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"
 
 

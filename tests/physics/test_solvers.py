@@ -55,3 +55,57 @@ def test_trace_runs_until_rest_without_duration():
     assert r.at_rest
     assert r.trace.time_s[-1] >= r.end_time_s
     assert r.trace.time_s[-1] < r.end_time_s + 20e-6
+
+
+# The modern presets, on a grid through their ballistic region (the needle never reaching
+# its stop) into full lift. Sub-0.1 mg trickles at the very onset of injection, where the
+# quantity rises by 0.1 mg per microsecond of energizing, are held to 1 ug instead.
+PRESET_GRID = {
+    "passenger-car": ([400e5, 1000e5, 1600e5, 2000e5], [205e-6, 230e-6, 300e-6, 700e-6,
+                                                       1.5e-3]),
+    "heavy-duty": ([400e5, 1000e5, 1600e5, 2000e5], [215e-6, 240e-6, 300e-6, 700e-6,
+                                                    1.5e-3]),
+}
+QUANTITY_FLOOR_MG = 1e-3
+
+
+def _preset_cases():
+    for name, (rails, ets) in PRESET_GRID.items():
+        for rail in rails:
+            for et in ets:
+                yield pytest.param(name, et, rail,
+                                   id=f"{name}-{et * 1e6:.0f}us-{rail / 1e5:.0f}bar")
+
+
+@pytest.mark.parametrize("name, et, rail", list(_preset_cases()))
+def test_presets_fast_agrees_with_reference(name, et, rail):
+    from vinjector import InjectorParameters
+
+    p = InjectorParameters.preset(name)
+    ref = simulate_shot(et, rail, p, solver="reference")
+    fast = simulate_shot(et, rail, p, solver="fast")
+    assert fast.injected == ref.injected
+    if not ref.injected:
+        return
+    assert abs(fast.quantity_mg - ref.quantity_mg) <= max(QUANTITY_REL * ref.quantity_mg,
+                                                          QUANTITY_FLOOR_MG)
+    assert abs(fast.start_of_injection_s - ref.start_of_injection_s) <= TIMING_ABS_S
+    assert abs(fast.end_of_injection_s - ref.end_of_injection_s) <= TIMING_ABS_S
+
+
+@pytest.mark.parametrize("name", list(PRESET_GRID))
+def test_preset_grid_covers_the_ballistic_region(name):
+    """Shots on the grid that inject without the needle ever reaching its stop, and shots
+    that reach it."""
+    from vinjector import InjectorParameters
+
+    p = InjectorParameters.preset(name)
+    rails, ets = PRESET_GRID[name]
+    ballistic = full = 0
+    for rail in rails:
+        for et in ets:
+            r = simulate_shot(et, rail, p, sample_interval_s=1e-6)
+            lift = r.trace.needle_lift_m.max()
+            ballistic += r.injected and lift < 0.99 * p.needle_stroke_m
+            full += lift >= 0.99 * p.needle_stroke_m
+    assert ballistic >= 6 and full >= 4, (ballistic, full)

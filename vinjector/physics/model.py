@@ -81,8 +81,8 @@ LOCK_NONE, LOCK_CLOSED, LOCK_OPEN = 0, 1, 2
  C_M2, C_AP, C_AG, C_AS, C_SEAT_PER_LIFT, C_AH, C_K2, C_F2PRE, C_D2, C_YMAX,
  C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL,
  C_PW_OPEN, C_IPEAK, C_VBOOST, C_TPEAK, C_IHOLD, C_VCLAMP, C_E_ARM_SEAT, C_E_ARM_TOP,
- C_E_NEEDLE_SEAT, C_E_NEEDLE_TOP, C_V_STICK, C_CURTAIN_PER_LIFT) = range(54)
-N_CONSTANTS = 54
+ C_E_NEEDLE_SEAT, C_E_NEEDLE_TOP, C_V_STICK, C_CURTAIN_PER_LIFT, C_RTOL) = range(55)
+N_CONSTANTS = 55
 
 
 def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
@@ -180,6 +180,7 @@ def _compute_parameter_constants(p: InjectorParameters, nozzle_flow_loss_fractio
     c[C_V_STICK] = p.impact_rest_velocity_m_per_s
     c[C_CURTAIN_PER_LIFT] = (p.valve_curtain_flow_coefficient * math.pi
                              * p.valve_seat_diameter_m)
+    c[C_RTOL] = p.fast_solver_relative_tolerance_fraction
     c.setflags(write=False)
     return c
 

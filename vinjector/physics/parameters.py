@@ -210,6 +210,11 @@ class InjectorParameters:
         "relative density change per kelvin away from the reference temperature", 0.0, 3e-3)
 
     # --- numerics of the model (not physical properties) ---
+    fast_solver_relative_tolerance_fraction: float = _p(
+        1e-5, "numerics: the fast solver's relative error per step; 1e-5 holds it within "
+        "0.1 % of the reference solver on the paper's injector",
+        "relative tolerance of the fast solver (a steep ballistic region needs a tighter one)",
+        1e-9, 1e-3)
     orifice_transition_pressure_pa: float = _p(
         1e5, "numerics: regularises the orifice law's infinite slope at zero pressure drop "
         "(parameters.md pitfall 1)", "pressure drop below which orifice flow turns linear",

@@ -29,7 +29,7 @@ _C = np.ascontiguousarray(RK45.C, dtype=np.float64)
 _E = np.ascontiguousarray(RK45.E, dtype=np.float64)
 _P = np.ascontiguousarray(RK45.P, dtype=np.float64)
 
-RTOL = 1e-5
+RTOL = 1e-5          # the default of fast_solver_relative_tolerance_fraction
 MAX_STEPS = 200_000
 
 N_SUMMARY = 10
@@ -303,8 +303,10 @@ def trace_rows(t_stop: float, sample_interval_s: float) -> int:
 
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
           sample_interval_s: float = 0.0, trace_to_rest: bool = False,
-          restart_points: bool = False, rtol: float = RTOL,
+          restart_points: bool = False, rtol: float | None = None,
           max_steps: int = MAX_STEPS) -> SolverOutput:
+    # The parameter set says how tight (fast_solver_relative_tolerance_fraction).
+    rtol = float(c[model.C_RTOL]) if rtol is None else rtol
     rows = trace_rows(t_stop, sample_interval_s)
     # empty, not zeros: a shot followed to rest touches only its first rows of the buffer
     # (the pages of the rest are never faulted in); rows not written are set below.
