@@ -138,3 +138,32 @@ def test_the_reference_solver_keeps_no_restart_points_and_reruns():
     first = inj.fire(0.0, 0.8e-3, 800e5)
     assert first.restart_points is None
     assert inj.state_at(1.2e-3, 800e5) == _rerun_state(inj, 1.2e-3)
+
+
+@pytest.mark.parametrize("name", ["passenger-car", "heavy-duty"])
+@pytest.mark.parametrize("first_et_s, gap_s, second_et_s, rail_pa", [
+    (0.3e-3, 0.6e-3, 1e-3, 1600e5),     # pilot, then a main while its needle closes
+    (0.25e-3, 0.4e-3, 0.8e-3, 800e5),   # during the pilot's current quench
+    (1.0e-3, 0.5e-3, 0.3e-3, 1200e5),   # inside the first pulse's hold phase
+    (0.5e-3, 0.2e-3, 0.3e-3, 1200e5),   # inside the first pulse's peak phase
+])
+def test_peak_and_hold_continues_from_restart_points(name, first_et_s, gap_s, second_et_s,
+                                                     rail_pa):
+    """A peak-and-hold pulse continued from a restart point inside the previous pulse goes
+    on in the drive phase it was in, on the pulse's clock: the same as re-running it."""
+    from vinjector import InjectorParameters
+
+    inj = Injector(InjectorParameters.preset(name))
+    inj.fire(0.0, first_et_s, rail_pa)
+    rerun_state = _rerun_state(inj, gap_s)
+    continued = inj.state_at(gap_s, rail_pa)
+    assert continued.current_a == pytest.approx(rerun_state.current_a, rel=1e-5, abs=1e-5)
+    assert continued.chamber_pressure_pa == pytest.approx(rerun_state.chamber_pressure_pa,
+                                                          rel=1e-5)
+    assert continued.armature_lift_m == pytest.approx(rerun_state.armature_lift_m, rel=1e-4,
+                                                      abs=1e-10)
+    assert continued.needle_lift_m == pytest.approx(rerun_state.needle_lift_m, rel=1e-4,
+                                                    abs=1e-10)
+    rerun = simulate_shot(second_et_s, rail_pa, inj.params, initial_state=rerun_state)
+    second = inj.fire(gap_s, second_et_s, rail_pa)
+    assert second.quantity_mg == pytest.approx(rerun.quantity_mg, rel=1e-4, abs=1e-4)

@@ -54,6 +54,8 @@ def simulate_shot(
     initial_state: InjectorState | dict | None = None,
     duration_s: float | None = None,
     restart_points: bool = False,
+    _drive_phase: int | None = None,
+    _drive_elapsed_s: float = 0.0,
 ) -> ShotResult:
     """Simulate one injection: a square pulse of ``energizing_time_s`` at ``rail_pressure_pa``.
 
@@ -64,6 +66,10 @@ def simulate_shot(
     full trace. ``restart_points`` keeps states along the way in the result (fast solver),
     from which ``Injector`` continues a later pulse; it changes nothing else. Inputs outside
     the model's range raise ``ValueError`` naming the value.
+
+    ``_drive_phase`` and ``_drive_elapsed_s`` are ``Injector``'s: a continuation from inside
+    a peak-and-hold pulse starts in that drive phase, its clock (the peak's end) already
+    ``_drive_elapsed_s`` on.
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver = {solver!r} is not one of {', '.join(SOLVERS)}")
@@ -102,6 +108,9 @@ def simulate_shot(
     off = model.PULSE_QUENCH if params.drive_peak_current_a > 0.0 else model.PULSE_OFF
     modes0 = np.array([state.armature_mode, state.needle_mode, int(state.chamber_settled),
                        model.PULSE_ON if et > 0.0 else off], dtype=np.int64)
+    if _drive_phase is not None and et > 0.0:
+        modes0[model.M_PULSE] = _drive_phase
+        c[model.C_TPEAK] = max(params.drive_peak_time_s - _drive_elapsed_s, 0.0)
     if modes0[model.M_SETTLED]:
         if modes0[model.M_ARM] == model.SEAT:
             s0[model.I_PW] = pl      # a refilled chamber follows the rail
@@ -219,9 +228,7 @@ class Injector:
             return last.final_state
         inputs = dict(last.inputs, duration_s=max(dt, 1e-12), sample_interval_s=None)
         points = last.restart_points
-        # (Peak-and-hold: a restart point does not carry the drive's phase within the pulse,
-        # so such a shot is re-run.)
-        if points is not None and len(points) and self.params.drive_peak_current_a <= 0.0:
+        if points is not None and len(points):
             # Continue from the last restart point at or before dt rather than re-running the
             # whole previous shot (a few steps instead of hundreds).
             k = int(np.searchsorted(points[:, 0], dt, side="right")) - 1
@@ -232,10 +239,14 @@ class Injector:
                 state = InjectorState.from_arrays(row[1:1 + n], row[1 + n:].astype(np.int64))
                 if dt - t_k <= 0.0:
                     return state
-                pulse_on = int(row[1 + n + model.M_PULSE]) == 1
+                phase = int(row[1 + n + model.M_PULSE])
+                pulse_on = model.PULSE_ON <= phase <= model.PULSE_HOLD
                 et = last.inputs["energizing_time_s"]
                 inputs.update(initial_state=state, duration_s=dt - t_k,
                               energizing_time_s=max(et - t_k, 0.0) if pulse_on else 0.0)
+                if pulse_on:
+                    # Inside the pulse: the drive goes on in its phase, on its own clock.
+                    inputs.update(_drive_phase=phase, _drive_elapsed_s=t_k)
         return simulate_shot(params=self.params, **inputs).final_state
 
     def fire(self, start_time_s: float, energizing_time_s: float, rail_pressure_pa: float,
