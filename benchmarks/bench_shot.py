@@ -4,6 +4,12 @@
 
 Targets (issue 2): fast >= 2,000 shots/s for a 5 ms shot at 500 bar, >= 50x the reference;
 a second process with the compile cache warm is ready to simulate within 3 s.
+Issue 10: >= 4,000 shots/s (fast solver, one core) for a 1 ms passenger-car shot at 1600 bar,
+and for a pilot (0.3 ms) followed by a main (1 ms, 0.3 ms dwell after the pilot's end) on one
+``vinjector.Injector`` (a pair is two shots; the main continues from the pilot's state).
+
+Shots per second are counted against the process's CPU time, so that other load on the machine
+does not count against the solver.
 """
 
 from __future__ import annotations
@@ -15,17 +21,47 @@ import sys
 import time
 
 ET_S, RAIL_PA = 5e-3, 500e5
+MODERN = "passenger-car"
+MODERN_ET_S, MODERN_RAIL_PA = 1e-3, 1600e5
+PILOT_ET_S, DWELL_S, MAIN_ET_S = 0.3e-3, 0.3e-3, 1e-3
+
+
+def _rate(run, seconds: float, shots_per_run: int = 1) -> tuple[float, int]:
+    run()                                                # compile / warm up
+    n, start = 0, time.process_time()
+    while time.process_time() - start < seconds or n < 3:
+        run()
+        n += 1
+    return n * shots_per_run / (time.process_time() - start), n * shots_per_run
 
 
 def shots_per_second(solver: str, seconds: float) -> tuple[float, int]:
     from vinjector import simulate_shot
 
-    simulate_shot(ET_S, RAIL_PA, solver=solver)          # compile / warm up
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds or n < 3:
-        simulate_shot(ET_S, RAIL_PA, solver=solver)
-        n += 1
-    return n / (time.perf_counter() - start), n
+    return _rate(lambda: simulate_shot(ET_S, RAIL_PA, solver=solver), seconds)
+
+
+def modern_shots_per_second(seconds: float) -> tuple[float, int]:
+    from vinjector import InjectorParameters, simulate_shot
+
+    params = InjectorParameters.preset(MODERN)
+    return _rate(lambda: simulate_shot(MODERN_ET_S, MODERN_RAIL_PA, params), seconds)
+
+
+def pilot_main_shots_per_second(seconds: float) -> tuple[float, int]:
+    from vinjector import Injector, InjectorParameters
+
+    injector = Injector(InjectorParameters.preset(MODERN))
+    clock = [0.0]
+
+    def pair():
+        start = clock[0]
+        injector.fire(start, PILOT_ET_S, MODERN_RAIL_PA)
+        main = injector.fire(start + PILOT_ET_S + DWELL_S, MAIN_ET_S, MODERN_RAIL_PA)
+        assert main.inputs["initial_state"] is not None     # really a continuation
+        clock[0] = start + 0.1                              # the next cycle starts at rest
+
+    return _rate(pair, seconds, shots_per_run=2)
 
 
 def warm_start_seconds() -> float:
@@ -45,11 +81,18 @@ def main() -> int:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})   # one core
     fast, n_fast = shots_per_second("fast", args.seconds)
     ref, n_ref = shots_per_second("reference", args.seconds)
+    modern, n_modern = modern_shots_per_second(args.seconds)
+    pair, n_pair = pilot_main_shots_per_second(args.seconds)
     warm = warm_start_seconds()
-    print(f"5 ms shot at 500 bar, one core")
+    print("one core, shots per CPU second")
+    print(f"5 ms shot at 500 bar (paper)")
     print(f"fast solver      {fast:10.0f} shots/s   ({n_fast} shots)   target >= 2000")
     print(f"reference solver {ref:10.1f} shots/s   ({n_ref} shots)")
     print(f"ratio            {fast / ref:10.0f} x                       target >= 50")
+    print(f"1 ms {MODERN} shot at 1600 bar")
+    print(f"fast solver      {modern:10.0f} shots/s   ({n_modern} shots)   target >= 4000")
+    print(f"pilot 0.3 ms + main 1 ms after a 0.3 ms dwell, {MODERN}, 1600 bar (Injector)")
+    print(f"fast solver      {pair:10.0f} shots/s   ({n_pair} shots)   target >= 4000")
     print(f"warm process start to first shot: {warm:.2f} s      target <= 3 s")
     return 0
 

@@ -64,3 +64,27 @@ def test_unknown_injector_option_is_one_line(capsys):
     assert main(["shot", "--et", "1ms", "--rail", "800bar", "--injector", "nope"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "the presets are: paper" in err
+
+
+def test_every_preset_value_says_what_kind_of_source_it_has():
+    kinds = {"paper", "source", "literature", "prototype", "calibrated", "numerics", "typical",
+             "fitted"}
+    for name in preset_names():
+        for parameter, source in preset_sources(name).items():
+            assert source.split(":")[0] in kinds, (name, parameter, source)
+
+
+def test_modern_presets_are_of_their_class():
+    """issue 10: CRI2 class (peak-and-hold, 0.03-0.06 mm stroke, 6-8 holes, to 2000 bar) and
+    CRIN3 class (larger nozzle and control valve)."""
+    car, truck = InjectorParameters.preset("passenger-car"), InjectorParameters.preset("heavy-duty")
+    for p in (car, truck):
+        assert p.drive_peak_current_a > 0
+        assert 0.03e-3 <= p.armature_stroke_m <= 0.06e-3
+        assert p.valve_curtain_flow_coefficient > 0
+    assert 6 <= car.nozzle_hole_count <= 8
+    assert preset_info("passenger-car").rail_pressure_range_bar[1] == 2000
+    assert truck.nozzle_hole_count * truck.nozzle_hole_diameter_m ** 2 > \
+        1.5 * car.nozzle_hole_count * car.nozzle_hole_diameter_m ** 2
+    assert truck.outlet_orifice_diameter_m > car.outlet_orifice_diameter_m
+    assert truck.valve_seat_diameter_m > car.valve_seat_diameter_m

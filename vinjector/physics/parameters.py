@@ -391,7 +391,9 @@ comes from: `paper` (Shamdani et al. 2006, read from its text or figures), `sour
 source, named), `literature` (a typical value for Bosch-type solenoid injectors), `prototype`
 (the starting set of `shared/reference/parameters.md`, which reproduced Table 1 in a throw-away
 prototype), `calibrated` (fitted by `vinjector calibrate` to Table 1's measured column),
-`numerics` (a property of the model's numerics, not of the injector).
+`numerics` (a property of the model's numerics, not of the injector); the modern presets
+(below) add `typical` (the typical range of the injector class) and `fitted` (chosen within
+such a range to give the characteristic the shape of a real one).
 
 A parameter file is TOML with a `[parameters]` table of `name = value` (any subset; the rest
 keep the default) and optionally `[sources]` and `[meta]`; unknown names are refused with the
@@ -405,8 +407,44 @@ parameters_markdown; print(parameters_markdown(), end='')" > docs/parameters.md`
 """
 
 
+PRESETS_DOC_HEADER = """
+## The modern presets
+
+`passenger-car` and `heavy-duty` are plausible, not validated: no measured quantity map of
+these injector classes is public, so their values come from public data sheets and the
+literature (`source`, `literature`), from the typical range of the class (`typical`), or were
+chosen within such a range so that the characteristic has the shape of a real one
+(`fitted`: docs/model.md, "What is validated"). Each table lists the values that differ from the
+`paper` preset or have a source of their own; every other value (the fuel) is the paper's.
+Load one with `--injector NAME`, `InjectorParameters.preset(NAME)` or `preset = "NAME"` at
+the top of a parameter file.
+"""
+
+
+def _preset_table(name: str) -> str:
+    from vinjector.physics.presets import preset, preset_info, preset_sources
+
+    info = preset_info(name)
+    params, sources = preset(name), preset_sources(name)
+    paper, paper_sources = preset("paper"), preset_sources("paper")
+    low, high = info.rail_pressure_range_bar
+    lines = [f"### `{name}`", "",
+             f"{info.description}. Drive: {info.drive}. Used at {low:g}-{high:g} bar, "
+             f"{info.energizing_time_range_us[0]:g}-{info.energizing_time_range_us[1]:g} us. "
+             f"{info.validation[:1].upper()}{info.validation[1:]}.", "",
+             "| name | value | paper's | source |", "|---|---|---|---|"]
+    for field_name in parameter_names():
+        value, base = getattr(params, field_name), getattr(paper, field_name)
+        if value == base and sources[field_name] == paper_sources[field_name]:
+            continue
+        lines.append(f"| `{field_name}` | {value:.6g} | {base:.6g} | {sources[field_name]} |")
+    return "\n".join(lines) + "\n"
+
+
 def parameters_markdown() -> str:
     """docs/parameters.md (a test keeps the file equal to this)."""
+    from vinjector.physics.presets import preset_names
+
     params = default_parameters()
     sources = default_sources()
     rows = []
@@ -414,7 +452,9 @@ def parameters_markdown() -> str:
         low, high = info["range"]
         rows.append(f"| `{name}` | {getattr(params, name):.6g} | {low:g} .. {high:g} | "
                     f"{sources[name]} | {info['description']} |")
-    return PARAMETERS_DOC_HEADER + "\n".join(rows) + "\n"
+    tables = [_preset_table(name) for name in preset_names() if name != DEFAULT_PRESET]
+    return (PARAMETERS_DOC_HEADER + "\n".join(rows) + "\n" + PRESETS_DOC_HEADER + "\n"
+            + "\n".join(tables))
 
 # Index of each parameter in the array handed to the compiled model.
 P = {name: index for index, name in enumerate(parameter_names())}
