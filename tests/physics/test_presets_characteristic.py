@@ -51,6 +51,19 @@ def test_characteristic_never_falls(characteristic):
             f"{GRID_ET_S[bad[0]] * 1e6:.0f} us")
 
 
+def test_no_flat_steps(characteristic):
+    """Past the first 0.5 mg every 20 us of energizing adds fuel: an ECU can invert the map
+    (a plateau, such as a fast drop from peak to hold current would make, cannot)."""
+    name, rails, m = characteristic
+    lag = 4                                     # 4 grid steps of 5 us
+    for bar, q in zip(rails, m.quantity_mg):
+        rise = q[lag:] - q[:-lag]
+        flat = np.nonzero((q[:-lag] >= 0.5) & (rise < 0.002 * q[:-lag]))[0]
+        assert flat.size == 0, (
+            f"{name} at {bar:.0f} bar: {rise[flat[0]]:.4f} mg more over 20 us from "
+            f"{GRID_ET_S[flat[0]] * 1e6:.0f} us")
+
+
 def test_minimum_energizing_time(characteristic):
     name, rails, m = characteristic
     minimum = [energizing_time_us(GRID_ET_S, q, 0.1) for q in m.quantity_mg]

@@ -81,8 +81,9 @@ LOCK_NONE, LOCK_CLOSED, LOCK_OPEN = 0, 1, 2
  C_M2, C_AP, C_AG, C_AS, C_SEAT_PER_LIFT, C_AH, C_K2, C_F2PRE, C_D2, C_YMAX,
  C_B0, C_B1, C_B2, C_RHO0, C_RHO1, C_RHO2, C_RHO_T, C_DPT, C_LOCK, C_RHO_RAIL,
  C_PW_OPEN, C_IPEAK, C_VBOOST, C_TPEAK, C_IHOLD, C_VCLAMP, C_E_ARM_SEAT, C_E_ARM_TOP,
- C_E_NEEDLE_SEAT, C_E_NEEDLE_TOP, C_V_STICK, C_CURTAIN_PER_LIFT, C_RTOL) = range(55)
-N_CONSTANTS = 55
+ C_E_NEEDLE_SEAT, C_E_NEEDLE_TOP, C_V_STICK, C_CURTAIN_PER_LIFT, C_RTOL,
+ C_DROP_FRACTION) = range(56)
+N_CONSTANTS = 56
 
 
 def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
@@ -117,6 +118,7 @@ def derive_constants(params: InjectorParameters, *, energizing_time_s: float,
     c[C_TPEAK] = p.drive_peak_time_s
     c[C_IHOLD] = p.drive_hold_current_a
     c[C_VCLAMP] = 0.0 if coil_open else p.drive_clamp_voltage_v
+    c[C_DROP_FRACTION] = p.drive_drop_clamp_fraction
     return c
 
 
@@ -198,7 +200,9 @@ def voltage_v(modes, c):
         return c[C_VBOOST] if c[C_IPEAK] > 0.0 else c[C_VOLTAGE]
     if phase == PULSE_RISE:
         return c[C_VOLTAGE]
-    if phase == PULSE_DROP or phase == PULSE_QUENCH:
+    if phase == PULSE_DROP:
+        return -c[C_VCLAMP] * c[C_DROP_FRACTION]
+    if phase == PULSE_QUENCH:
         return -c[C_VCLAMP]
     return 0.0
 

@@ -93,6 +93,12 @@ class InjectorParameters:
         65.0, "literature: fast discharge into the boost capacitor (the boost voltage)",
         "peak-and-hold: reverse voltage that brings the current down to the hold level and to "
         "zero at the end of energizing", 0.0, 400.0)
+    drive_drop_clamp_fraction: float = _p(
+        1.0, "literature: drivers fall from peak to hold by fast decay (1) or by "
+        "freewheeling (near 0)",
+        "peak-and-hold: fraction of the clamp voltage across the coil while its current falls "
+        "from the peak to the hold level (the end of energizing always clamps fully)",
+        0.0, 1.0)
 
     # --- armature / solenoid plunger (paper eq. 6) ---
     armature_mass_kg: float = _p(4e-3, "literature: 2-5 g", "armature mass m1", 1e-5, 1.0)
