@@ -116,7 +116,7 @@ class InjectorParameters:
 
     # --- impacts on seats and stops (docs/model.md, "Impacts") ---
     armature_seat_restitution_coefficient: float = _p(
-        0.0, "paper: inelastic stops (0); steel on steel through a fuel film 0.2-0.5 "
+        0.0, "paper: inelastic stops (0); steel on steel through a fuel film 0.1-0.5 "
         "(literature)", "armature rebound speed / impact speed on its seat (the control "
         "valve closing); 0 = the body stays where it lands", 0.0, 0.95)
     armature_stop_restitution_coefficient: float = _p(
