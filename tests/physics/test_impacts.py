@@ -62,9 +62,8 @@ def test_lively_stops_do_not_chatter(e):
     p = bouncing(e, impact_rest_velocity_m_per_s=1e-3)
     r = simulate_shot(1e-3, 1600e5, p)
     assert r.at_rest
-    assert r.steps < 20_000
-    bound = math.log(1e-3 / 5.0) / math.log(e)     # impacts are below 5 m/s
-    assert bound > 0
+    # measured: 363 steps at e = 0.3, 1,609 at 0.95 (231 with inelastic stops)
+    assert r.steps < 5_000
 
 
 def test_rest_speed_bounds_the_bounces():
