@@ -93,6 +93,12 @@ class InjectorParameters:
         65.0, "literature: fast discharge into the boost capacitor (the boost voltage)",
         "peak-and-hold: reverse voltage that brings the current down to the hold level and to "
         "zero at the end of energizing", 0.0, 400.0)
+    drive_drop_clamp_fraction: float = _p(
+        1.0, "literature: drivers fall from peak to hold by fast decay (1) or by "
+        "freewheeling (near 0)",
+        "peak-and-hold: fraction of the clamp voltage across the coil while its current falls "
+        "from the peak to the hold level (the end of energizing always clamps fully)",
+        0.0, 1.0)
 
     # --- armature / solenoid plunger (paper eq. 6) ---
     armature_mass_kg: float = _p(4e-3, "literature: 2-5 g", "armature mass m1", 1e-5, 1.0)
@@ -108,6 +114,26 @@ class InjectorParameters:
         0.16, "paper: friction coefficient 0.16, read as viscous N s/m",
         "armature viscous friction f1", 0.0, 1e3)
 
+    # --- impacts on seats and stops (docs/model.md, "Impacts") ---
+    armature_seat_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0); steel on steel through a fuel film 0.1-0.5 "
+        "(literature)", "armature rebound speed / impact speed on its seat (the control "
+        "valve closing); 0 = the body stays where it lands", 0.0, 0.95)
+    armature_stop_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "armature rebound speed / impact speed on its "
+        "lift stop", 0.0, 0.95)
+    needle_seat_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "needle rebound speed / impact speed on the "
+        "nozzle seat", 0.0, 0.95)
+    needle_stop_restitution_coefficient: float = _p(
+        0.0, "paper: inelastic stops (0)", "needle rebound speed / impact speed on its lift "
+        "stop", 0.0, 0.95)
+    impact_rest_velocity_m_per_s: float = _p(
+        0.02, "numerics: below this impact speed a rebound is shorter than the integrator "
+        "resolves (0.02 m/s at 0.5 g and 20 N: 1 nm, 1 us); such a body sticks",
+        "impact speed below which a body stays on its stop instead of rebounding (bounds "
+        "the number of bounces)", 1e-4, 10.0)
+
     # --- working chamber and its orifices (paper eq. 7) ---
     inlet_orifice_diameter_m: float = _p(
         0.22e-3, "prototype: parameters.md starting set (real 'Z' orifice 0.20-0.25 mm)",
@@ -121,6 +147,11 @@ class InjectorParameters:
         0.30e-3, "literature: ball-valve seat of Bosch CRI control valves, 0.25-0.35 mm",
         "seat the working-chamber pressure pushes the armature's valve ball off "
         "(hydraulic force area)", 1e-5, 2e-3)
+    valve_curtain_flow_coefficient: float = _p(
+        0.0, "paper: 0, the outlet opens in proportion to x / x_max (its assumption)",
+        "ball-seat control valve: flow coefficient of the seat curtain pi d_seat x, the "
+        "outlet's flow area until it exceeds the outlet orifice's (then the orifice limits); "
+        "0 = the paper's law K1 S1 x / x_max", 0.0, 1.0)
     chamber_dead_volume_m3: float = _p(
         20e-9, "literature: 10-30 mm^3", "working-chamber volume with the needle seated",
         1e-10, 1e-5)
@@ -185,6 +216,11 @@ class InjectorParameters:
         "relative density change per kelvin away from the reference temperature", 0.0, 3e-3)
 
     # --- numerics of the model (not physical properties) ---
+    fast_solver_relative_tolerance_fraction: float = _p(
+        1e-5, "numerics: the fast solver's relative error per step; 1e-5 holds it within "
+        "0.1 % of the reference solver on the paper's injector",
+        "relative tolerance of the fast solver (a steep ballistic region needs a tighter one)",
+        1e-9, 1e-3)
     orifice_transition_pressure_pa: float = _p(
         1e5, "numerics: regularises the orifice law's infinite slope at zero pressure drop "
         "(parameters.md pitfall 1)", "pressure drop below which orifice flow turns linear",
@@ -361,7 +397,9 @@ comes from: `paper` (Shamdani et al. 2006, read from its text or figures), `sour
 source, named), `literature` (a typical value for Bosch-type solenoid injectors), `prototype`
 (the starting set of `shared/reference/parameters.md`, which reproduced Table 1 in a throw-away
 prototype), `calibrated` (fitted by `vinjector calibrate` to Table 1's measured column),
-`numerics` (a property of the model's numerics, not of the injector).
+`numerics` (a property of the model's numerics, not of the injector); the modern presets
+(below) add `typical` (the typical range of the injector class) and `fitted` (chosen within
+such a range to give the characteristic the shape of a real one).
 
 A parameter file is TOML with a `[parameters]` table of `name = value` (any subset; the rest
 keep the default) and optionally `[sources]` and `[meta]`; unknown names are refused with the
@@ -375,8 +413,44 @@ parameters_markdown; print(parameters_markdown(), end='')" > docs/parameters.md`
 """
 
 
+PRESETS_DOC_HEADER = """
+## The modern presets
+
+`passenger-car` and `heavy-duty` are plausible, not validated: no measured quantity map of
+these injector classes is public, so their values come from public data sheets and the
+literature (`source`, `literature`), from the typical range of the class (`typical`), or were
+chosen within such a range so that the characteristic has the shape of a real one
+(`fitted`: docs/model.md, "What is validated"). Each table lists the values that differ from the
+`paper` preset or have a source of their own; every other value (the fuel) is the paper's.
+Load one with `--injector NAME`, `InjectorParameters.preset(NAME)` or `preset = "NAME"` at
+the top of a parameter file.
+"""
+
+
+def _preset_table(name: str) -> str:
+    from vinjector.physics.presets import preset, preset_info, preset_sources
+
+    info = preset_info(name)
+    params, sources = preset(name), preset_sources(name)
+    paper, paper_sources = preset("paper"), preset_sources("paper")
+    low, high = info.rail_pressure_range_bar
+    lines = [f"### `{name}`", "",
+             f"{info.description}. Drive: {info.drive}. Used at {low:g}-{high:g} bar, "
+             f"{info.energizing_time_range_us[0]:g}-{info.energizing_time_range_us[1]:g} us. "
+             f"{info.validation[:1].upper()}{info.validation[1:]}.", "",
+             "| name | value | paper's | source |", "|---|---|---|---|"]
+    for field_name in parameter_names():
+        value, base = getattr(params, field_name), getattr(paper, field_name)
+        if value == base and sources[field_name] == paper_sources[field_name]:
+            continue
+        lines.append(f"| `{field_name}` | {value:.6g} | {base:.6g} | {sources[field_name]} |")
+    return "\n".join(lines) + "\n"
+
+
 def parameters_markdown() -> str:
     """docs/parameters.md (a test keeps the file equal to this)."""
+    from vinjector.physics.presets import preset_names
+
     params = default_parameters()
     sources = default_sources()
     rows = []
@@ -384,7 +458,9 @@ def parameters_markdown() -> str:
         low, high = info["range"]
         rows.append(f"| `{name}` | {getattr(params, name):.6g} | {low:g} .. {high:g} | "
                     f"{sources[name]} | {info['description']} |")
-    return PARAMETERS_DOC_HEADER + "\n".join(rows) + "\n"
+    tables = [_preset_table(name) for name in preset_names() if name != DEFAULT_PRESET]
+    return (PARAMETERS_DOC_HEADER + "\n".join(rows) + "\n" + PRESETS_DOC_HEADER + "\n"
+            + "\n".join(tables))
 
 # Index of each parameter in the array handed to the compiled model.
 P = {name: index for index, name in enumerate(parameter_names())}
