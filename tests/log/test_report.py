@@ -61,3 +61,47 @@ def test_report_validate(device_log, tmp_path, capsys):
     cut.write_bytes(device_log.read_bytes()[:-100])
     assert main(["report", str(cut), "--validate"]) == 1
     assert "summary present: False" in capsys.readouterr().out
+
+
+def _record_answers(path, answers):
+    """A log holding, per answer, the device's command record and (unless ``None``) its
+    result record, as ``Device`` writes them (docs/device.md's record formats)."""
+    from vinjector.log.mcap_recorder import McapRecorder
+
+    with McapRecorder(path, writer="thread") as rec:
+        for k, (command_status, result_status) in enumerate(answers):
+            rx_ns = 1_700_000_000_000_000_000 + k * 1_000_000
+            rec.command({"time_ns": rx_ns, "frame_id": 0x100, "data": "00" * 8, "cylinder": 1,
+                         "pulse_type": "MAIN", "counter": k % 15, "energizing_time_us": 1000.0,
+                         "start_delay_us": 0.0, "status": command_status,
+                         "reason": "" if command_status == "ACCEPTED" else "decode said so"})
+            if result_status is not None:
+                rec.result({"time_ns": rx_ns + 500_000, "rx_time_ns": rx_ns, "cylinder": 1,
+                            "pulse_type": "MAIN", "cmd_counter": k % 15,
+                            "status": result_status, "quantity_mg": 0.0,
+                            "hydraulic_delay_us": None, "injection_duration_us": None,
+                            "latency_us": 500.0,
+                            "reason": "" if result_status == "OK" else "simulation said so",
+                            "shot": None})
+
+
+def test_report_counts_rejections_decided_at_simulation_time(tmp_path, capsys):
+    # Accepted at decoding, answered OUT_OF_RANGE by the simulation (inputs beyond the
+    # model): the device counts it in CommandsRejected, and so must the report. A command
+    # rejected at decoding (command and result both rejected) counts once; so does a
+    # rejected command whose result the log lost (cut short).
+    path = tmp_path / "sim-rejected.mcap"
+    _record_answers(path, [("ACCEPTED", "OK"), ("ACCEPTED", "OUT_OF_RANGE"),
+                           ("ACCEPTED", "OUT_OF_RANGE"), ("OUT_OF_RANGE", "OUT_OF_RANGE"),
+                           ("OVERLOAD", None), ("ACCEPTED", "INJECTOR_FAULT")])
+    rep = analyse(path)
+    assert rep.rejected == {("OUT_OF_RANGE", "simulation said so"): 3,
+                            ("OVERLOAD", "decode said so"): 1}
+    assert rep.injectors[1].rejected == 4
+    assert main(["report", str(path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert sum(r["count"] for r in data["rejected"]) == 4
+    assert data["injectors"]["1"]["rejected"] == 4
+    assert main(["report", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"OUT_OF_RANGE\s+3\s", out) and re.search(r"OVERLOAD\s+1\s", out)

@@ -2,13 +2,23 @@
 
 Each module in ``SUBCOMMANDS`` defines ``add_subparser(subparsers)`` that registers its
 parser with ``func=run``; ``run(args)`` returns the exit status.
+
+Exit status: 0 done, 1 a check failed (validate, replay --verify, scenario check/run, report
+--validate), 2 bad input (one line on stderr naming the value and what was expected), 70
+(``EX_SOFTWARE``) an internal error: an exception that bad input should never cause, i.e.
+a bug. It is shown in one line too, with how to get the traceback
+(``VINJECTOR_TRACEBACK=1``), so that it is visible and reportable without hiding the cause.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERNAL_ERROR = 70  # sysexits.h EX_SOFTWARE
 
 SUBCOMMANDS = [
     "shot",
@@ -75,10 +85,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (ValueError, OSError) as exc:
-        print(f"vinjector {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"vinjector {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug: shown in one line, never swallowed
+        if os.environ.get("VINJECTOR_TRACEBACK"):
+            raise
+        print(f"vinjector {args.command}: internal error (a bug, not your input): "
+              f"{type(exc).__name__}: {_one_line(exc)}; please report it with the command "
+              "line; VINJECTOR_TRACEBACK=1 shows the traceback", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 400 else text[:397] + "..."
 
 
 if __name__ == "__main__":  # pragma: no cover

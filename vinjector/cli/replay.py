@@ -8,16 +8,27 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from vinjector.errors import UsageError
 
 
+#: The longest recorded span played in real time (scaled by --speed): longer is a damaged
+#: timestamp or a mistake (--as-fast-as-possible plays any span).
+MAX_PLAY_SPAN_S = 7 * 24 * 3600.0
+MAX_WAIT_S = 3600.0
+
+
 def _id_list(text: str) -> list[int]:
     try:
-        return [int(part, 0) for part in text.split(",") if part.strip()]
+        ids = [int(part, 0) for part in text.split(",") if part.strip()]
     except ValueError:
         raise UsageError(f"--ids {text!r}: expected comma-separated frame IDs like 0x100,0x110") from None
+    for i in ids:
+        if not 0 <= i <= 0x1FFFFFFF:
+            raise UsageError(f"--ids: {i:#x} is not a CAN ID (0 to 0x1FFFFFFF)")
+    return ids
 
 
 def add_subparser(subparsers) -> None:
@@ -74,8 +85,8 @@ def _verify(args) -> int:
     from vinjector.log.progress import byte_progress
     from vinjector.log.replay import verify
 
-    if args.rtol < 0:
-        raise UsageError(f"--rtol {args.rtol} must be >= 0")
+    if not 0 <= args.rtol <= 1:
+        raise UsageError(f"--rtol {args.rtol} must be between 0 and 1")
     with byte_progress(os.path.getsize(args.file), "verify", args.progress) as progress:
         report = verify(args.file, rtol=args.rtol, traces=not args.no_traces, progress=progress)
     for note in report.notes:
@@ -101,12 +112,22 @@ def _to_bus(args) -> int:
     from vinjector.device.bus import open_bus
     from vinjector.log.replay import play, recorded_frames
 
-    if not (args.speed > 0):
-        raise UsageError(f"--speed {args.speed} must be > 0")
+    if not (0 < args.speed < math.inf):
+        raise UsageError(f"--speed {args.speed} must be a number > 0")
+    if not 0 <= args.wait <= MAX_WAIT_S:
+        raise UsageError(f"--wait {args.wait} must be 0 to {MAX_WAIT_S:g} seconds")
+    if args.bitrate is not None and not 0 < args.bitrate <= 20_000_000:
+        raise UsageError(f"--bitrate {args.bitrate} is not a CAN bitrate (1 to 20000000 bit/s)")
     frames = recorded_frames(args.file, dbc=args.dbc, all_frames=args.all_frames, ids=args.ids)
     if not frames:
         print(f"{args.file}: no frames to play", file=sys.stderr)
         return 1
+    play_s = frames[-1].offset_s / args.speed
+    if not args.as_fast_as_possible and not play_s <= MAX_PLAY_SPAN_S:
+        raise UsageError(f"{args.file}: playing its {frames[-1].offset_s:g} s at speed "
+                         f"{args.speed:g} would take {play_s:g} s, more than the "
+                         f"{MAX_PLAY_SPAN_S:g} s allowed (a damaged timestamp?); use "
+                         "--speed or --as-fast-as-possible")
     kwargs = {"bitrate": args.bitrate} if args.bitrate else {}
     bus = open_bus(args.interface, args.channel, **kwargs)
     try:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple
@@ -37,6 +38,32 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import MAGIC_SIZE, breakup_chunk, read_magic
+
+from vinjector.errors import UsageError
+
+#: The largest chunk (uncompressed) read: vinjector writes 256 KiB chunks; a chunk claiming
+#: more than this is damaged or hostile (decompressing it would take that much memory).
+MAX_CHUNK_BYTES = 64 * 1024 * 1024
+
+
+class LogRecordError(UsageError):
+    """A record of a log is not what its topic says it is (wrong type, missing field,
+    not JSON): the file is damaged or was not written by vinjector."""
+
+
+def bad_record(path: str, m: "LogMessage", what: str) -> LogRecordError:
+    """The error for message ``m`` of ``path`` that is not a valid record: names the topic,
+    the log time and what is wrong."""
+    return LogRecordError(f"{path}: the {m.topic} message at log time {m.log_time_ns} ns is "
+                          f"not a valid record: {what}")
+
+
+def require_dict(path: str, m: "LogMessage") -> dict:
+    """``m.data`` if it is a JSON object, else ``LogRecordError``."""
+    if not isinstance(m.data, dict):
+        text = json.dumps(m.data) if not isinstance(m.data, bytes) else repr(m.data[:40])
+        raise bad_record(path, m, f"expected a JSON object, got {text[:60]}")
+    return m.data
 
 
 class LogMessage(NamedTuple):
@@ -94,8 +121,15 @@ class LogFile:
                     summary = SeekingReader(f).get_summary()
                 if summary is not None and summary.chunk_indexes:
                     self._summary = summary
-            except (McapError, ValueError, OSError, EOFError):
+            except Exception:  # noqa: BLE001 - any unreadable summary: the linear scan
+                # reads the file instead and names what is wrong with it.
                 self._summary = None
+            if self._summary is not None:
+                big = max(ci.uncompressed_size for ci in self._summary.chunk_indexes)
+                if big > MAX_CHUNK_BYTES:
+                    raise UsageError(f"{self.path}: a chunk of {big} bytes (uncompressed) is "
+                                     f"larger than the {MAX_CHUNK_BYTES} bytes read; the file "
+                                     "is damaged or not a vinjector log")
         return self._summary
 
     @property
@@ -192,7 +226,7 @@ class LogFile:
             return
         scan = _Scan()
         for m in self._linear(scan, want_messages=True, keep=keep, progress=progress):
-            yield _decoded(m) if decode else m
+            yield self._decoded(m) if decode else m
         if self._scan is None:
             self._scan = scan
 
@@ -207,14 +241,24 @@ class LogFile:
             reader = SeekingReader(f, validate_crcs=self.validate_crcs)
             reader._summary = summary  # noqa: SLF001 - reuse the summary already read
             last_report = 0
-            for _schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
+            messages = reader.iter_messages(topics=wanted, log_time_order=True)
+            while True:
+                try:
+                    _schema, channel, msg = next(messages)
+                except StopIteration:
+                    return
+                except (McapError, struct.error, EOFError, ValueError, KeyError) as exc:
+                    # The summary promised records the file does not hold (a chunk that
+                    # fails its CRC, an index past the end): the file is damaged.
+                    raise UsageError(f"{self.path}: damaged MCAP file: "
+                                     f"{type(exc).__name__}: {exc}") from None
                 m = LogMessage(channel.topic, msg.log_time, msg.data, msg.sequence, msg.publish_time)
                 if progress is not None:
                     pos = f.tell()
                     if pos != last_report:
                         progress(pos)
                         last_report = pos
-                yield _decoded(m) if decode else m
+                yield self._decoded(m) if decode else m
 
     def _linear(
         self,
@@ -228,10 +272,13 @@ class LogFile:
         size = os.path.getsize(self.path)
         with open(self.path, "rb") as f:
             stream = ReadDataStream(f)
+            if size < MAGIC_SIZE:
+                raise UsageError(f"{self.path} is not an MCAP file: {size} bytes, shorter "
+                                 f"than the {MAGIC_SIZE}-byte MCAP magic")
             try:
                 read_magic(stream)
             except McapError as exc:
-                raise ValueError(f"{self.path} is not an MCAP file: {exc}") from None
+                raise UsageError(f"{self.path} is not an MCAP file: {exc}") from None
             pos = MAGIC_SIZE
             while True:
                 head = f.read(9)
@@ -288,6 +335,9 @@ class LogFile:
         stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.CHUNK:
             chunk = Chunk.read(stream)
+            if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+                raise ValueError(f"chunk of {chunk.uncompressed_size} bytes uncompressed, more "
+                                 f"than the {MAX_CHUNK_BYTES} read")
             return breakup_chunk(chunk, validate_crc=self.validate_crcs)
         if opcode == Opcode.MESSAGE:
             return [Message.read(stream, length)]
@@ -304,8 +354,12 @@ class LogFile:
         return [read(stream)] if read else []
 
 
-def _decoded(m: LogMessage) -> LogMessage:
-    return m._replace(data=json.loads(m.data))
+    def _decoded(self, m: LogMessage) -> LogMessage:
+        try:
+            return m._replace(data=json.loads(m.data))
+        except (ValueError, RecursionError) as exc:  # not JSON, or nested past the parser
+            raise bad_record(self.path, m, f"not JSON ({type(exc).__name__}: "
+                             f"{str(exc)[:80]})") from None
 
 
 def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = None) -> list[LogMessage]:

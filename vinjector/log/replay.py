@@ -14,8 +14,28 @@ from typing import Any
 
 import can
 
+from vinjector.errors import UsageError
 from vinjector.log import schema as S
-from vinjector.log.reader import LogFile
+from vinjector.log.reader import LogFile, LogRecordError, bad_record, require_dict
+
+#: Records of a shot (its inputs and result) nest a few levels; deeper is not vinjector's.
+MAX_RECORD_DEPTH = 16
+
+
+def _depth(value: Any, limit: int) -> int:
+    """Nesting depth of a decoded JSON value, counting no further than ``limit + 1``."""
+    depth, level = 0, [value]
+    while level and depth <= limit:
+        nxt = []
+        for v in level:
+            if isinstance(v, dict):
+                nxt.extend(v.values())
+            elif isinstance(v, list):
+                nxt.extend(x for x in v if isinstance(x, (dict, list)))
+        if nxt:
+            depth += 1
+        level = nxt
+    return depth
 
 # ----------------------------------------------------------------------------- verify
 
@@ -67,8 +87,14 @@ def logged_parameters(log: LogFile) -> dict[int, tuple[dict[str, Any], str]]:
     for name, data in log.metadata_records:
         parts = name.split(".")
         if len(parts) == 3 and parts[0] == "injector" and parts[2] == "parameters" and parts[1].isdigit():
-            found[int(parts[1])] = ({k: parse_metadata_number(v) for k, v in data.items()},
-                                    f"metadata {name}")
+            values = {}
+            for k, v in data.items():
+                try:
+                    values[k] = parse_metadata_number(v)
+                except (ValueError, RecursionError):
+                    raise UsageError(f"{log.path}: metadata {name}: {k} = {v[:40]!r} is not a "
+                                     "number (or JSON)") from None
+            found[int(parts[1])] = (values, f"metadata {name}")
     return found
 
 
@@ -117,7 +143,7 @@ def verify(
         try:
             params[injector] = InjectorParameters.from_dict(values)
             report.parameters_source[injector] = source
-        except ValueError as exc:
+        except (ValueError, TypeError) as exc:  # TypeError: a value of the wrong JSON type
             report.notes.append(f"injector {injector}: logged parameters unusable: {exc}")
 
     pending_traces: dict[tuple[int, int], dict[str, Any]] = {}
@@ -163,7 +189,8 @@ def verify(
         if parsed is None:
             continue
         injector, kind = parsed
-        key = (injector, m.data["start_time_ns"])
+        data = _shot_or_trace(log.path, m, kind, traces)
+        key = (injector, data["start_time_ns"])
         if kind == "trace":
             if key in shot_runs:
                 index, rerun = shot_runs.pop(key)
@@ -212,6 +239,28 @@ def verify(
     return report
 
 
+def _shot_or_trace(path: str, m, kind: str, traces: bool) -> dict[str, Any]:
+    """The record of a shot or trace message, checked for what ``verify`` reads of it."""
+    d = require_dict(path, m)
+    start = d.get("start_time_ns")
+    if isinstance(start, bool) or not isinstance(start, int):
+        raise bad_record(path, m, f"start_time_ns must be an integer, got {json.dumps(start)[:40]}")
+    if kind == "shot":
+        for key in ("inputs", "result"):
+            if not isinstance(d.get(key), dict):
+                raise bad_record(path, m, f"{key} must be a JSON object, got "
+                                 f"{json.dumps(d.get(key))[:40]}")
+            if _depth(d[key], MAX_RECORD_DEPTH) > MAX_RECORD_DEPTH:
+                raise bad_record(path, m, f"{key} nests deeper than {MAX_RECORD_DEPTH} levels")
+    elif traces:
+        for field_ in S.TRACE_STORED:
+            v = d.get(field_)
+            if v is not None and not (isinstance(v, list) and all(
+                    isinstance(x, int) and not isinstance(x, bool) for x in v)):
+                raise bad_record(path, m, f"{field_} must be an array of integers")
+    return d
+
+
 # ----------------------------------------------------------------------------- to bus
 
 
@@ -251,14 +300,20 @@ def recorded_frames(
         device_log = "vinjector.device" in log.metadata
         topics = [S.TOPIC_RX] if device_log and not all_frames else [S.TOPIC_RX, S.TOPIC_TX]
         for m in log.messages(topics):
-            msg = S.frame_message(m.data)
+            try:
+                msg = S.frame_message(require_dict(p, m))
+                ts = msg.timestamp
+                if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts):
+                    raise TypeError(f"timestamp {ts!r} is not a finite number")
+            except LogRecordError:
+                raise
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:
+                raise bad_record(p, m, f"not a CAN frame ({type(exc).__name__}: {exc})") from None
             t = msg.timestamp if msg.timestamp > 0 else m.log_time_ns / 1e9
             frames.append((t, msg))
         filter_by_dbc = not device_log
     else:
-        with can.LogReader(p) as reader:
-            for msg in reader:
-                frames.append((msg.timestamp, msg))
+        frames = _python_can_frames(p)
         filter_by_dbc = True
     exclude = device_sent_ids(dbc) if filter_by_dbc and not all_frames else set()
     out = []
@@ -274,6 +329,25 @@ def recorded_frames(
         return []
     t0 = out[0][0]
     return [PlayedFrame(t - t0, msg) for t, msg in out]
+
+
+def _python_can_frames(path: str) -> list[tuple[float, can.Message]]:
+    """The frames of a python-can log (.log, .asc, .blf, .csv, .trc, ...)."""
+    frames = []
+    try:
+        with can.LogReader(path) as reader:
+            for msg in reader:
+                frames.append((msg.timestamp, msg))
+    except OSError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - python-can's readers raise anything at all
+        # (ValueError, IndexError, struct.error, BLFParseError, ...) on a damaged file.
+        raise UsageError(f"{path}: not a readable python-can log: {type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:200]}") from None
+    for t, msg in frames:
+        if not (isinstance(t, (int, float)) and math.isfinite(t)):
+            raise UsageError(f"{path}: a frame with timestamp {t!r} (not a finite number)")
+    return frames
 
 
 @dataclass

@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import json
 import math
 import os
 from collections import Counter, defaultdict
@@ -16,10 +17,9 @@ from typing import Any
 import numpy as np
 
 from vinjector.log import schema as S
-from vinjector.log.reader import LogFile
+from vinjector.log.reader import LogFile, LogRecordError, bad_record, require_dict
 
 MAX_TRACES_PER_INJECTOR = 8
-ACCEPTED = {"ACCEPTED", "OK"}
 
 
 @dataclass
@@ -36,6 +36,7 @@ class InjectorSummary:
     commands: Counter = field(default_factory=Counter)  # status -> count
     results: Counter = field(default_factory=Counter)
     latency_us: list[float] = field(default_factory=list)
+    rejected: int = 0  # results with a rejection status (see ``analyse``)
     traces: list[tuple[str, dict[str, np.ndarray]]] = field(default_factory=list)
     _trace_keys: set = field(default_factory=set)
 
@@ -87,6 +88,7 @@ class LogReport:
                     "injection_duration_us": stats(s.injection_duration_us),
                     "commands": dict(s.commands),
                     "results": dict(s.results),
+                    "rejected": s.rejected,
                     "latency_us": percentiles(s.latency_us),
                 }
                 for n, s in sorted(self.injectors.items())
@@ -122,9 +124,69 @@ def _num(v: Any) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-def _trace_label(shot: dict[str, Any]) -> str:
-    et = shot.get("energizing_time_us")
-    p = shot.get("rail_pressure_bar")
+#: Numbers in a record beyond this magnitude are no measurement of an injector (1e15 us is
+#: 30 years): the record is damaged, and plotting it would fail.
+MAX_MAGNITUDE = 1e15
+
+
+class _Record:
+    """Typed access to one decoded message; a field of the wrong type is a ``LogRecordError``
+    naming the topic, the log time and the field."""
+
+    def __init__(self, path: str, m) -> None:
+        self.path, self.m = path, m
+        self.d = require_dict(path, m)
+
+    def bad(self, what: str) -> LogRecordError:
+        return bad_record(self.path, self.m, what)
+
+    def number(self, key: str) -> float | None:
+        v = self.d.get(key)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.bad(f"{key} must be a number, got {json.dumps(v)[:40]}")
+        if not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
+            raise self.bad(f"{key} = {v!r} is not a finite number of magnitude <= "
+                           f"{MAX_MAGNITUDE:g}")
+        return float(v)
+
+    def integer(self, key: str, required: bool = False) -> int | None:
+        v = self.d.get(key)
+        if v is None and not required:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.bad(f"{key} must be an integer, got {json.dumps(v)[:40]}")
+        return v
+
+    def text(self, key: str, default: str = "") -> str:
+        v = self.d.get(key)
+        if v is None:
+            return default
+        if not isinstance(v, str):
+            raise self.bad(f"{key} must be a string, got {json.dumps(v)[:40]}")
+        return v
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """The trace arrays (SI), all of one length."""
+        lengths = set()
+        for field_ in S.TRACE_STORED:
+            v = self.d.get(field_)
+            if v is None:
+                continue
+            if not isinstance(v, list) or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                raise self.bad(f"{field_} must be an array of numbers")
+            lengths.add(len(v))
+        if len(lengths) > 1:
+            raise self.bad(f"trace arrays of different lengths {sorted(lengths)}")
+        arrays = S.trace_from_stored(self.d)
+        if not all(np.all(np.abs(a) <= MAX_MAGNITUDE) for a in arrays.values()):
+            raise self.bad(f"a trace value is beyond {MAX_MAGNITUDE:g}")
+        return arrays
+
+
+def _trace_label(et: float | None, p: float | None) -> str:
     parts = []
     if et is not None:
         parts.append(f"ET {et:.0f} us")
@@ -133,91 +195,117 @@ def _trace_label(shot: dict[str, Any]) -> str:
     return ", ".join(parts) or "shot"
 
 
+#: Result statuses that are not a rejection: the device's own count of
+#: ``CommandsRejected`` leaves out exactly these (an injector fault is still a shot).
+NOT_REJECTED = {"OK", "ACCEPTED", "INJECTOR_FAULT"}
+
+
 def analyse(path: str | os.PathLike, progress: Callable[[int], None] | None = None) -> LogReport:
-    """One pass over the log."""
+    """One pass over the log.
+
+    Rejections are counted as the device counts them, by the status of each result it sent,
+    whichever path decided it (decoding, the queue, or the simulation, which answers
+    OUT_OF_RANGE for inputs beyond the model's range after the command was accepted). A
+    rejected command whose result is not in the file (a log cut short) counts too, once.
+    """
     log = LogFile(path)
-    rep = LogReport(os.fspath(path), log.complete, os.path.getsize(path))
+    fspath = os.fspath(path)
+    rep = LogReport(fspath, log.complete, os.path.getsize(path))
     rep.metadata = log.metadata
     waiting_traces: dict[tuple[int, int], str] = {}  # shot key -> label, trace wanted
     early_traces: dict[tuple[int, int], dict] = {}
+    rejected_results: set[tuple[int | None, int | None]] = set()  # (rx time ns, counter)
+    rejected_commands: dict[tuple[int | None, int | None], tuple[int | None, str, str]] = {}
+
     for m in log.messages(progress=progress):
         rep.messages += 1
         if rep.first_ns is None or m.log_time_ns < rep.first_ns:
             rep.first_ns = m.log_time_ns
         if rep.last_ns is None or m.log_time_ns > rep.last_ns:
             rep.last_ns = m.log_time_ns
-        topic, d = m.topic, m.data
+        topic = m.topic
         if topic == S.TOPIC_RX:
             rep.frames_rx += 1
             continue
         if topic == S.TOPIC_TX:
             rep.frames_tx += 1
             continue
+        parsed = S.parse_injector_topic(topic)
+        known = (S.TOPIC_STATUS, S.TOPIC_LOG_STATS, S.TOPIC_COMMAND_UNASSIGNED,
+                 S.TOPIC_RESULT_UNASSIGNED)
+        if parsed is None and topic not in known:
+            continue
+        r = _Record(fspath, m)
+        d = r.d
         if topic == S.TOPIC_STATUS:
             rep.status_messages += 1
             rep.last_status = d
             continue
         if topic == S.TOPIC_LOG_STATS:
+            r.integer("dropped_total")
             rep.log_stats = d
             continue
-        if topic in (S.TOPIC_COMMAND_UNASSIGNED, S.TOPIC_RESULT_UNASSIGNED):
-            if topic == S.TOPIC_COMMAND_UNASSIGNED:
-                st = str(d.get("status", "?"))
-                if st not in ACCEPTED:
-                    rep.rejected[(st, str(d.get("reason") or ""))] += 1
-            else:
-                lat = _num(d.get("latency_us"))
-                if lat is not None:
-                    rep.latency_us.append(lat)
-            continue
-        parsed = S.parse_injector_topic(topic)
-        if parsed is None:
-            continue
-        n, kind = parsed
-        inj = rep.injector(n)
+        n, kind = parsed if parsed is not None else (None, topic.split("/")[1])
+        inj = rep.injector(n) if n is not None else None
         if kind == "shot":
             inj.shots += 1
             inj.times_ns.append(m.log_time_ns)
-            q = _num(d.get("quantity_mg"))
-            inj.quantity_mg.append(q if q is not None else math.nan)
-            inj.energizing_time_us.append(_num(d.get("energizing_time_us")) or math.nan)
-            inj.rail_pressure_bar.append(_num(d.get("rail_pressure_bar")) or math.nan)
+            q, et = r.number("quantity_mg"), r.number("energizing_time_us")
+            p = r.number("rail_pressure_bar")
+            inj.quantity_mg.append(math.nan if q is None else q)
+            inj.energizing_time_us.append(math.nan if not et else et)
+            inj.rail_pressure_bar.append(math.nan if not p else p)
             if d.get("injected") is False:
                 inj.not_injected += 1
             for key, out in (("hydraulic_delay_us", inj.hydraulic_delay_us),
                              ("injection_duration_us", inj.injection_duration_us)):
-                v = _num(d.get(key))
+                v = r.number(key)
                 if v is not None:
                     out.append(v)
             if d.get("has_trace") and len(inj.traces) + len(
                 [k for k in waiting_traces if k[0] == n]
             ) < MAX_TRACES_PER_INJECTOR:
-                label = _trace_label(d)
-                tkey = (round(d.get("energizing_time_us") or 0), round(d.get("rail_pressure_bar") or 0))
+                label = _trace_label(et, p)
+                tkey = (round(et or 0), round(p or 0))
                 if tkey not in inj._trace_keys:
                     inj._trace_keys.add(tkey)
-                    key = (n, d["start_time_ns"])
+                    key = (n, r.integer("start_time_ns", required=True))
                     if key in early_traces:
-                        inj.traces.append((label, S.trace_from_stored(early_traces.pop(key))))
+                        inj.traces.append((label, early_traces.pop(key)))
                     else:
                         waiting_traces[key] = label
         elif kind == "trace":
-            key = (n, d.get("start_time_ns"))
+            key = (n, r.integer("start_time_ns"))
             if key in waiting_traces:
-                inj.traces.append((waiting_traces.pop(key), S.trace_from_stored(d)))
+                inj.traces.append((waiting_traces.pop(key), r.trace()))
             elif len(early_traces) < 64:
-                early_traces[key] = d  # a trace seen before its shot (same log time)
+                early_traces[key] = r.trace()  # a trace seen before its shot (same log time)
         elif kind == "command":
-            st = str(d.get("status", "?"))
-            inj.commands[st] += 1
-            if st not in ACCEPTED:
-                rep.rejected[(st, str(d.get("reason") or ""))] += 1
+            st = r.text("status", "?")
+            if inj is not None:
+                inj.commands[st] += 1
+            if st not in NOT_REJECTED:
+                ckey = (r.integer("time_ns"), r.integer("counter"))
+                rejected_commands[ckey] = (n, st, r.text("reason"))
         elif kind == "result":
-            inj.results[str(d.get("status", "?"))] += 1
-            lat = _num(d.get("latency_us"))
+            st = r.text("status", "?")
+            if inj is not None:
+                inj.results[st] += 1
+            if st not in NOT_REJECTED:
+                rep.rejected[(st, r.text("reason"))] += 1
+                if inj is not None:
+                    inj.rejected += 1
+                rejected_results.add((r.integer("rx_time_ns"), r.integer("cmd_counter")))
+            lat = r.number("latency_us")
             if lat is not None:
-                inj.latency_us.append(lat)
                 rep.latency_us.append(lat)
+                if inj is not None:
+                    inj.latency_us.append(lat)
+    for ckey, (n, st, reason) in rejected_commands.items():
+        if ckey not in rejected_results:  # its answer is not in the file
+            rep.rejected[(st, reason)] += 1
+            if n is not None:
+                rep.injector(n).rejected += 1
     return rep
 
 
@@ -245,9 +333,8 @@ def injector_rows(rep: LogReport) -> list[list[Any]]:
         q = stats([v for v in s.quantity_mg if not math.isnan(v)]) or {}
         hd = stats(s.hydraulic_delay_us) or {}
         lat = percentiles(s.latency_us) or {}
-        rejected = sum(c for st, c in s.commands.items() if st not in ACCEPTED)
         rows.append([n, s.shots, s.not_injected, q.get("mean"), q.get("std"), q.get("min"), q.get("max"),
-                     hd.get("mean"), sum(s.commands.values()), rejected, lat.get("p99")])
+                     hd.get("mean"), sum(s.commands.values()), s.rejected, lat.get("p99")])
     return rows
 
 
