@@ -16,12 +16,22 @@ from vinjector.errors import UsageError
 DURATION_UNITS_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9}
 PRESSURE_UNITS_PA = {"pa": 1.0, "kpa": 1e3, "mpa": 1e6, "gpa": 1e9, "bar": 1e5, "mbar": 1e2}
 
-_NUMBER_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Zµ%]*)\s*$")
+# One way only to split the digits (``\d+(?:\.\d*)?``, not ``\d+\.?\d*``): the regex
+# then runs in linear time on hostile input (the ambiguous form took 11 s on 16,000 digits).
+NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+_NUMBER_UNIT = re.compile(r"^\s*(" + NUMBER + r")\s*([a-zA-Zµ%]*)\s*$")
+
+#: A number with its unit is never longer than this (``-1.2345678901234567e-300 ms`` is 27).
+MAX_TEXT_LENGTH = 64
 
 
 def _parse(text: str, units: dict[str, float], kind: str) -> float:
-    match = _NUMBER_UNIT.match(str(text))
     allowed = ", ".join(units)
+    text = str(text)
+    if len(text) > MAX_TEXT_LENGTH:
+        raise UsageError(f"{kind} {text[:20]!r}... is {len(text)} characters long; a number "
+                         f"with a unit has at most {MAX_TEXT_LENGTH}")
+    match = _NUMBER_UNIT.match(text)
     if not match:
         raise UsageError(f"{kind} {text!r} is not a number with a unit (one of: {allowed})")
     number, unit = match.groups()
@@ -49,12 +59,18 @@ def parse_pressure_pa(text: str) -> float:
 def parse_fraction(text: str) -> float:
     """``"2%"`` -> 0.02; a bare number is taken as a fraction."""
     text = str(text).strip()
+    if len(text) > MAX_TEXT_LENGTH:
+        raise UsageError(f"fraction {text[:20]!r}... is too long ({len(text)} characters)")
     try:
-        if text.endswith("%"):
-            return float(text[:-1]) / 100.0
-        return float(text)
+        value = float(text[:-1]) / 100.0 if text.endswith("%") else float(text)
     except ValueError:
         raise UsageError(f"fraction {text!r} is not a number or a percentage like '2%'") from None
+    if not math.isfinite(value):
+        raise UsageError(f"fraction {text!r} is not finite")
+    return value
+
+
+MAX_RANGE_POINTS = 100_000
 
 
 def parse_range(text: str, parse) -> np.ndarray:
@@ -65,7 +81,11 @@ def parse_range(text: str, parse) -> np.ndarray:
     """
     text = str(text)
     if "," in text:
-        return np.array([parse(part) for part in text.split(",")])
+        parts = text.split(",")
+        if len(parts) > MAX_RANGE_POINTS:
+            raise UsageError(f"a list of {len(parts)} values; at most {MAX_RANGE_POINTS} "
+                             "are allowed")
+        return np.array([parse(part) for part in parts])
     parts = text.split(":")
     if len(parts) == 1:
         return np.array([parse(parts[0])])
@@ -74,7 +94,9 @@ def parse_range(text: str, parse) -> np.ndarray:
     start, stop, step = (parse(p) for p in parts)
     if step <= 0 or stop < start:
         raise UsageError(f"range {text!r} needs STEP > 0 and STOP >= START")
-    count = int(math.floor((stop - start) / step + 1e-9)) + 1
-    if count > 100_000:
-        raise UsageError(f"range {text!r} has {count} points; at most 100000 are allowed")
+    spans = (stop - start) / step  # a float: may be huge, or inf
+    if not spans < MAX_RANGE_POINTS:
+        raise UsageError(f"range {text!r} has {spans + 1:.3g} points; at most "
+                         f"{MAX_RANGE_POINTS} are allowed")
+    count = math.floor(spans + 1e-9) + 1
     return start + step * np.arange(count)

@@ -99,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
+    # One line, printable: a message may quote a hostile file's bytes.
+    text = "".join(c if c.isprintable() else "?" for c in " ".join(str(exc).split()))
     return text if len(text) <= 400 else text[:397] + "..."
 
 

@@ -37,8 +37,16 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args) -> int:
+    from vinjector.errors import UsageError
     from vinjector.physics import simulate_shot
+    from vinjector.physics.shot import SAMPLE_INTERVAL_RANGE_S
 
+    # Checked even when no trace is asked for: a value that would be refused with --csv
+    # is not silently accepted without it.
+    low, high = SAMPLE_INTERVAL_RANGE_S
+    if not low <= args.sample <= high:
+        raise UsageError(f"--sample {args.sample:g} s is outside the allowed range "
+                         f"{low * 1e6:g} us to {high * 1e3:g} ms")
     params = params_from_args(args)
     duration = args.duration
     if duration is None and args.plot:

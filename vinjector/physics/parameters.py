@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -241,8 +242,15 @@ class InjectorParameters:
         ``base``; ``[injector]`` (a preset's description) and ``[meta]`` are free text."""
         path = Path(path)
         with path.open("rb") as fh:
+            # A parameter file is a few kB; a huge one is a mistake (and slow to parse).
+            size = os.fstat(fh.fileno()).st_size
+            if size > MAX_TOML_BYTES:
+                raise ValueError(f"{path}: {size} bytes, more than the {MAX_TOML_BYTES} a "
+                                 "parameter file may have")
             try:
                 doc = tomllib.load(fh)
+            except RecursionError:  # tomllib recurses once per level of nesting
+                raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"{path}: not valid TOML: {exc}") from None
             except UnicodeDecodeError:
@@ -336,6 +344,7 @@ def _unknown_message(names: list[str]) -> str:
 
 
 TOML_TABLES = ("meta", "injector", "parameters", "sources")
+MAX_TOML_BYTES = 1_000_000  # of a parameter file
 DEFAULT_PRESET = "paper"
 
 

@@ -19,14 +19,14 @@ _REPO_DBC = Path(__file__).resolve().parents[2] / "dbc" / "vinjector.dbc"
 
 def load_database(path: str | Path | None = None) -> cantools.database.can.Database:
     """The project's DBC (``vinjector.wire.load_database()``), or the file at ``path``."""
-    if path is not None:
-        return cantools.database.load_file(str(path))
     try:
         from vinjector.wire import load_database as wire_load
     except ImportError:
         wire_load = None
     if wire_load is not None:
-        return wire_load()
+        return wire_load(path)  # names the file in one line when it is not a DBC
+    if path is not None:
+        return cantools.database.load_file(str(path))
     return cantools.database.load_file(str(_REPO_DBC))
 
 

@@ -26,7 +26,7 @@ class LineMap:
         self._aot: dict[Path, int] = {}  # array-of-tables path -> last index
         try:
             self._scan()
-        except (IndexError, ValueError):  # pragma: no cover - text is valid TOML
+        except (IndexError, ValueError, RecursionError):  # pragma: no cover - valid TOML
             pass
 
     def line_of(self, path: Path) -> int | None:

@@ -39,7 +39,20 @@ from vinjector.scenario.model import (
     SweepStep,
     WaitStep,
 )
-from vinjector.units import parse_duration_s, parse_pressure_pa
+from vinjector.units import NUMBER, parse_duration_s, parse_pressure_pa
+
+# Limits on what a file may ask for (docs/scenarios.md, "Limits"): generous for real tests,
+# refused with a mistake that names the limit rather than a run that never ends or a check
+# that eats the machine's memory.
+MAX_FILE_BYTES = 1_000_000        # the shipped scenarios are 1-5 kB
+MAX_NESTING = 16                  # arrays and tables inside each other
+MAX_DURATION_S = 24 * 3600.0      # the least time the whole file takes (waits, cycles, ...)
+MAX_COMMANDS = 100_000_000        # commands the whole file sends (a 24 h soak at 1,000/s)
+MAX_REPEAT = 10_000               # an inject step keeps every reply (a stream does not)
+MAX_SWEEP_VALUES = 10_000
+MAX_DEADLINE_S = 3600.0           # how long one reply is waited for
+MAX_WINDOW_S = 600.0              # count_frames `during`, expect_message `within`
+CYCLE_RANGE_S = (1e-3, 10.0)      # an engine_state step's `cycle`
 
 STEP_KINDS = (
     "engine_state",
@@ -95,6 +108,39 @@ def _suggest(word: str, options) -> str:
     if len(options) <= 12:
         return "expected one of: " + ", ".join(options)
     return ""
+
+
+def _seconds(s: float) -> str:
+    if s >= 3600:
+        return f"{s / 3600:g} h"
+    if s >= 1:
+        return f"{s:g} s"
+    return f"{s * 1e3:g} ms"
+
+
+def _depth(value: Any, limit: int) -> int:
+    """Nesting depth of parsed TOML (tables and arrays), counted no further than
+    ``limit + 1`` and without recursion."""
+    depth, level = 0, [value]
+    while level and depth <= limit:
+        nxt = []
+        for v in level:
+            if isinstance(v, dict):
+                nxt.extend(x for x in v.values() if isinstance(x, (dict, list)))
+            elif isinstance(v, list):
+                nxt.extend(x for x in v if isinstance(x, (dict, list)))
+        if nxt:
+            depth += 1
+        level = nxt
+    return depth
+
+
+def _is_integer_signal(sig) -> bool:
+    """A signal whose physical values are whole numbers (integer scale and offset)."""
+    scale, offset = getattr(sig, "scale", None), getattr(sig, "offset", None)
+    return (not getattr(sig, "is_float", False) and isinstance(scale, (int, float))
+            and isinstance(offset, (int, float)) and scale > 0
+            and float(scale).is_integer() and float(offset).is_integer())
 
 
 def _type_name(value: Any) -> str:
@@ -176,7 +222,8 @@ class _Parser:
         return {int: "4", float: "1.5", str: '"text"', bool: "true", list: "[...]",
                 dict: "{ ... }"}.get(t, "...")
 
-    def duration(self, table, path, key, default=None, required=False) -> float | None:
+    def duration(self, table, path, key, default=None, required=False,
+                 maximum=MAX_DURATION_S, limit="the longest duration") -> float | None:
         if key not in table:
             if required:
                 self.mistake(path, f"missing {key!r}", f'add `{key} = "10ms"`')
@@ -200,6 +247,10 @@ class _Parser:
         if seconds < 0:
             self.mistake(path + (key,), f"{key!r} is negative", "durations are >= 0")
             raise _Skip
+        if seconds > maximum:
+            self.mistake(path + (key,), f"{key} = {value!r} is longer than {limit} allowed, "
+                         f"{_seconds(maximum)}", "see Limits in docs/scenarios.md")
+            raise _Skip
         return seconds
 
     # -- DBC signals -----------------------------------------------------------------
@@ -212,9 +263,11 @@ class _Parser:
                          _suggest(name, [m.name for m in self.db.messages]))
             raise _Skip from None
 
-    def signal_value(self, sig, value, path, check_range=True) -> float | None:
+    def signal_value(self, sig, value, path, check_range=True, sent=True) -> float | None:
         """A scenario value for DBC signal ``sig`` -> the physical value (DBC unit), or the
-        integer of a choice. Reports a mistake and returns None when it is not one."""
+        integer of a choice. Reports a mistake and returns None when it is not one.
+        ``sent``: the value goes out in a frame, so an integer signal refuses fractions
+        (cantools would round them silently)."""
         unit = sig.unit or ""
         choices = {name: v for v, name in physical_choices(sig).items()}
         if isinstance(value, bool) or not isinstance(value, (int, float, str)):
@@ -242,6 +295,11 @@ class _Parser:
         if not math.isfinite(value):
             self.mistake(path, f"{sig.name} value {value!r} is not finite", "")
             return None
+        if sent and _is_integer_signal(sig) and (value - sig.offset) % sig.scale:
+            self.mistake(path, f"{sig.name} = {value:g} is not a whole number"
+                         + (f" of {sig.scale:g} {unit}".rstrip() if sig.scale != 1 else ""),
+                         f"{sig.name} is an integer signal")
+            return None
         if check_range and sig.minimum is not None and sig.maximum is not None:
             if not (sig.minimum - 1e-9 <= value <= sig.maximum + 1e-9):
                 self.mistake(path, f"{sig.name} = {value:g} {unit} is outside the DBC range "
@@ -264,7 +322,7 @@ class _Parser:
                 return parse_pressure_pa(text) / 1e5
         except ValueError:
             return None
-        match = re.match(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S*)$", text)
+        match = re.match(r"^(" + NUMBER + r")\s*(\S*)$", text)
         if not match:
             return None
         number, suffix = match.groups()
@@ -310,7 +368,7 @@ class _Parser:
                                  "references work in exact values, approx, min and max")
                     return None
                 return self.reference(v, p)
-            return self.signal_value(sig, v, p, check_range=False)
+            return self.signal_value(sig, v, p, check_range=False, sent=False)
 
         if not isinstance(spec, dict):
             v = val(spec, path)
@@ -388,8 +446,7 @@ class _Parser:
     def reference(self, text: str, path):
         """``"@label"`` or ``"@label*0.8"``: the value of the same signal in the reply to an
         earlier step with that label (one that gets exactly one reply)."""
-        match = re.match(r"^@(.+?)(?:\s*\*\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?))?$",
-                         text.strip())
+        match = re.match(r"^@([^*]+?)(?:\s*\*\s*(" + NUMBER + r"))?$", text.strip())
         if not match:
             self.mistake(path, f"reference {text!r} is not @label or @label*factor",
                          '`max = "@baseline*0.9"`')
@@ -406,11 +463,14 @@ class _Parser:
     def _fraction(self, value, path) -> float | None:
         if isinstance(value, str) and value.strip().endswith("%"):
             try:
-                return float(value.strip()[:-1]) / 100.0
+                share = float(value.strip()[:-1]) / 100.0
+                if math.isfinite(share):
+                    return share
             except ValueError:
                 pass
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+            if math.isfinite(value):
+                return float(value)
         self.mistake(path, f"relative tolerance {value!r} is not a fraction or a percentage",
                      'e.g. `rel = "2%"` or `rel = 0.02`')
         return None
@@ -426,7 +486,9 @@ class _Parser:
             p = path + (key,)
             if key == "deadline":
                 try:
-                    out.deadline_s = self.duration(table, path, "deadline")
+                    out.deadline_s = self.duration(table, path, "deadline",
+                                                   maximum=MAX_DEADLINE_S,
+                                                   limit="the longest deadline")
                 except _Skip:
                     pass
             elif key == "reply":
@@ -474,14 +536,27 @@ class _Parser:
     # -- the document ----------------------------------------------------------------
 
     def parse(self) -> Scenario | None:
+        if len(self.text) > MAX_FILE_BYTES:
+            self.mistakes.append(Mistake(self.source, None, f"the file has {len(self.text)} "
+                                         f"characters, more than the {MAX_FILE_BYTES} allowed",
+                                         "see Limits in docs/scenarios.md"))
+            return None
         try:
             self.doc = tomllib.loads(self.text)
+        except RecursionError:  # tomllib recurses once per level of nesting
+            self.mistakes.append(Mistake(self.source, None, "arrays or tables nested deeper "
+                                         f"than the {MAX_NESTING} levels allowed", ""))
+            return None
         except tomllib.TOMLDecodeError as exc:
             match = re.search(r"line (\d+)", str(exc))
             self.mistakes.append(Mistake(self.source, int(match.group(1)) if match else None,
                                          f"not valid TOML: {exc}",
                                          "check quotes, brackets and `key = value` syntax; an inline table "
                                          "`{ ... }` must stay on one line"))
+            return None
+        if _depth(self.doc, MAX_NESTING) > MAX_NESTING:
+            self.mistakes.append(Mistake(self.source, None, "arrays or tables nested deeper "
+                                         f"than the {MAX_NESTING} levels allowed", ""))
             return None
         self.lines = LineMap(self.text)
         doc = self.doc
@@ -516,7 +591,28 @@ class _Parser:
                 step = self.step(i, raw)
                 if step is not None:
                     steps.append(step)
-        return Scenario(name, description, Path(self.source), device, defaults, steps)
+        scenario = Scenario(name, description, Path(self.source), device, defaults, steps)
+        if not self.mistakes:
+            self.check_totals(scenario)
+        return scenario
+
+    def check_totals(self, scenario: Scenario) -> None:
+        """The whole file within ``MAX_COMMANDS`` and ``MAX_DURATION_S``: each step could be
+        fine alone (a million cycles at 800 rpm) and the file still never end."""
+        commands = scenario.planned_commands()
+        if commands > MAX_COMMANDS:
+            worst = max(scenario.steps, key=lambda st: scenario_step_commands(st))
+            self.mistake(("steps", worst.index), f"the file sends {commands:.3g} commands "
+                         f"(step {worst.index + 1} {worst.kind}: "
+                         f"{scenario_step_commands(worst):.3g}), more than the {MAX_COMMANDS} "
+                         "allowed", "see Limits in docs/scenarios.md")
+        least = [(least_duration_s(st, scenario), st) for st in scenario.steps]
+        total = sum(d for d, _ in least)
+        if not total <= MAX_DURATION_S:
+            d, worst = max(least, key=lambda x: x[0])
+            self.mistake(("steps", worst.index), f"the file takes at least {total:.3g} s "
+                         f"(step {worst.index + 1} {worst.kind}: {d:.3g} s), longer than the "
+                         f"{_seconds(MAX_DURATION_S)} allowed", "see Limits in docs/scenarios.md")
 
     def device(self, table) -> DeviceSpec:
         path = ("device",)
@@ -555,6 +651,8 @@ class _Parser:
                 if not p.is_file():
                     self.mistake(path + ("params",), f"parameter file {params!r} not found",
                                  "a path relative to the scenario file")
+                else:
+                    self.check_params(p, path + ("params",))
                 spec.params = p
         except _Skip:
             pass
@@ -562,10 +660,15 @@ class _Parser:
             tol = self.get(table, path, "tolerance", (str, float), None)
             if tol is not None:
                 spec.tolerance = self._fraction(tol, path + ("tolerance",))
+                if spec.tolerance is not None and not 0 <= spec.tolerance <= 0.2:
+                    self.mistake(path + ("tolerance",), f"tolerance = {tol!r} is outside "
+                                 "0 to 20 %", 'e.g. `tolerance = "2%"`')
         except _Skip:
             pass
         try:
             spec.seed = self.get(table, path, "seed", int, None)
+            if spec.seed is not None and spec.seed < 0:
+                self.mistake(path + ("seed",), f"seed = {spec.seed} is negative", "a seed is >= 0")
         except _Skip:
             pass
         if spec.mode == "external":
@@ -575,6 +678,17 @@ class _Parser:
                                  "remove it, or use mode = \"in-process\"")
         return spec
 
+    def check_params(self, p: Path, path) -> None:
+        """Load the parameter file as the device will, so that ``check`` finds what ``run``
+        would stop at."""
+        from vinjector.device.injectors import base_parameters
+
+        try:
+            base_parameters(p)
+        except (ValueError, OSError) as exc:
+            self.mistake(path, f"parameter file: {' '.join(str(exc).split())}",
+                         "a parameter TOML, see docs/parameters.md")
+
     def defaults(self, table) -> Defaults:
         path = ("defaults",)
         out = Defaults()
@@ -583,7 +697,8 @@ class _Parser:
             return out
         self.check_keys(table, path, ("deadline", "settle"), "[defaults]")
         try:
-            out.deadline_s = self.duration(table, path, "deadline", out.deadline_s)
+            out.deadline_s = self.duration(table, path, "deadline", out.deadline_s,
+                                           maximum=MAX_DEADLINE_S, limit="the longest deadline")
         except _Skip:
             pass
         try:
@@ -653,7 +768,12 @@ class _Parser:
         sigs = self.signals(raw, path, msg, own)
         step = EngineStateStep(i, line, label, signals=sigs,
                                settle_s=self.defaults_.settle_s)
-        step.cycle_s = self.duration(raw, path, "cycle", None)
+        step.cycle_s = self.duration(raw, path, "cycle", None, maximum=CYCLE_RANGE_S[1],
+                                     limit="the longest cycle")
+        if step.cycle_s is not None and step.cycle_s < CYCLE_RANGE_S[0]:
+            self.mistake(path + ("cycle",), f"cycle = {raw['cycle']!r} is shorter than the "
+                         f"shortest cycle allowed, {_seconds(CYCLE_RANGE_S[0])}",
+                         "the DBC's cycle is 10 ms")
         step.cyclic = self.get(raw, path, "cyclic", bool, True)
         step.settle_s = self.duration(raw, path, "settle", step.settle_s)
         return step
@@ -666,6 +786,10 @@ class _Parser:
         step.repeat = self.get(raw, path, "repeat", int, 1)
         if step.repeat < 1:
             self.mistake(path + ("repeat",), "repeat must be >= 1", "")
+        elif step.repeat > MAX_REPEAT:
+            self.mistake(path + ("repeat",), f"repeat = {step.repeat} is more than the "
+                         f"{MAX_REPEAT} allowed (an inject step keeps every reply)",
+                         "use a `stream` step for long runs")
         step.interval_s = self.duration(raw, path, "interval", 0.0)
         step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
         return step
@@ -690,14 +814,20 @@ class _Parser:
             step.firing_order = list(order)
         speed = self.get(raw, path, "speed", (float, str), required=True)
         if isinstance(speed, str):
-            m = re.match(r"^\s*(\d+\.?\d*)\s*rpm\s*$", speed, re.I)
+            m = re.match(r"^\s*(\d+(?:\.\d*)?)\s*rpm\s*$", speed, re.I)
             if not m:
                 self.mistake(path + ("speed",), f"speed {speed!r} is not in rpm",
                              '`speed = 800` or `speed = "800rpm"`')
                 raise _Skip
             speed = float(m.group(1))
-        if speed <= 0:
-            self.mistake(path + ("speed",), "speed must be > 0 rpm", "")
+        if not (math.isfinite(speed) and speed > 0):
+            self.mistake(path + ("speed",), f"speed = {speed!r} must be a number > 0 rpm", "")
+            raise _Skip
+        speed_sig = {s.name: s for s in self.message(names.ENGINE_STATE, path).signals
+                     }.get("EngineSpeed")
+        if speed_sig is not None and speed_sig.maximum is not None and speed > speed_sig.maximum:
+            self.mistake(path + ("speed",), f"speed = {speed:g} rpm is above the DBC's "
+                         f"EngineSpeed range [{speed_sig.minimum:g}, {speed_sig.maximum:g}]", "")
             raise _Skip
         step.speed_rpm = float(speed)
         step.cycles = self.get(raw, path, "cycles", int, required=True)
@@ -766,6 +896,10 @@ class _Parser:
             raise _Skip
         if "values" in raw:
             vals = self.get(raw, path, "values", list)
+            if len(vals) > MAX_SWEEP_VALUES:
+                self.mistake(path + ("values",), f"{len(vals)} values; at most "
+                             f"{MAX_SWEEP_VALUES} are allowed", "")
+                raise _Skip
             for k, v in enumerate(vals):
                 x = self.signal_value(sig, v, path + ("values", k))
                 if x is not None:
@@ -788,10 +922,12 @@ class _Parser:
             if st <= 0 or hi < lo:
                 self.mistake(rp, "range needs step > 0 and to >= from", "")
                 raise _Skip
-            n = int(math.floor((hi - lo) / st + 1e-9)) + 1
-            if n > 10000:
-                self.mistake(rp, f"range has {n} points", "at most 10000")
+            spans = (hi - lo) / st
+            if not spans < MAX_SWEEP_VALUES:
+                self.mistake(rp, f"range has {spans + 1:.3g} points",
+                             f"at most {MAX_SWEEP_VALUES}")
                 raise _Skip
+            n = int(math.floor(spans + 1e-9)) + 1
             step.values = [lo + k * st for k in range(n)]
         command = self.get(raw, path, "command", dict, {})
         cp = path + ("command",)
@@ -898,7 +1034,7 @@ class _Parser:
             self.mistake(path + ("Cylinder",), "a stream takes cylinders from `cylinders`",
                          "`cylinders = [1, 2, 3, 4]`")
         step.rate_hz = float(self.get(raw, path, "rate", float, required=True))
-        if step.rate_hz <= 0 or step.rate_hz > 20000:
+        if not 0 < step.rate_hz <= 20000:
             self.mistake(path + ("rate",), f"rate {step.rate_hz:g} commands/s", "0 < rate <= 20000")
             raise _Skip
         if ("count" in raw) == ("duration" in raw):
@@ -906,11 +1042,16 @@ class _Parser:
                          '`duration = "60s"` or `count = 1000`')
             raise _Skip
         if "count" in raw:
-            step.count = self.get(raw, path, "count", int)
+            step.count = self.get(raw, path, "count", int, required=True)
         else:
-            step.count = int(round(self.duration(raw, path, "duration") * step.rate_hz))
+            step.count = int(round(self.duration(raw, path, "duration", required=True)
+                                   * step.rate_hz))
         if step.count < 1:
             self.mistake(path, "the stream sends no command", "")
+        elif step.count > MAX_COMMANDS:
+            self.mistake(path + ("count" if "count" in raw else "duration",),
+                         f"the stream sends {step.count} commands, more than the "
+                         f"{MAX_COMMANDS} a file may send", "see Limits in docs/scenarios.md")
         cyl = self.get(raw, path, "cylinders", list, [1])
         csig = {s.name: s for s in msg.signals}.get("Cylinder")
         for k, c in enumerate(cyl):
@@ -928,7 +1069,8 @@ class _Parser:
         name = self.get(raw, path, "message", str, required=True)
         msg = self.message(name, path + ("message",))
         step = ExpectMessageStep(i, line, label, message=name)
-        step.within_s = self.duration(raw, path, "within", 1.0)
+        step.within_s = self.duration(raw, path, "within", 1.0, maximum=MAX_WINDOW_S,
+                                      limit="the longest window")
         step.expectations = self.message_expectations(msg, raw.get("expect", {}),
                                                       path + ("expect",))
         return step
@@ -946,7 +1088,8 @@ class _Parser:
             step.frame_id = self.message(step.message, path + ("message",)).frame_id
         else:
             step.frame_id = self.get(raw, path, "id", int)
-        step.during_s = self.duration(raw, path, "during", required=True)
+        step.during_s = self.duration(raw, path, "during", required=True,
+                                      maximum=MAX_WINDOW_S, limit="the longest window")
         spec = self.get(raw, path, "count", (int, dict), required=True)
 
         class _Count:  # a unitless integer "signal" for the matcher parser
@@ -957,6 +1100,36 @@ class _Parser:
             raise _Skip
         step.count = m
         return step
+
+
+def scenario_step_commands(step) -> int:
+    """Commands ``step`` sends (as ``Scenario.planned_commands`` counts them)."""
+    return Scenario("", "", None, None, None, [step]).planned_commands()
+
+
+def least_duration_s(step, scenario: Scenario) -> float:
+    """The least time ``step`` takes to run, in s, from its waits, rates and cycles alone
+    (answers take longer); what ``MAX_DURATION_S`` limits."""
+    settle = getattr(step, "settle_s", 0.0) or 0.0
+    if isinstance(step, WaitStep):
+        return step.duration_s
+    if isinstance(step, InjectStep):
+        return step.interval_s * (step.repeat - 1)
+    if isinstance(step, EngineCycleStep):
+        firings = step.cycles * len(step.firing_order)
+        return 120.0 / step.speed_rpm / max(1, len(step.firing_order)) * firings + (
+            scenario.defaults.settle_s if step.set_engine_speed else 0.0)
+    if isinstance(step, SweepStep):
+        return settle * len(step.values) if step.message == names.ENGINE_STATE else 0.0
+    if isinstance(step, StreamStep):
+        return step.count / step.rate_hz
+    if isinstance(step, ExpectMessageStep):
+        return step.within_s
+    if isinstance(step, CountFramesStep):
+        return step.during_s
+    if isinstance(step, RawStep):
+        return step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
+    return settle  # engine_state, fault
 
 
 def parse_text(text: str, source: str = "<scenario>", db=None,
@@ -971,23 +1144,35 @@ def parse_text(text: str, source: str = "<scenario>", db=None,
     return scenario, parser.mistakes
 
 
+def _read(path: Path) -> str:
+    """The text of a scenario file; ``ScenarioError`` when it cannot be read or is larger
+    than ``MAX_FILE_BYTES`` (checked before reading it)."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError([Mistake(str(path), None, f"the file has {size} bytes, more "
+                                         f"than the {MAX_FILE_BYTES} allowed",
+                                         "see Limits in docs/scenarios.md")])
+        with path.open(encoding="utf-8") as fh:
+            return fh.read(MAX_FILE_BYTES + 1)  # it may have grown since
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([Mistake(str(path), None, f"cannot read: {exc}", "")]) from None
+
+
 def check_file(path, db=None) -> list[Mistake]:
     """Every mistake of the scenario file at ``path`` (empty list: it may be run)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        return [Mistake(str(path), None, f"cannot read: {exc}", "")]
+        text = _read(path)
+    except ScenarioError as exc:
+        return exc.mistakes
     return parse_text(text, str(path), db, path.parent)[1]
 
 
 def load_scenario(path, db=None) -> Scenario:
     """The scenario at ``path``; raises ``ScenarioError`` listing every mistake."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError([Mistake(str(path), None, f"cannot read: {exc}", "")]) from None
+    text = _read(path)
     scenario, mistakes = parse_text(text, str(path), db, path.parent)
     if mistakes:
         raise ScenarioError(mistakes)

@@ -134,7 +134,13 @@ def load_database(path: str | os.PathLike | None = None) -> cantools.database.ca
         mtime = os.stat(path).st_mtime_ns
     except FileNotFoundError:
         raise FileNotFoundError(f"DBC file {path!r} does not exist") from None
-    return _load_cached(path, mtime)
+    try:
+        return _load_cached(path, mtime)
+    except (cantools.database.errors.Error, UnicodeDecodeError) as exc:
+        # Not a DBC: one line naming the file (cantools quotes the offending text).
+        detail = " ".join(str(exc).split())
+        raise ValueError(f"{path} is not a readable DBC file: "
+                         f"{detail[:120]}{'...' if len(detail) > 120 else ''}") from None
 
 
 def _is_whole(x: float) -> bool:
