@@ -25,7 +25,14 @@ _NUMBER_UNIT = re.compile(r"^\s*(" + NUMBER + r")\s*([a-zA-Zµ%]*)\s*$")
 MAX_TEXT_LENGTH = 64
 
 
-def _parse(text: str, units: dict[str, float], kind: str) -> float:
+#: Magnitudes beyond any value vinjector takes (zero is allowed): a value outside is a typo
+#: or an attack (``1e-300s`` as a sample interval), refused here for every command at once.
+DURATION_MAGNITUDE_S = (1e-12, 1e9)      # 1 ps to 30 years
+PRESSURE_MAGNITUDE_PA = (1e-3, 1e12)     # 0.01 mbar to 10 million bar
+
+
+def _parse(text: str, units: dict[str, float], kind: str,
+           magnitude: tuple[float, float] | None = None) -> float:
     allowed = ", ".join(units)
     text = str(text)
     if len(text) > MAX_TEXT_LENGTH:
@@ -43,17 +50,21 @@ def _parse(text: str, units: dict[str, float], kind: str) -> float:
     value = float(number) * scale
     if not math.isfinite(value):
         raise UsageError(f"{kind} {text!r} is not finite")
+    if magnitude is not None and value != 0 and not magnitude[0] <= abs(value) <= magnitude[1]:
+        si = "s" if units is DURATION_UNITS_S else "Pa"
+        raise UsageError(f"{kind} {text!r} is beyond any {kind} vinjector takes (magnitude "
+                         f"{magnitude[0]:g} to {magnitude[1]:g} {si}, or 0)")
     return value
 
 
 def parse_duration_s(text: str) -> float:
     """``"5ms"`` -> 0.005."""
-    return _parse(text, DURATION_UNITS_S, "duration")
+    return _parse(text, DURATION_UNITS_S, "duration", DURATION_MAGNITUDE_S)
 
 
 def parse_pressure_pa(text: str) -> float:
     """``"500bar"`` -> 5e7."""
-    return _parse(text, PRESSURE_UNITS_PA, "pressure")
+    return _parse(text, PRESSURE_UNITS_PA, "pressure", PRESSURE_MAGNITUDE_PA)
 
 
 def parse_fraction(text: str) -> float:

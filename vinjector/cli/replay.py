@@ -118,6 +118,10 @@ def _to_bus(args) -> int:
         raise UsageError(f"--wait {args.wait} must be 0 to {MAX_WAIT_S:g} seconds")
     if args.bitrate is not None and not 0 < args.bitrate <= 20_000_000:
         raise UsageError(f"--bitrate {args.bitrate} is not a CAN bitrate (1 to 20000000 bit/s)")
+    if args.dbc is not None:
+        from vinjector.log.replay import device_sent_ids
+
+        device_sent_ids(args.dbc)  # a --dbc that is not a DBC is refused, used or not
     frames = recorded_frames(args.file, dbc=args.dbc, all_frames=args.all_frames, ids=args.ids)
     if not frames:
         print(f"{args.file}: no frames to play", file=sys.stderr)

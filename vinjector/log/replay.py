@@ -301,7 +301,7 @@ def recorded_frames(
         topics = [S.TOPIC_RX] if device_log and not all_frames else [S.TOPIC_RX, S.TOPIC_TX]
         for m in log.messages(topics):
             try:
-                msg = S.frame_message(require_dict(p, m))
+                msg = S.frame_message(_frame_fields(require_dict(p, m)))
                 ts = msg.timestamp
                 if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts):
                     raise TypeError(f"timestamp {ts!r} is not a finite number")
@@ -329,6 +329,18 @@ def recorded_frames(
         return []
     t0 = out[0][0]
     return [PlayedFrame(t - t0, msg) for t, msg in out]
+
+
+def _frame_fields(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` if its ID and length are integers a CAN frame can have (``can.Message`` with
+    ``check=False``, as a replay must use for spoilt frames, takes anything)."""
+    for key, high in (("arbitration_id", 0x1FFFFFFF), ("dlc", 64)):
+        v = d.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
+            raise ValueError(f"{key} = {json.dumps(v)[:40]} is not an integer 0..{high:#x}")
+    if not isinstance(d.get("data"), list) or len(d["data"]) > 64:
+        raise ValueError("data is not an array of at most 64 bytes")
+    return d
 
 
 def _python_can_frames(path: str) -> list[tuple[float, can.Message]]:
