@@ -452,7 +452,8 @@ for name, (argv, expect) in ARGUMENTS.items():
                                                               ("/can/rx", frame(timestamp=2.0))],
                                                              [("vinjector.device", {})]),
                                "bad.dbc": "garbage\n"},
-         expect=expect, sub=name in ("shot-et-redos", "map-range-1e300"))  # an argv of 800 kB: in-process only
+         # (map-list-200000 is in-process only: an 800 kB argument is beyond execve's limit)
+         expect=expect, sub=name in ("shot-et-redos", "map-range-1e300"))
 
 
 # ------------------------------------------------------------------ the test

@@ -105,3 +105,16 @@ def test_report_counts_rejections_decided_at_simulation_time(tmp_path, capsys):
     assert main(["report", str(path)]) == 0
     out = capsys.readouterr().out
     assert re.search(r"OUT_OF_RANGE\s+3\s", out) and re.search(r"OVERLOAD\s+1\s", out)
+
+
+def test_a_chunk_larger_than_the_reader_takes_is_refused(device_log, monkeypatch):
+    # A chunk index claiming more than MAX_CHUNK_BYTES would make the reader decompress
+    # that much; the limit is lowered here so that the real log's chunks exceed it.
+    import pytest
+
+    from vinjector.errors import UsageError
+    from vinjector.log import reader
+
+    monkeypatch.setattr(reader, "MAX_CHUNK_BYTES", 1000)
+    with pytest.raises(UsageError, match="larger than the 1000 bytes read"):
+        analyse(device_log)
