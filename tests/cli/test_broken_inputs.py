@@ -245,6 +245,23 @@ SCENARIOS = {
     "raw-dlc-100": (scenario('kind = "raw"\nid = 256\ndata = "00"\ndlc = 100'), "dlc 100"),
     "only-on-unknown": (scenario('kind = "wait"\nduration = "1ms"\nonly_on = "nope"'),
                         "unknown python-can interface"),
+    "raw-id-negative": (scenario('kind = "raw"\nid = -1\ndata = "00"'), "is not a CAN ID"),
+    "raw-id-huge": (scenario('kind = "raw"\nid = 99999999999\ndata = "00"'), "not a CAN ID"),
+    "raw-counter-99": (scenario(ENGINE, 'kind = "raw"\nmessage = "ECU_InjectionCmd"\n'
+                                'Cylinder = 1\nPulseType = "MAIN"\nEnergizingTime = 100\n'
+                                "counter = 99"), "4-bit alive counter"),
+    "raw-crc-999": (scenario(ENGINE, 'kind = "raw"\nmessage = "ECU_InjectionCmd"\n'
+                             'Cylinder = 1\nPulseType = "MAIN"\nEnergizingTime = 100\n'
+                             "crc = 999"), "is not a byte"),
+    "raw-100-bytes": (scenario('kind = "raw"\nid = 256\ndata = "' + "00" * 100 + '"'),
+                      "do not fit a classic CAN frame"),
+    "raw-signal-beyond-bits": (scenario(ENGINE, 'kind = "raw"\nmessage = "ECU_InjectionCmd"\n'
+                                        'Cylinder = 99\nPulseType = "MAIN"\n'
+                                        "EnergizingTime = 100"), "does not fit its 4 bits"),
+    "count-frames-id-negative": (scenario('kind = "count_frames"\nid = -5\nduring = "10ms"\n'
+                                          "count = 0"), "is not a CAN ID"),
+    "dwell-beyond-start-delay": (scenario(ENGINE, cycle(speed="1", order="[1]").replace(
+        '"800us" }', '"800us", dwell = "2s" }')), "beyond StartDelay's maximum"),
     "rel-inf": (scenario(ENGINE, INJECT + "\nexpect = { Quantity = { approx = 1, rel = inf } }"),
                 "relative tolerance"),
 }

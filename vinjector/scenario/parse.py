@@ -143,6 +143,18 @@ def _is_integer_signal(sig) -> bool:
             and float(scale).is_integer() and float(offset).is_integer())
 
 
+def _fits_raw_bits(sig, value: float) -> bool:
+    """Whether ``value`` encodes into ``sig``'s bits (a `raw` step may leave the DBC range,
+    not the frame)."""
+    length, scale = getattr(sig, "length", None), getattr(sig, "scale", None)
+    if not isinstance(length, int) or not scale or getattr(sig, "is_float", False):
+        return True
+    raw = round((value - sig.offset) / scale)
+    if getattr(sig, "is_signed", False):
+        return -(1 << (length - 1)) <= raw < (1 << (length - 1))
+    return 0 <= raw < (1 << length)
+
+
 def _type_name(value: Any) -> str:
     return {
         bool: "a boolean",
@@ -299,6 +311,10 @@ class _Parser:
             self.mistake(path, f"{sig.name} = {value:g} is not a whole number"
                          + (f" of {sig.scale:g} {unit}".rstrip() if sig.scale != 1 else ""),
                          f"{sig.name} is an integer signal")
+            return None
+        if sent and not check_range and not _fits_raw_bits(sig, value):
+            self.mistake(path, f"{sig.name} = {value:g}{' ' + unit if unit else ''} does not fit its "
+                         f"{sig.length} bits, even out of range", "")
             return None
         if check_range and sig.minimum is not None and sig.maximum is not None:
             if not (sig.minimum - 1e-9 <= value <= sig.maximum + 1e-9):
@@ -867,6 +883,19 @@ class _Parser:
                 self.mistake(path + ("pattern",), f"the pattern lasts {span:.0f} us but each "
                              f"firing has only {slot_us:.0f} us at {step.speed_rpm:g} rpm",
                              "shorten pulses/dwell or lower the speed")
+        delay_sig = {s.name: s for s in msg.signals}.get("StartDelay")
+        if step.pattern and delay_sig is not None and delay_sig.maximum is not None:
+            # Each pulse goes out at the firing with its start as StartDelay (as the runner
+            # sends it): the last one must still be within the signal's range.
+            start = step.start_delay_us
+            for p in step.pattern:
+                start += p.dwell_us
+                if start > delay_sig.maximum:
+                    self.mistake(path + ("pattern",), f"a pulse starts {start:.0f} us after "
+                                 f"its firing, beyond StartDelay's maximum "
+                                 f"{delay_sig.maximum:g} us", "shorten dwell or start_delay")
+                    break
+                start += p.signals.get("EnergizingTime", 0.0)
         return step
 
     def step_sweep(self, i, line, label, raw, path):
@@ -996,11 +1025,16 @@ class _Parser:
         if isinstance(crc, str) and crc not in ("good", "bad"):
             self.mistake(path + ("crc",), f"unknown crc {crc!r}", 'expected "good", "bad" or a '
                          "byte value")
+        elif isinstance(crc, int) and not 0 <= crc <= 255:
+            self.mistake(path + ("crc",), f"crc = {crc} is not a byte", "0 to 255")
         step.crc = crc
         counter = self.get(raw, path, "counter", (str, int), "next")
         if isinstance(counter, str) and counter not in ("next", "repeat", "jump"):
             self.mistake(path + ("counter",), f"unknown counter {counter!r}",
                          _suggest(counter, ["next", "repeat", "jump"]) + " (or an integer)")
+        elif isinstance(counter, int) and not 0 <= counter <= 15:
+            self.mistake(path + ("counter",), f"counter = {counter} does not fit the 4-bit "
+                         "alive counter", "0 to 15 (15 is never valid)")
         step.counter = counter
         dlc = self.get(raw, path, "dlc", int, None)
         if dlc is not None and not 0 <= dlc <= 64:
@@ -1008,6 +1042,16 @@ class _Parser:
         step.dlc = dlc
         for key in ("extended", "remote", "fd", "error_frame"):
             setattr(step, key, self.get(raw, path, key, bool, False))
+        if step.frame_id is not None:
+            top = 0x1FFFFFFF if step.extended else 0x7FF
+            if not 0 <= step.frame_id <= top:
+                self.mistake(path + ("id",), f"id {step.frame_id} is not a CAN ID of "
+                             f"{29 if step.extended else 11} bits (0 to {top:#x})",
+                             "`extended = true` for 29-bit IDs")
+        if step.data is not None and len(step.data) > (64 if step.fd else 8):
+            self.mistake(path + ("data",), f"{len(step.data)} data bytes do not fit a "
+                         f"{'CAN FD' if step.fd else 'classic CAN'} frame",
+                         "at most 8 bytes (64 with `fd = true`)")
         is_cmd = step.message == names.COMMAND or (
             step.frame_id is not None and step.frame_id == self._cmd_id())
         step.expect = self.reply_expect(raw.get("expect", {}), path + ("expect",))
@@ -1087,7 +1131,10 @@ class _Parser:
             step.message = self.get(raw, path, "message", str)
             step.frame_id = self.message(step.message, path + ("message",)).frame_id
         else:
-            step.frame_id = self.get(raw, path, "id", int)
+            step.frame_id = self.get(raw, path, "id", int, required=True)
+            if not 0 <= step.frame_id <= 0x1FFFFFFF:
+                self.mistake(path + ("id",), f"id {step.frame_id} is not a CAN ID",
+                             "0 to 0x1fffffff")
         step.during_s = self.duration(raw, path, "during", required=True,
                                       maximum=MAX_WINDOW_S, limit="the longest window")
         spec = self.get(raw, path, "count", (int, dict), required=True)

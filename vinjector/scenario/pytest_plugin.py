@@ -49,8 +49,12 @@ def pytest_collect_file(file_path: Path, parent):
     if file_path.parent.name != "scenarios" and not _named_on_command_line(parent.config,
                                                                            file_path):
         return None
+    from vinjector.scenario.parse import MAX_FILE_BYTES
+
     try:
-        head = file_path.read_text(encoding="utf-8", errors="replace")
+        # No more than a scenario may have: a larger file is collected and then refused.
+        with file_path.open(encoding="utf-8", errors="replace") as fh:
+            head = fh.read(MAX_FILE_BYTES + 1)
     except OSError:
         return None
     if not _SCENARIO_MARK.search(head):
@@ -90,17 +94,9 @@ def _headline(report) -> str:
 
 
 def _planned_seconds(scenario) -> float:
-    from vinjector.scenario.model import EngineCycleStep, StreamStep, WaitStep
+    from vinjector.scenario.parse import least_duration_s
 
-    total = 0.0
-    for s in scenario.steps:
-        if isinstance(s, StreamStep):
-            total += s.count / s.rate_hz
-        elif isinstance(s, WaitStep):
-            total += s.duration_s
-        elif isinstance(s, EngineCycleStep):
-            total += s.cycles * 120.0 / s.speed_rpm
-    return total
+    return sum(least_duration_s(step, scenario) for step in scenario.steps)
 
 
 class ScenarioItem(pytest.Item):
