@@ -287,6 +287,8 @@ case("scenario-check-bad-dbc", "scenario check s.toml --dbc bad.dbc",
 case("scenario-run-bad-dbc", "scenario run s.toml --dbc bad.dbc",
      {"s.toml": scenario('kind = "wait"\nduration = "1ms"'), "bad.dbc": bytes(range(256))},
      expect="not a readable DBC")
+case("scenario-run-bad-interface", "scenario run s.toml --interface nope",
+     {"s.toml": scenario('kind = "wait"\nduration = "1ms"')}, expect="not a python-can interface")
 case("scenario-no-files", "scenario check", expect="required")
 case("scenario-no-action", "scenario", expect="required")
 
@@ -314,6 +316,10 @@ for name in ("truncated-7", "random", "null-shot"):
          {"run.mcap": data}, expect=expect if name != "null-shot" else "",
          code=2 if name != "null-shot" else 1, lines=1)
 
+FULL_TRACE = {"start_time_ns": 5, "time_ns": [0, 1, 2], "voltage_mv": [1, 2, 3],
+              "current_ma": [1, 2, 3], "armature_lift_nm": [0, 0, 0],
+              "chamber_pressure_kpa": [1, 1, 1], "needle_lift_nm": [0, 0, 0],
+              "injection_rate_mg_per_s": [0, 0, 0], "quantity_ug": [0, 0, 0]}
 REPORT_RECORDS = {
     "command-string": ([("/injector/1/command", "x")], "expected a JSON object"),
     "command-status-5": ([("/injector/1/command", {"status": 5})], "status must be a string"),
@@ -325,8 +331,11 @@ REPORT_RECORDS = {
                              "quantity_mg must be a number"),
     "shot-nan": ([("/injector/1/shot", b'{"quantity_mg": NaN}')], "is not a finite number"),
     "trace-ragged": ([("/injector/1/shot", {"start_time_ns": 5, "has_trace": True}),
-                      ("/injector/1/trace", {"start_time_ns": 5, "time_ns": [0, 1, 2],
-                                             "voltage_mv": [1]})], "different lengths"),
+                      ("/injector/1/trace", dict(FULL_TRACE, voltage_mv=[1]))],
+                     "different lengths"),
+    "trace-partial": ([("/injector/1/shot", {"start_time_ns": 5, "has_trace": True}),
+                       ("/injector/1/trace", {"start_time_ns": 5, "time_ns": [0, 1]})],
+                      "the trace lacks"),
     "trace-strings": ([("/injector/1/shot", {"start_time_ns": 5, "has_trace": True}),
                        ("/injector/1/trace", {"start_time_ns": 5, "time_ns": ["a"]})],
                       "array of numbers"),

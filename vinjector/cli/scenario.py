@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from vinjector.errors import UsageError
+
 
 def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -87,6 +89,12 @@ def run_cmd(args) -> int:
         write_junit,
     )
 
+    if args.interface is not None:
+        import can
+
+        if args.interface not in can.interfaces.VALID_INTERFACES:
+            raise UsageError(f"--interface {args.interface!r} is not a python-can interface "
+                             f"(one of: {', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
     db = load_database(args.dbc)
     # Every file is checked before anything is sent.
     scenarios = []

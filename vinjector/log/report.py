@@ -20,6 +20,7 @@ from vinjector.log import schema as S
 from vinjector.log.reader import LogFile, LogRecordError, bad_record, require_dict
 
 MAX_TRACES_PER_INJECTOR = 8
+MAX_TRACE_FIGURES = 8  # injectors plotted, as many as a device has (the tables list all)
 
 
 @dataclass
@@ -173,7 +174,7 @@ class _Record:
         for field_ in S.TRACE_STORED:
             v = self.d.get(field_)
             if v is None:
-                continue
+                raise self.bad(f"the trace lacks {field_}")
             if not isinstance(v, list) or not all(
                     isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
                 raise self.bad(f"{field_} must be an array of numbers")
@@ -414,9 +415,10 @@ def figures(rep: LogReport) -> list[tuple[str, str]]:
     import matplotlib.pyplot as plt
 
     out: list[tuple[str, str]] = []
-    for n, s in sorted(rep.injectors.items()):
-        if not s.traces:
-            continue
+    with_traces = [(n, s) for n, s in sorted(rep.injectors.items()) if s.traces]
+    # One figure per injector, for at most MAX_TRACE_FIGURES (a damaged log can name
+    # millions of injectors; each figure costs about a second).
+    for n, s in with_traces[:MAX_TRACE_FIGURES]:
         fig, axes = plt.subplots(4, 2, figsize=(11, 11), sharex=True)
         flat = axes.ravel()
         for ax, (name, label, scale) in zip(flat, TRACE_PANELS):
@@ -437,7 +439,8 @@ def figures(rep: LogReport) -> list[tuple[str, str]]:
     if any(s.shots for s in rep.injectors.values()):
         fig, ax = plt.subplots(figsize=(11, 4))
         t0 = rep.first_ns or 0
-        for n, s in sorted(rep.injectors.items()):
+        shooting = [(n, s) for n, s in sorted(rep.injectors.items()) if s.shots]
+        for n, s in shooting[:MAX_TRACE_FIGURES]:
             if s.shots:
                 ax.plot((np.asarray(s.times_ns) - t0) / 1e9, s.quantity_mg, ".", ms=4, label=f"injector {n}")
         ax.set_xlabel("time in log [s]")
@@ -447,7 +450,7 @@ def figures(rep: LogReport) -> list[tuple[str, str]]:
         out.append(("Quantity over time", _png(fig)))
 
         fig, ax = plt.subplots(figsize=(11, 4))
-        for n, s in sorted(rep.injectors.items()):
+        for n, s in shooting[:MAX_TRACE_FIGURES]:
             if s.shots:
                 sc = ax.scatter(s.energizing_time_us, s.quantity_mg, c=s.rail_pressure_bar, s=12,
                                 cmap="viridis", marker="os^vD<>p"[(n - 1) % 8], label=f"injector {n}")
