@@ -386,3 +386,45 @@ def test_line_map_follows_tables_arrays_and_inline_tables():
 def test_line_map_gives_up_quietly_on_broken_text():
     for text in ("a = {", "a = [1,", "[[x", "= 3", 'a = """abc'):
         LineMap(text)  # must not hang or raise
+
+
+ENGINE_STEP = '[[steps]]\nkind = "engine_state"\nRailPressure = "500bar"\n'
+
+
+@pytest.mark.parametrize("step", [
+    # At the limits, not beyond: what a real test may ask for is still accepted.
+    'kind = "stream"\nPulseType = "MAIN"\nEnergizingTime = "1ms"\nrate = 1000\n'
+    'duration = "86000s"',                                    # a 24 h soak at 1,000/s
+    'kind = "inject"\nCylinder = 1\nPulseType = "MAIN"\nEnergizingTime = "1ms"\n'
+    'repeat = 10000',
+    'kind = "engine_cycle"\nfiring_order = [1, 3, 4, 2]\nspeed = 800\ncycles = 500000\n'
+    'pattern = [{ PulseType = "MAIN", EnergizingTime = "800us" }]',   # 20.8 h
+    'kind = "wait"\nduration = "86000s"',
+    'kind = "count_frames"\nmessage = "VINJ_Status"\nduring = "600s"\ncount = { min = 1 }',
+    'kind = "raw"\nid = 0x1FFFFFFF\nextended = true\ndata = "00"',
+    'kind = "raw"\nid = 256\nfd = true\ndata = "' + "00" * 64 + '"',
+])
+def test_limits_leave_real_use_alone(step, db):
+    _, mistakes = parse(ENGINE_STEP + "[[steps]]\n" + step + "\n", db)
+    assert mistakes == []
+
+
+def test_limits_add_up_over_the_file(db):
+    # Each step alone is within its limits; the file is not.
+    wait = '[[steps]]\nkind = "wait"\nduration = "50000s"\n'
+    _, mistakes = parse(wait * 2, db)
+    assert len(mistakes) == 1 and "longer than the 24 h allowed" in mistakes[0].message
+    stream = ('[[steps]]\nkind = "stream"\nPulseType = "MAIN"\nEnergizingTime = "1ms"\n'
+              'rate = 20000\ncount = 60000000\n')
+    _, mistakes = parse(ENGINE_STEP + stream * 2, db)
+    assert any("more than the 100000000 allowed" in m.message for m in mistakes)
+
+
+def test_file_size_is_refused_before_reading(tmp_path, db):
+    from vinjector.scenario.parse import MAX_FILE_BYTES
+
+    path = tmp_path / "big.toml"
+    with path.open("w") as fh:
+        fh.truncate(MAX_FILE_BYTES + 1)  # sparse: nothing is written or read
+    (mistake,) = check_file(path, db=db)
+    assert f"more than the {MAX_FILE_BYTES} allowed" in mistake.message
