@@ -303,7 +303,8 @@ def recorded_frames(
             try:
                 msg = S.frame_message(_frame_fields(require_dict(p, m)))
                 ts = msg.timestamp
-                if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts):
+                if (isinstance(ts, bool) or not isinstance(ts, (int, float))
+                        or not math.isfinite(ts)):
                     raise TypeError(f"timestamp {ts!r} is not a finite number")
             except LogRecordError:
                 raise

@@ -313,8 +313,9 @@ class _Parser:
                          f"{sig.name} is an integer signal")
             return None
         if sent and not check_range and not _fits_raw_bits(sig, value):
-            self.mistake(path, f"{sig.name} = {value:g}{' ' + unit if unit else ''} does not fit its "
-                         f"{sig.length} bits, even out of range", "")
+            shown = f"{value:g} {unit}".rstrip()
+            self.mistake(path, f"{sig.name} = {shown} does not fit its {sig.length} bits, "
+                         "even out of range", "")
             return None
         if check_range and sig.minimum is not None and sig.maximum is not None:
             if not (sig.minimum - 1e-9 <= value <= sig.maximum + 1e-9):
