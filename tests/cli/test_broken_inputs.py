@@ -354,6 +354,11 @@ VERIFY_RECORDS = {
     "start-string": ({"start_time_ns": "1", "inputs": {}, "result": {}}, "start_time_ns"),
     "result-deep": ({"start_time_ns": 1, "inputs": {}, "result": json.loads(
         "[" * 50 + "]" * 50)}, "result must be a JSON object"),
+    "trace-1e7-samples": ({"start_time_ns": 1, "inputs": {"energizing_time_s": 1e-3,
+                                                          "rail_pressure_pa": 5e7,
+                                                          "sample_interval_s": 1e-7,
+                                                          "duration_s": 1.0}, "result": {}},
+                          "more than the 1000000 re-run"),
     "inputs-deep": ({"start_time_ns": 1, "inputs": {"a": json.loads("[" * 50 + "]" * 50)},
                      "result": {}}, "nests deeper"),
 }
@@ -418,6 +423,8 @@ ARGUMENTS = {
     "shot-sample-1s": (f"{SHOT} --sample 1s", "--sample 1 s is outside"),
     "shot-duration-1e-300s": (f"{SHOT} --duration 1e-300s", "beyond any duration"),
     "shot-duration-1e9s": (f"{SHOT} --duration 1e9s", "outside the model's range"),
+    "shot-trace-1e7-samples": (f"{SHOT} --duration 1s --sample 0.1us --csv t.csv",
+                               "more than the 1000000 allowed"),
     "shot-et-nan": ("shot --et nan --rail 500bar", "not a number with a unit"),
     "shot-et-inf": ("shot --et 1e400ms --rail 500bar", "not finite"),
     "shot-et-bare": ("shot --et 1 --rail 500bar", "has no unit"),
@@ -479,7 +486,8 @@ for name, (argv, expect) in ARGUMENTS.items():
                                                              [("vinjector.device", {})]),
                                "bad.dbc": "garbage\n"},
          # (map-list-200000 is in-process only: an 800 kB argument is beyond execve's limit)
-         expect=expect, sub=name in ("shot-et-redos", "map-range-1e300"))
+         expect=expect,
+         sub=name in ("shot-et-redos", "map-range-1e300", "shot-trace-1e7-samples"))
 
 
 # ------------------------------------------------------------------ the test

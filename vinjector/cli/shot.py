@@ -8,6 +8,10 @@ from vinjector.cli._common import (add_params_argument, duration_arg, params_fro
                                    pressure_arg, print_json, table)
 
 
+#: The longest trace drawn or written: a million samples take about 300 MB and 10 s.
+MAX_TRACE_SAMPLES = 1_000_000
+
+
 def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
         "shot", help="simulate one injection",
@@ -39,7 +43,7 @@ def add_subparser(subparsers) -> None:
 def run(args) -> int:
     from vinjector.errors import UsageError
     from vinjector.physics import simulate_shot
-    from vinjector.physics.shot import SAMPLE_INTERVAL_RANGE_S
+    from vinjector.physics.shot import SAMPLE_INTERVAL_RANGE_S, SETTLE_WINDOW_S
 
     # Checked even when no trace is asked for: a value that would be refused with --csv
     # is not silently accepted without it.
@@ -52,6 +56,12 @@ def run(args) -> int:
     if duration is None and args.plot:
         duration = max(15e-3, args.et + 10e-3)
     want_trace = bool(args.plot or args.csv or args.log)
+    if want_trace:
+        span = duration if duration is not None else args.et + SETTLE_WINDOW_S
+        if span / args.sample > MAX_TRACE_SAMPLES:
+            raise UsageError(f"a trace of {span:g} s at --sample {args.sample:g} s has "
+                             f"{span / args.sample:.3g} samples, more than the "
+                             f"{MAX_TRACE_SAMPLES} allowed (about 300 MB); sample less often")
     result = simulate_shot(args.et, args.rail, params, solver=args.solver,
                            supply_voltage_v=args.supply, fuel_temperature_c=args.fuel_temp,
                            sample_interval_s=args.sample if want_trace else None,

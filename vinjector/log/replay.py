@@ -210,6 +210,7 @@ def verify(
                           f"no usable parameters logged for injector {injector}"))
             bad_keys.add(key)
         else:
+            _check_trace_size(log.path, m, inputs)
             try:
                 rerun = simulate_shot(**inputs, params=params[injector])
             except Exception as exc:  # noqa: BLE001 - reported as a mismatch
@@ -237,6 +238,26 @@ def verify(
     if not log.complete:
         report.notes.append("the file has no summary (writer killed?): verified what was readable")
     return report
+
+
+#: The longest trace re-run: the device samples at 10 us for some 30 ms (3,000 samples).
+MAX_TRACE_SAMPLES = 1_000_000
+
+
+def _check_trace_size(path: str, m, inputs: dict[str, Any]) -> None:
+    """Refuse inputs that would re-run a trace of more than ``MAX_TRACE_SAMPLES`` samples
+    (the model allows 1 s at 0.1 us: 10 million, some 3 GB)."""
+    from vinjector.physics.shot import SETTLE_WINDOW_S
+
+    dt, span = inputs.get("sample_interval_s"), inputs.get("duration_s")
+    if span is None:
+        span = inputs.get("energizing_time_s", 0.0)
+        if isinstance(span, (int, float)) and not isinstance(span, bool):
+            span += SETTLE_WINDOW_S
+    numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (dt, span))
+    if numbers and dt > 0 and span / dt > MAX_TRACE_SAMPLES:
+        raise bad_record(path, m, f"its trace would have {span / dt:.3g} samples, more than "
+                         f"the {MAX_TRACE_SAMPLES} re-run")
 
 
 def _shot_or_trace(path: str, m, kind: str, traces: bool) -> dict[str, Any]:
