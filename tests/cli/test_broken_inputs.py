@@ -148,6 +148,8 @@ case("params-deep", "shot --et 1ms --rail 500bar --params p.toml", {"p.toml": "[
      + nested(5000)}, expect="nested too deeply", sub=True)
 case("params-big", "validate --params p.toml", {"p.toml": lambda: "[meta]\n" + "# x\n" * 600_000},
      expect="more than the 1000000", sub=True)
+case("params-dev-zero", "shot --et 1ms --rail 500bar --params /dev/zero",
+     expect="more than the 1000000", sub=True)
 case("params-missing", "shot --et 1ms --rail 500bar --params nope.toml",
      expect="No such file")
 case("params-directory", "shot --et 1ms --rail 500bar --params .", expect="Is a directory")

@@ -243,12 +243,14 @@ class InjectorParameters:
         path = Path(path)
         with path.open("rb") as fh:
             # A parameter file is a few kB; a huge one is a mistake (and slow to parse).
-            size = os.fstat(fh.fileno()).st_size
-            if size > MAX_TOML_BYTES:
-                raise ValueError(f"{path}: {size} bytes, more than the {MAX_TOML_BYTES} a "
-                                 "parameter file may have")
+            # Read no more than that: /dev/zero has size 0 and no end.
+            data = fh.read(MAX_TOML_BYTES + 1)
+            if len(data) > MAX_TOML_BYTES:
+                size = max(len(data), os.fstat(fh.fileno()).st_size)
+                raise ValueError(f"{path}: {size} bytes or more, more than the "
+                                 f"{MAX_TOML_BYTES} a parameter file may have")
             try:
-                doc = tomllib.load(fh)
+                doc = tomllib.loads(data.decode("utf-8"))
             except RecursionError:  # tomllib recurses once per level of nesting
                 raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
             except tomllib.TOMLDecodeError as exc:
