@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -277,8 +278,17 @@ class InjectorParameters:
         ``base``; ``[injector]`` (a preset's description) and ``[meta]`` are free text."""
         path = Path(path)
         with path.open("rb") as fh:
+            # A parameter file is a few kB; a huge one is a mistake (and slow to parse).
+            # Read no more than that: /dev/zero has size 0 and no end.
+            data = fh.read(MAX_TOML_BYTES + 1)
+            if len(data) > MAX_TOML_BYTES:
+                size = max(len(data), os.fstat(fh.fileno()).st_size)
+                raise ValueError(f"{path}: {size} bytes or more, more than the "
+                                 f"{MAX_TOML_BYTES} a parameter file may have")
             try:
-                doc = tomllib.load(fh)
+                doc = tomllib.loads(data.decode("utf-8"))
+            except RecursionError:  # tomllib recurses once per level of nesting
+                raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
             except tomllib.TOMLDecodeError as exc:
                 raise ValueError(f"{path}: not valid TOML: {exc}") from None
             except UnicodeDecodeError:
@@ -372,6 +382,7 @@ def _unknown_message(names: list[str]) -> str:
 
 
 TOML_TABLES = ("meta", "injector", "parameters", "sources")
+MAX_TOML_BYTES = 1_000_000  # of a parameter file
 DEFAULT_PRESET = "paper"
 
 
