@@ -273,7 +273,8 @@ def test_kernel_filters_where_the_interface_has_them(monkeypatch):
     finally:
         b.shutdown()
     ids = sorted(f["can_id"] for f in applied[-1])
-    assert ids == [0x100, 0x110, 0x300]
+    # its three receive IDs, and its own five (to hear a second device answering there)
+    assert ids == [0x100, 0x110, 0x180, 0x181, 0x190, 0x191, 0x192, 0x300]
     assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in applied[-1])
 
 

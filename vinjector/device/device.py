@@ -4,17 +4,33 @@
 ``TEST_FaultControl``), simulates every accepted command with one ``vinjector.Injector``
 per cylinder, answers every command exactly once with ``VINJ_InjectionResult`` +
 ``VINJ_InjectionResult2`` (OK or the reason), and sends ``VINJ_Status`` + ``VINJ_Status2``
-every 100 ms. See ``docs/device.md`` and the DBC's comments for the contract.
+(+ ``VINJ_Status3``) every 100 ms. See ``docs/device.md`` and the DBC's comments for the
+contract.
 
-Threads: a receiver (checks, decodes, answers rejections at once, queues accepted
-commands) and a timer (the cyclic status, and in ``realtime`` timing the results at their
-due time). With one in-process worker (the default) the receiver also simulates: it takes
-every frame already waiting on the bus into its queue, then simulates the oldest queued
-command, so a command costs no hand-off between threads (two Python threads handing work
-to each other across CPUs pay for it in GIL traffic: measured here, it doubled the CPU time
-per command). With ``workers > 1`` or ``simulation="process"`` each worker is a thread of
-its own. Queues are bounded: a command that finds ``queue_limit`` commands waiting, or
-``max_in_flight`` results pending, is answered OVERLOAD.
+Threads: a receiver, a simulation worker per ``workers`` and a timer (the cyclic status,
+and in ``realtime`` timing the results at their due time).
+
+The receiver reads the bus in batches (``bus.FrameIO``: udp_multicast and socketcan
+straight from the socket, no ``can.Message`` per frame), checks and decodes each frame
+without building dicts (``MessageSpec.checked_unpacker``; a frame that fails a check goes
+through ``Codec.decode`` for its reason), answers rejections at once (OVERLOAD, too, when
+the queue is full: a cheap answer, so a flood is shed as fast as it arrives) and queues
+accepted commands. It never reads more than ``RX_BATCH`` frames before it looks at the
+queue again, so a flood cannot keep a queued command waiting.
+
+With one in-process worker (the default) the receiver also simulates a queued command
+itself when the worker is idle and nothing else is waiting: no hand-off between threads per
+command at ordinary rates (two Python threads handing work to each other cost a wake-up and
+the GIL's trip across CPUs each time). When commands queue up, it wakes the worker, which
+simulates while the receiver goes on reading: the solver's integration runs without the
+GIL (numba ``nogil``), so receiving and simulating use both cores. One lock per worker
+makes "take the oldest queued command and simulate it" one step, whichever thread does it,
+so each injector's pulses keep their order.
+
+Queues are bounded in length and in time: a command that finds ``queue_limit`` commands
+waiting, or ``max_in_flight`` results pending, is answered OVERLOAD at once; one that has
+waited ``queue_wait_s`` since its reception when its turn comes is answered OVERLOAD
+instead of being simulated.
 """
 
 from __future__ import annotations
@@ -33,7 +49,17 @@ from typing import Any
 
 import can
 
-from vinjector.device.bus import bus_config, open_bus, supports_kernel_filters
+from vinjector.device.bus import (
+    ERROR,
+    EXTENDED,
+    FD,
+    REMOTE,
+    FrameIO,
+    bus_config,
+    message_of,
+    open_bus,
+    supports_kernel_filters,
+)
 from vinjector.device.injectors import fault_is_reported, injector_fault, injector_parameters
 from vinjector.device.simulation import BACKENDS, make_backends
 from vinjector.log.recorder import Recorder
@@ -46,6 +72,7 @@ from vinjector.wire import (
     RESULT2,
     STATUS,
     STATUS2,
+    STATUS3,
     AliveCounter,
     Codec,
     CounterChecker,
@@ -67,6 +94,15 @@ STATUS_PERIOD_S = 0.100
 TIMESTAMP_TRUST_S = 1.0
 SEND_RETRIES = 20
 REST_AFTER_S = 0.5
+# Frames the receiver reads before it looks at its queue again.
+RX_BATCH = 64
+# How long DeviceState stays SECOND_DEVICE after the last frame of another device.
+SECOND_DEVICE_HOLD_S = 2.0
+# Frames sent whose echo (udp_multicast hands every sender its own datagrams back) is
+# still expected; older ones are forgotten.
+ECHO_WINDOW = 8192
+# Receive errors and losses are logged at most this often (with the count since).
+REPORT_EVERY_S = 1.0
 
 
 @dataclass
@@ -83,6 +119,21 @@ class DeviceStats:
     rejected_by_status: dict[str, int] = field(default_factory=dict)
     ignored_by_reason: dict[str, int] = field(default_factory=dict)
     send_errors: int = 0
+    frames_lost: int = 0
+    """Frames the device knows it lost: ``frames_dropped`` + ``frames_unprocessed``."""
+    frames_dropped: int = 0
+    """Frames the interface reports it dropped (socket receive queue full)."""
+    frames_unprocessed: int = 0
+    """Frames read but not acted upon (an internal error)."""
+    rx_errors: int = 0
+    """Undecodable datagrams/frames, failed reads and error frames."""
+    rx_errors_by_kind: dict[str, int] = field(default_factory=dict)
+    foreign_frames: int = 0
+    """Frames on the device's own IDs that it did not send (a second device)."""
+    second_device: bool = False
+    """Whether a second device was seen since start."""
+    worst_queue_wait_s: float = 0.0
+    """Longest time from reception to the start of simulation of a command."""
 
 
 @dataclass
@@ -94,22 +145,33 @@ class EngineState:
     time_s: float
 
 
-@dataclass
 class _Job:
-    seq: int
-    cylinder: int
-    pulse_raw: int
-    counter: int
-    energizing_time_s: float
-    start_delay_s: float
-    rx_time_s: float
-    engine: EngineState
-    fault: Any
-    record: dict[str, Any]
+    """An accepted command waiting for its simulation (one object, no dict)."""
+
+    __slots__ = ("seq", "cylinder", "pulse_raw", "counter", "energizing_time_s",
+                 "start_delay_s", "rx_time_s", "engine", "fault", "record")
+
+    def __init__(self, seq: int, cylinder: int, pulse_raw: int, counter: int,
+                 energizing_time_s: float, start_delay_s: float, rx_time_s: float,
+                 engine: EngineState, fault: Any, record: dict[str, Any] | None) -> None:
+        self.seq = seq
+        self.cylinder = cylinder
+        self.pulse_raw = pulse_raw
+        self.counter = counter
+        self.energizing_time_s = energizing_time_s
+        self.start_delay_s = start_delay_s
+        self.rx_time_s = rx_time_s
+        self.engine = engine
+        self.fault = fault
+        self.record = record
 
     @property
     def start_time_s(self) -> float:
         return self.rx_time_s + self.start_delay_s
+
+    def __repr__(self) -> str:
+        return (f"command cylinder {self.cylinder} pulse {self.pulse_raw} counter "
+                f"{self.counter} energizing {self.energizing_time_s * 1e6:g} us")
 
 
 @dataclass(order=True)
@@ -128,7 +190,14 @@ class _SafeRecorder:
         self._failed: set[str] = set()
 
     def __getattr__(self, name: str):
-        method = getattr(self.wrapped, name)
+        method = getattr(self.wrapped, name, None)
+        if method is None:
+            # A recorder written before a record kind existed (``event``) records nothing.
+            def ignore(*args: Any, **kwargs: Any) -> None:
+                return None
+
+            setattr(self, name, ignore)
+            return ignore
         if not callable(method):
             return method
 
@@ -171,15 +240,17 @@ class Device:
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace;
       and none if ``recorder.computes_traces``: the recorder recomputes each trace from the
       shot's exact inputs, off the device's process, as ``McapRecorder`` does).
-    - ``workers``: simulation workers (default 1: the receiving thread simulates itself,
-      no hand-off per command); with more, each is a thread of its own and cylinder ``c``
-      goes to worker ``(c - 1) % workers``, so each injector's pulses stay in order.
+    - ``workers``: simulation workers (default 1: the receiving thread simulates itself
+      while nothing queues up, the worker thread takes over when commands wait, see the
+      module doc); with more, each is a thread of its own and cylinder ``c`` goes to
+      worker ``(c - 1) % workers``, so each injector's pulses stay in order.
     - ``simulation``: ``"thread"`` (default: the injectors live in this process) or
       ``"process"`` (each worker's injectors live in a child process: the model then holds
       no GIL the receiver needs, and workers use several cores; about a second more
       start-up per worker). Results are identical.
     - ``queue_limit``: commands waiting for simulation (per worker) before OVERLOAD
-      (default 128);
+      (default 128); ``queue_wait_s``: longest a command may wait from its reception to
+      the start of its simulation, else it is answered OVERLOAD (default 0.25 s);
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
@@ -191,7 +262,11 @@ class Device:
       on in ``vinjector serve``.
 
     Use as a context manager, or ``start()`` / ``stop()``. ``stats()`` returns the counters;
-    ``parameters`` the per-injector ``InjectorParameters``.
+    ``parameters`` the per-injector ``InjectorParameters``; ``second_device`` is a
+    ``threading.Event`` set when a frame on one of the device's own IDs came in that it
+    did not send (another device answers on this bus: a warning is logged, DeviceState is
+    SECOND_DEVICE for ``SECOND_DEVICE_HOLD_S`` after the last such frame, a status pair and
+    ``recorder.event`` record it).
 
     Record formats handed to the recorder (JSON-able dicts, ``time_ns`` is wall-clock ns):
 
@@ -201,7 +276,10 @@ class Device:
     - ``result``: ``time_ns, cylinder, pulse_type, cmd_counter, status, quantity_mg,
       hydraulic_delay_us, injection_duration_us`` (as sent, None = NOT_INJECTED),
       ``latency_us, reason, rx_time_ns`` and the exact ``shot`` summary (None when no shot);
-    - ``status``: ``time_ns`` and every signal of VINJ_Status and VINJ_Status2 by name.
+    - ``status``: ``time_ns`` and every signal of VINJ_Status, VINJ_Status2 and
+      VINJ_Status3 by name;
+    - ``event``: ``time_ns, kind`` (``"second_device"``, ``"rx_errors"``,
+      ``"frames_lost"``), ``text`` and the counts.
     """
 
     def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
@@ -210,6 +288,7 @@ class Device:
                  tolerance: float = 0.0, seed: int = 0, timing: str = "realtime",
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
+                 queue_wait_s: float = 0.25,
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0, workers: int = 1,
                  simulation: str = "thread", freeze_gc: bool = False) -> None:
@@ -223,6 +302,8 @@ class Device:
             raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
         if queue_limit < 1:
             raise ValueError(f"queue_limit = {queue_limit} is outside the allowed range >= 1")
+        if not 0.001 <= queue_wait_s <= 60.0:
+            raise ValueError(f"queue_wait_s = {queue_wait_s} is outside 0.001..60 s")
         if not 0.001 <= status_period_s <= 10.0:
             raise ValueError(f"status_period_s = {status_period_s} is outside 0.001..10 s")
         self.codec = Codec(dbc)
@@ -242,6 +323,7 @@ class Device:
             trace_interval_s = getattr(self.recorder, "trace_interval_s", None)
         self.trace_interval_s = trace_interval_s
         self.queue_limit = int(queue_limit)
+        self.queue_wait_s = float(queue_wait_s)
         self.max_in_flight = int(max_in_flight)
         self.status_period_s = float(status_period_s)
         self.drain_timeout_s = float(drain_timeout_s)
@@ -266,7 +348,36 @@ class Device:
         self._id_cmd = spec(INJECTION_CMD).frame_id
         self._id_engine = spec(ENGINE_STATE).frame_id
         self._id_fault = spec(FAULT_CONTROL).frame_id
-        self._tx_ids = {spec(n).frame_id for n in DEVICE_TX_MESSAGES}
+        self._status3 = STATUS3 in self.codec.specs
+        self._tx_ids = frozenset(self.codec.specs[n].frame_id for n in DEVICE_TX_MESSAGES
+                                 if n in self.codec.specs)
+        self._id_result = spec(RESULT).frame_id
+        self._id_result2 = spec(RESULT2).frame_id
+        # The hot path: commands checked and decoded without a dict, results packed
+        # straight into bytes.
+        cmd = spec(INJECTION_CMD)
+        self._cmd_unpack = cmd.checked_unpacker(
+            ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"))
+        sigs = cmd.signals
+        self._cmd_physical = tuple(None if sigs[n].identity else sigs[n].to_physical
+                                   for n in ("EnergizingTime", "StartDelay"))
+        self._pulse_names = dict(sigs["PulseType"].choices)
+        self._result_pulse_names = dict(spec(RESULT).signals["PulseType"].choices)
+        self._pack_result = spec(RESULT).packer(
+            ("Cylinder", "PulseType", "CmdCounter", "Status", "Quantity", "HydraulicDelay"))
+        self._pack_result2 = spec(RESULT2).packer(
+            ("Cylinder", "PulseType", "CmdCounter", "Status", "InjectionDuration"))
+        self._io: FrameIO | None = None
+        self._echoes = False
+        self._echo_pending: dict[tuple[int, bytes], int] = {}
+        self._echo_order: collections.deque[tuple[int, bytes]] = collections.deque()
+        self.second_device = threading.Event()
+        self._foreign = 0
+        self._foreign_last: float | None = None
+        self._unprocessed = 0
+        self._error_frames = 0
+        self._reported = {"rx_errors": 0, "frames_lost": 0}
+        self._reported_at = 0.0
         self._checkers = {self._id_cmd: CounterChecker(), self._id_engine: CounterChecker(),
                           self._id_fault: CounterChecker()}
         self._tx_counters = {n: AliveCounter() for n in DEVICE_TX_MESSAGES}
@@ -282,6 +393,10 @@ class Device:
         self._queues: list[collections.deque[_Job]] = [collections.deque()
                                                        for _ in range(self.workers)]
         self._queue_cvs = [threading.Condition(self._queue_lock) for _ in range(self.workers)]
+        # "Take the oldest queued command and simulate it" is one step under this lock,
+        # whichever thread (receiver or worker) takes it: each injector's order is kept.
+        self._sim_locks = [threading.Lock() for _ in range(self.workers)]
+        self._worker_busy = [False] * self.workers
         self._pending: list[_Pending] = []
         self._timer_cv = threading.Condition()
         self._rx_stop = threading.Event()
@@ -289,7 +404,8 @@ class Device:
         self._timer_stop = False
         self._accepting = True
         self._threads: list[threading.Thread] = []
-        # The receiver simulates itself unless there are several workers or child processes.
+        # The receiver may simulate itself unless there are several workers or child
+        # processes (then it only hands over).
         self._inline = self.workers == 1 and simulation == "thread"
         self._started = False
         self._stopped = False
@@ -310,7 +426,14 @@ class Device:
 
     @property
     def state(self) -> DeviceState:
-        return self._state
+        """The DeviceState as VINJ_Status sends it (SECOND_DEVICE while another device
+        was heard within ``SECOND_DEVICE_HOLD_S``, unless stopping)."""
+        state = self._state
+        last = self._foreign_last
+        if (last is not None and state != DeviceState.STOPPING
+                and self.now_s() - last <= SECOND_DEVICE_HOLD_S):
+            return DeviceState.SECOND_DEVICE
+        return state
 
     @property
     def running(self) -> bool:
@@ -339,8 +462,12 @@ class Device:
                 self._backends.close()
                 raise
         if self.kernel_filters and supports_kernel_filters(self.bus):
+            # Our own IDs too: another device's frames there are how we notice it.
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                                  for i in (self._id_cmd, self._id_engine, self._id_fault)])
+                                  for i in (self._id_cmd, self._id_engine, self._id_fault,
+                                            *sorted(self._tx_ids))])
+        self._io = FrameIO.open(self.bus)
+        self._echoes = self._io.echoes
         if self.freeze_gc:
             # A full cyclic collection walks every object in the process (numba, scipy and
             # cantools make hundreds of thousands): measured 15-70 ms, a stall in which no
@@ -354,7 +481,7 @@ class Device:
         self._record_metadata()
         self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-rx",
                                            daemon=True)
-        self._worker_threads = [] if self._inline else [
+        self._worker_threads = [
             threading.Thread(target=self._worker_loop, args=(w,), name=f"vinjector-sim{w}",
                              daemon=True) for w in range(self.workers)]
         self._timer_thread = threading.Thread(target=self._timer_loop, name="vinjector-timer",
@@ -369,6 +496,18 @@ class Device:
         cfg = self.bus_config
         return (f"{self.injector_count} injectors on {cfg.get('interface')} "
                 f"channel {cfg.get('channel')!r}, timing {self.timing}")
+
+    def describe_losses(self) -> str:
+        """One line of what the device knows it lost or could not read (for the stop
+        line)."""
+        st = self.stats()
+        text = (f"{st.frames_lost} frames lost ({st.frames_dropped} dropped by the interface, "
+                f"{st.frames_unprocessed} not processed), {st.rx_errors} receive errors")
+        if st.rx_errors_by_kind:
+            text += " (" + ", ".join(f"{n} {k}" for k, n in
+                                     sorted(st.rx_errors_by_kind.items())) + ")"
+        text += f", {st.foreign_frames} frames of another device"
+        return text
 
     def stop(self, timeout: float | None = None) -> None:
         """Stop: frames still in the bus's receive buffer are answered (commands with
@@ -388,8 +527,7 @@ class Device:
             self._drain_deadline = time.perf_counter() + self.drain_timeout_s
             for cv in self._queue_cvs:
                 cv.notify_all()
-        if self._inline:
-            self._run_queued_until_empty()
+        self._run_queued_until_empty()
         for thread in self._worker_threads:
             thread.join(timeout)
         self._backends.close()
@@ -446,11 +584,23 @@ class Device:
     # ---- statistics --------------------------------------------------------------------
     def stats(self) -> DeviceStats:
         """A copy of the counters."""
+        io = self._io
         with self._stats_lock:
             s = self._stats
-            return DeviceStats(**{**s.__dict__,
-                                  "rejected_by_status": dict(s.rejected_by_status),
-                                  "ignored_by_reason": dict(s.ignored_by_reason)})
+            st = DeviceStats(**{**s.__dict__,
+                                "rejected_by_status": dict(s.rejected_by_status),
+                                "ignored_by_reason": dict(s.ignored_by_reason)})
+        kinds = dict(io.rx_error_kinds) if io is not None else {}
+        if self._error_frames:
+            kinds["error frame"] = self._error_frames
+        st.rx_errors_by_kind = kinds
+        st.rx_errors = sum(kinds.values())
+        st.frames_dropped = io.dropped if io is not None else 0
+        st.frames_unprocessed = self._unprocessed
+        st.frames_lost = st.frames_dropped + st.frames_unprocessed
+        st.foreign_frames = self._foreign
+        st.second_device = self.second_device.is_set()
+        return st
 
     def _ignore(self, reason: str) -> None:
         with self._stats_lock:
@@ -468,18 +618,31 @@ class Device:
         return list(self._faults)
 
     # ---- sending -----------------------------------------------------------------------
-    def _send(self, name: str, signals: dict[str, Any], raw: bool = False) -> can.Message:
-        """Encode and send one frame (caller holds ``_send_lock``); ``raw``: the values are
-        raw integers known to fit (the result frames)."""
-        counter = self._tx_counters[name].next()
-        data = (self.codec.encode_raw(name, signals, counter) if raw
-                else self.codec.encode(name, signals, counter))
-        msg = can.Message(arbitration_id=self.codec.spec(name).frame_id, data=data,
-                          is_extended_id=False, dlc=len(data))
+    def _send_frame(self, name: str, data: bytes) -> None:
+        """Send one frame (caller holds ``_send_lock``); retried briefly, a frame that does
+        not go out is counted in ``send_errors``."""
+        frame_id = self.codec.specs[name].frame_id
+        if self._echoes:
+            # udp_multicast hands us our own datagrams back: remember what we sent, so an
+            # echo is told from a second device's frame.
+            key = (frame_id, data)
+            pending = self._echo_pending
+            pending[key] = pending.get(key, 0) + 1
+            order = self._echo_order
+            order.append(key)
+            if len(order) > ECHO_WINDOW:
+                old = order.popleft()
+                left = pending.get(old, 0) - 1
+                if left > 0:
+                    pending[old] = left
+                else:
+                    pending.pop(old, None)
+        io = self._io
+        msg = None
         sent = False
         for attempt in range(SEND_RETRIES):
             try:
-                self.bus.send(msg, timeout=0.05)
+                msg = io.send(frame_id, data, 0.05)
                 sent = True
                 break
             except can.CanError as exc:
@@ -489,12 +652,19 @@ class Device:
                     log.error("cannot send %s: %s", name, exc)
                     break
                 time.sleep(0.001)
-        msg.timestamp = time.time()
         if sent and self._recording:
             # /can/tx is what reached the bus; a frame that did not is counted in
             # send_errors (and its result or status is still logged as decided).
+            if msg is None:
+                msg = message_of((frame_id, data, 0, time.time(), None))
+            else:
+                msg.timestamp = time.time()
             self._rec.frame("tx", msg)
-        return msg
+
+    def _send(self, name: str, signals: dict[str, Any]) -> None:
+        """Encode (with every check) and send one frame (caller holds ``_send_lock``)."""
+        self._send_frame(name, self.codec.encode(name, signals,
+                                                 self._tx_counters[name].next()))
 
     def _result_scales(self) -> None:
         """Raw encoding of the result values from the DBC (factor, largest raw value, the
@@ -529,27 +699,30 @@ class Device:
         else:
             quantity_raw = 0
             hd, duration = self._scale_hd[2], self._scale_dur[2]
-        quantity = round(quantity_raw / self._scale_q[0], 6)
-        common = {"Cylinder": cylinder & 0xF, "PulseType": pulse_raw & 0xF,
-                  "CmdCounter": cmd_counter & 0xF, "Status": int(status)}
+        cyl, pulse, echo, code = cylinder & 0xF, pulse_raw & 0xF, cmd_counter & 0xF, int(status)
+        counters = self._tx_counters
         with self._send_lock:
-            self._send(RESULT, {**common, "Quantity": quantity_raw, "HydraulicDelay": hd},
-                       raw=True)
-            self._send(RESULT2, {**common, "InjectionDuration": duration}, raw=True)
+            self._send_frame(RESULT, self._pack_result(
+                counters[RESULT].next(), cyl, pulse, echo, code, quantity_raw, hd))
+            self._send_frame(RESULT2, self._pack_result2(
+                counters[RESULT2].next(), cyl, pulse, echo, code, duration))
             sent = self.now_s()
-        latency = max(0.0, sent - rx_time_s - intended_wait_s)
+        latency = sent - rx_time_s - intended_wait_s
         with self._stats_lock:
             st = self._stats
             st.results_sent += 1
-            st.worst_latency_s = max(st.worst_latency_s, latency)
-            if status == Status.OVERLOAD:
-                st.overruns += 1
-            if status not in (Status.OK, Status.INJECTOR_FAULT):
+            if latency > st.worst_latency_s:
+                st.worst_latency_s = latency
+            if code != Status.OK and code != Status.INJECTOR_FAULT:
                 st.commands_rejected += 1
-                st.rejected_by_status[status.name] = st.rejected_by_status.get(status.name, 0) + 1
+                name = status.name
+                st.rejected_by_status[name] = st.rejected_by_status.get(name, 0) + 1
+                if code == Status.OVERLOAD:
+                    st.overruns += 1
         if not self._recording:
             return
-        pulse_name = self.codec.spec(RESULT).signals["PulseType"].choices.get(pulse_raw, pulse_raw)
+        quantity = round(quantity_raw / self._scale_q[0], 6)
+        pulse_name = self._result_pulse_names.get(pulse_raw, pulse_raw)
         self._rec.result({
             "time_ns": self.wall_ns(sent),
             "rx_time_ns": self.wall_ns(rx_time_s),
@@ -558,134 +731,186 @@ class Device:
             "hydraulic_delay_us": None if hd == self._scale_hd[2] else hd / self._scale_hd[0] * 1e6,
             "injection_duration_us": (None if duration == self._scale_dur[2]
                                       else duration / self._scale_dur[0] * 1e6),
-            "latency_us": latency * 1e6, "reason": reason,
+            "latency_us": max(0.0, latency) * 1e6, "reason": reason,
             "shot": shot.to_dict() if shot is not None else None,
         })
 
     def _send_status(self) -> None:
         sat = lambda v, bits: min(int(v), (1 << bits) - 1)  # noqa: E731
         st = self.stats()
-        s1 = {"DeviceState": int(self._state), "ShotsSimulated": sat(st.shots_simulated, 24),
+        state = self.state
+        s1 = {"DeviceState": int(state), "ShotsSimulated": sat(st.shots_simulated, 24),
               "CommandsRejected": sat(st.commands_rejected, 24)}
         s2 = {"TimingMode": int(TimingMode.REALTIME if self.timing == "realtime"
                                 else TimingMode.IMMEDIATE),
               "Overruns": sat(st.overruns, 16),
-              "WorstLatency": sat(round(st.worst_latency_s * 1e6), 16),
+              "WorstLatency": sat(round(max(0.0, st.worst_latency_s) * 1e6), 16),
               "FramesIgnored": sat(st.frames_ignored, 16)}
+        s3 = {"FramesLost": sat(st.frames_lost, 24), "RxErrors": sat(st.rx_errors, 16),
+              "ForeignFrames": sat(st.foreign_frames, 8)}
         with self._send_lock:
             self._send(STATUS, s1)
             self._send(STATUS2, s2)
+            if self._status3:
+                self._send(STATUS3, s3)
             sent = self.now_s()
         self._rec.status({"time_ns": self.wall_ns(sent),
-                              **s1, "DeviceState": self._state.name,
-                              **s2, "TimingMode": self.timing.upper()})
+                          **s1, "DeviceState": state.name,
+                          **s2, "TimingMode": self.timing.upper(), **s3})
+
+    def _report_health(self) -> None:
+        """Log receive errors and losses (at most once per ``REPORT_EVERY_S``, with the
+        count since the last report) on stderr and as a recorder event."""
+        io = self._io
+        if io is None:
+            return
+        io.poll_drops()
+        now = self.now_s()
+        if now - self._reported_at < REPORT_EVERY_S:
+            return
+        st = None
+        for kind in ("rx_errors", "frames_lost"):
+            if st is None:
+                st = self.stats()
+            total = getattr(st, kind)
+            new = total - self._reported[kind]
+            if new <= 0:
+                continue
+            self._reported[kind] = total
+            self._reported_at = now
+            if kind == "rx_errors":
+                text = (f"{new} receive errors in the last {REPORT_EVERY_S:g} s or more "
+                        f"({total} since start"
+                        + (f"; last: {io.last_rx_error}" if io.last_rx_error else "") + ")")
+            else:
+                text = (f"{new} frames lost ({total} since start: {st.frames_dropped} dropped "
+                        f"by the interface because the receive queue was full, "
+                        f"{st.frames_unprocessed} not processed)")
+            log.warning("%s", text)
+            self._rec.event({"time_ns": self.wall_ns(now), "kind": kind, "text": text,
+                             "count": new, "total": total})
 
     # ---- receiving ---------------------------------------------------------------------
-    def _rx_time(self, msg: can.Message, now_s: float) -> float:
+    def _rx_time(self, ts: float, now_s: float) -> float:
         """Reception time on the device clock: the frame's timestamp where it is on the
         same (wall-clock) time base, else now."""
-        ts = msg.timestamp
         rx = now_s
         if ts:
             age = time.time() - ts
             if -0.001 <= age <= TIMESTAMP_TRUST_S:
                 rx = now_s - max(0.0, age)
         # Never earlier than a frame received before it: frames are handled in order.
-        rx = max(rx, self._last_rx_s)
+        if rx < self._last_rx_s:
+            rx = self._last_rx_s
         self._last_rx_s = rx
         return rx
 
     def _rx_loop(self) -> None:
-        bus = self.bus
+        io = self._io
+        handle = self._handle
+        batch: list[tuple] = []
         queue = self._queues[0]
         inline = self._inline
-        while not self._rx_stop.is_set():
-            # Inline: with commands queued, only take what is already waiting, then simulate.
-            wait = 0.0 if inline and queue else 0.05
-            try:
-                msg = bus.recv(timeout=wait)
-                while msg is not None:
-                    self._handle(msg)
-                    if not inline:
-                        break
-                    msg = bus.recv(timeout=0.0)
-            except Exception as exc:  # noqa: BLE001 - a bus error must not end the device
-                if self._rx_stop.is_set():
-                    break
-                log.warning("receive error: %s", exc)
-                time.sleep(0.01)
-                continue
-            if inline and queue:
-                with self._queue_lock:
-                    job = queue.popleft() if queue else None
-                if job is not None:
-                    self._simulate_guarded(job)
-
-    def _run_queued_until_empty(self) -> None:
-        """Stopping with inline simulation: simulate what is queued until the drain
-        deadline, answer the rest OVERLOAD (what a worker thread does when it stops)."""
-        queue = self._queues[0]
-        while True:
-            with self._queue_lock:
-                if not queue:
-                    return
-                job = queue.popleft()
-            if time.perf_counter() > self._drain_deadline:
-                self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
-                             job.rx_time_s, reason="device stopping: not simulated in time")
-            else:
-                self._simulate_guarded(job)
+        busy = self._worker_busy
+        stop = self._rx_stop
+        while not stop.is_set():
+            # Inline: with a command queued and the worker idle, only take what is already
+            # waiting, then simulate.
+            wait = 0.0 if inline and queue and not busy[0] else 0.05
+            io.recv_batch(wait, RX_BATCH, batch)
+            if batch:
+                for frame in batch:
+                    handle(frame)
+                batch.clear()
+            if inline and queue and not busy[0]:
+                if len(queue) > 1:
+                    # Commands queue up: the worker simulates, this thread reads on.
+                    with self._queue_lock:
+                        self._queue_cvs[0].notify()
+                else:
+                    self._simulate_next(0, block=False)
 
     def _drain_bus(self) -> None:
         """Answer what is still in the receive buffer (called while stopping)."""
-        for _ in range(100_000):
-            try:
-                msg = self.bus.recv(timeout=0.0)
-            except Exception:  # noqa: BLE001
+        batch: list[tuple] = []
+        for _ in range(100_000 // RX_BATCH):
+            self._io.recv_batch(0.0, RX_BATCH, batch)
+            if not batch:
                 break
-            if msg is None:
-                break
-            self._handle(msg)
+            for frame in batch:
+                self._handle(frame)
+            batch.clear()
 
-    def _handle(self, msg: can.Message) -> None:
+    def _handle(self, frame: tuple) -> None:
+        fid, data, flags, ts, _msg = frame
         now = self.now_s()
         try:
             if self._recording:
-                self._rec.frame("rx", msg)
-            if msg.is_error_frame:
-                self._ignore("error frame")
-                return
-            fid = msg.arbitration_id
-            if msg.is_extended_id:
-                self._ignore("unknown ID")
+                self._rec.frame("rx", message_of(frame))
+            if flags & (ERROR | EXTENDED):
+                if flags & ERROR:
+                    self._error_frames += 1
+                    self._ignore("error frame")
+                else:
+                    self._ignore("unknown ID")
                 return
             if fid == self._id_cmd:
-                rx_time = self._rx_time(msg, now)
+                rx_time = self._rx_time(ts, now)
                 try:
-                    self._on_command(msg, rx_time)
+                    self._on_command(frame, rx_time)
                 except Exception as exc:  # noqa: BLE001 - still answer the command
-                    log.exception("error handling command %s", msg)
-                    raw = self.codec.raw(INJECTION_CMD, bytes(msg.data))
+                    log.exception("error handling command %s", frame[:3])
+                    raw = self.codec.raw(INJECTION_CMD, data)
                     self._answer(raw["Cylinder"], raw["PulseType"], raw["Counter"],
                                  Status.OVERLOAD, rx_time, reason=f"internal error: {exc}")
-            elif fid == self._id_engine:
-                self._on_engine_state(msg, now)
-            elif fid == self._id_fault:
-                self._on_fault_control(msg)
             elif fid in self._tx_ids:
-                return      # our own frames echoed back (udp_multicast), or a twin device
+                self._on_own_id(fid, data, now)
+            elif fid == self._id_engine:
+                self._on_engine_state(frame, now)
+            elif fid == self._id_fault:
+                self._on_fault_control(frame)
             else:
                 self._ignore("unknown ID")
         except Exception:  # noqa: BLE001 - the device keeps serving
-            log.exception("error handling frame %s", msg)
+            self._unprocessed += 1
+            log.exception("error handling frame %s", frame[:3])
 
-    def _check_frame(self, msg: can.Message, name: str) -> tuple[Status, str] | None:
+    def _on_own_id(self, fid: int, data: bytes, now: float) -> None:
+        """A frame on one of our own IDs: our echo (udp_multicast), or a second device."""
+        if self._echoes:
+            key = (fid, data)
+            with self._send_lock:
+                left = self._echo_pending.get(key, 0)
+                if left:
+                    if left > 1:
+                        self._echo_pending[key] = left - 1
+                    else:
+                        del self._echo_pending[key]
+                    return
+        self._foreign += 1
+        last, self._foreign_last = self._foreign_last, now
+        if last is not None and now - last <= SECOND_DEVICE_HOLD_S:
+            return
+        name = self.codec.by_id[fid].name
+        text = (f"a second device is on the bus: a {name} frame (ID {fid:#x}, data "
+                f"{data.hex()}) that this device did not send; ECUs get two answers per "
+                "command")
+        log.warning("%s", text)
+        self.second_device.set()
+        self._rec.event({"time_ns": self.wall_ns(now), "kind": "second_device", "text": text,
+                         "frame_id": fid, "data": data.hex(), "count": self._foreign})
+        try:
+            self._send_status()      # DeviceState SECOND_DEVICE on the bus and in the log now
+        except Exception:  # noqa: BLE001
+            log.exception("cannot send status")
+
+    def _check_frame(self, frame: tuple, name: str) -> tuple[Status, str] | None:
         """Length, frame kind, CRC and counter: None if fine, else (status, reason)."""
         spec = self.codec.spec(name)
-        data = bytes(msg.data)
-        if msg.is_remote_frame:
+        _fid, data, flags, _ts, _msg = frame
+        if flags & REMOTE:
             return Status.BAD_FRAME, f"{name} received as a remote frame"
-        if msg.is_fd:
+        if flags & FD:
             return Status.BAD_FRAME, f"{name} received as a CAN FD frame (classic CAN only)"
         if len(data) != spec.length:
             return Status.BAD_LENGTH, (f"{name} frame has DLC {len(data)}; "
@@ -694,7 +919,9 @@ class Device:
             self.codec.check_crc(spec, data)
         except WireError as exc:
             return exc.status, str(exc)
-        counter = data[1] & 0x0F
+        return self._check_counter(spec, name, data[1] & 0x0F)
+
+    def _check_counter(self, spec, name: str, counter: int) -> tuple[Status, str] | None:
         checker = self._checkers[spec.frame_id]
         previous = checker.last
         if checker.check(counter) is CounterStatus.BAD_COUNTER:
@@ -703,11 +930,11 @@ class Device:
                                         f"the allowed value is {allowed}")
         return None
 
-    def _on_engine_state(self, msg: can.Message, now: float) -> None:
-        problem = self._check_frame(msg, ENGINE_STATE)
+    def _on_engine_state(self, frame: tuple, now: float) -> None:
+        problem = self._check_frame(frame, ENGINE_STATE)
         if problem is None:
             try:
-                values = self.codec.decode(ENGINE_STATE, bytes(msg.data), check_crc=False)
+                values = self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
             except WireError as exc:
                 problem = (exc.status, str(exc))
         if problem is not None:
@@ -725,11 +952,11 @@ class Device:
         if self._state == DeviceState.NO_ENGINE_STATE:
             self._state = DeviceState.READY
 
-    def _on_fault_control(self, msg: can.Message) -> None:
-        problem = self._check_frame(msg, FAULT_CONTROL)
+    def _on_fault_control(self, frame: tuple) -> None:
+        problem = self._check_frame(frame, FAULT_CONTROL)
         if problem is None:
             try:
-                values = self.codec.decode(FAULT_CONTROL, bytes(msg.data), check_crc=False)
+                values = self.codec.decode(FAULT_CONTROL, frame[1], check_crc=False)
                 cylinder = values["Cylinder"]
                 if cylinder != "ALL" and cylinder > self.injector_count:
                     raise WireError(Status.OUT_OF_RANGE,
@@ -757,58 +984,89 @@ class Device:
                 self._fault_types[index] = kind
         log.info("fault on cylinder %s: %s", cylinder, fault)
 
-    def _on_command(self, msg: can.Message, rx_time: float) -> None:
-        data = bytes(msg.data)
-        raw = self.codec.raw(INJECTION_CMD, data if not msg.is_remote_frame else b"")
-        cyl_raw, pulse_raw, counter = raw["Cylinder"], raw["PulseType"], raw["Counter"]
-        record: dict[str, Any] = {
-            "time_ns": self.wall_ns(rx_time), "frame_id": msg.arbitration_id,
-            "data": data.hex(), "cylinder": cyl_raw, "pulse_type": pulse_raw,
-            "counter": counter, "energizing_time_us": raw["EnergizingTime"],
-            "start_delay_us": raw["StartDelay"],
-        }
+    def _admit(self, frame: tuple, engine: EngineState | None):
+        """The checks of one ECU_InjectionCmd frame, in the contract's order: returns
+        ``(problem, values, echo)`` where ``problem`` is None or ``(status, reason)``,
+        ``values`` the decoded ``(cylinder, pulse_raw, energizing_time_us,
+        start_delay_us)`` when the frame decoded, and ``echo`` the raw ``(cylinder,
+        pulse_type, counter, energizing_time, start_delay)`` fields to answer with."""
+        _fid, data, flags, _ts, _msg = frame
+        fast = None if flags & (REMOTE | FD) else self._cmd_unpack(data)
+        if fast is not None:
+            # Length, CRC and every value fine: only the counter is left to check.
+            cyl, pulse, et_raw, sd_raw, counter = fast
+            echo = fast[:2] + (counter, et_raw, sd_raw)
+            problem = self._check_counter(self.codec.specs[INJECTION_CMD], INJECTION_CMD,
+                                          counter)
+            if problem is not None:
+                return problem, None, echo
+            to_et, to_sd = self._cmd_physical
+            values = (cyl, pulse, et_raw if to_et is None else to_et(et_raw),
+                      sd_raw if to_sd is None else to_sd(sd_raw))
+        else:
+            # Something is wrong: the codec's checks say what, in their words.
+            raw = self.codec.raw(INJECTION_CMD, data if not flags & REMOTE else b"")
+            echo = (raw["Cylinder"], raw["PulseType"], raw["Counter"], raw["EnergizingTime"],
+                    raw["StartDelay"])
+            problem = self._check_frame(frame, INJECTION_CMD)
+            if problem is None:
+                try:
+                    d = self.codec.decode(INJECTION_CMD, data, check_crc=False)
+                except WireError as exc:
+                    return (exc.status, str(exc)), None, echo
+                values = (d["Cylinder"], echo[1], d["EnergizingTime"], d["StartDelay"])
+            else:
+                return problem, None, echo
+        cylinder = values[0]
+        if cylinder > self.injector_count:
+            return (Status.OUT_OF_RANGE,
+                    f"ECU_InjectionCmd.Cylinder = {cylinder} is outside the allowed range "
+                    f"1..{self.injector_count} (the device has {self.injector_count} "
+                    "injectors)"), values, echo
+        if engine is None:
+            return (Status.NO_RAIL_PRESSURE, "no valid ECU_EngineState received yet"), \
+                values, echo
+        low, high = self.rail_pressure_range_pa
+        rail = engine.rail_pressure_pa
+        if rail < low:
+            return (Status.NO_RAIL_PRESSURE,
+                    f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is below the "
+                    f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar"), values, echo
+        if rail > high:
+            return (Status.OUT_OF_RANGE,
+                    f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is above the "
+                    f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar"), values, echo
+        return None, values, echo
+
+    def _on_command(self, frame: tuple, rx_time: float) -> None:
         with self._stats_lock:
             self._stats.commands_received += 1
         engine = self._engine
-        status, reason, values = Status.OK, "", None
-        problem = self._check_frame(msg, INJECTION_CMD)
+        problem, values, echo = self._admit(frame, engine)
+        cyl_raw, pulse_raw, counter = echo[0], echo[1], echo[2]
+        record = None
+        if self._recording:
+            fid, data = frame[0], frame[1]
+            record = {
+                "time_ns": self.wall_ns(rx_time), "frame_id": fid,
+                "data": data.hex(), "cylinder": cyl_raw,
+                "pulse_type": (pulse_raw if values is None
+                               else self._pulse_names.get(pulse_raw, pulse_raw)),
+                "counter": counter, "energizing_time_us": echo[3],
+                "start_delay_us": echo[4],
+            }
+            if engine is not None:
+                record.update(rail_pressure_bar=engine.rail_pressure_pa / 1e5,
+                              fuel_temperature_c=engine.fuel_temperature_c,
+                              supply_voltage_v=engine.supply_voltage_v)
         if problem is None:
-            try:
-                values = self.codec.decode(INJECTION_CMD, data, check_crc=False)
-            except WireError as exc:
-                problem = (exc.status, str(exc))
-        if problem is None:
-            record["pulse_type"] = values["PulseType"]
-            if values["Cylinder"] > self.injector_count:
-                problem = (Status.OUT_OF_RANGE,
-                           f"ECU_InjectionCmd.Cylinder = {values['Cylinder']} is outside the "
-                           f"allowed range 1..{self.injector_count} (the device has "
-                           f"{self.injector_count} injectors)")
-            elif engine is None:
-                problem = (Status.NO_RAIL_PRESSURE, "no valid ECU_EngineState received yet")
-            else:
-                low, high = self.rail_pressure_range_pa
-                rail = engine.rail_pressure_pa
-                if rail < low:
-                    problem = (Status.NO_RAIL_PRESSURE,
-                               f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is below the "
-                               f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar")
-                elif rail > high:
-                    problem = (Status.OUT_OF_RANGE,
-                               f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is above the "
-                               f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar")
-        if engine is not None:
-            record.update(rail_pressure_bar=engine.rail_pressure_pa / 1e5,
-                          fuel_temperature_c=engine.fuel_temperature_c,
-                          supply_voltage_v=engine.supply_voltage_v)
-        if problem is None:
-            job = _Job(seq=next(self._seq), cylinder=values["Cylinder"], pulse_raw=pulse_raw,
-                       counter=counter, energizing_time_s=values["EnergizingTime"] * 1e-6,
-                       start_delay_s=values["StartDelay"] * 1e-6, rx_time_s=rx_time,
-                       engine=engine, fault=self._faults[values["Cylinder"] - 1],
-                       record=record)
-            record["fault"] = job.fault.to_dict() if job.fault is not None else None
-            w = (job.cylinder - 1) % self.workers
+            cylinder, _pulse, et_us, sd_us = values
+            fault = self._faults[cylinder - 1]
+            job = _Job(next(self._seq), cylinder, pulse_raw, counter, et_us * 1e-6,
+                       sd_us * 1e-6, rx_time, engine, fault, record)
+            if record is not None:
+                record["fault"] = fault.to_dict() if fault is not None else None
+            w = (cylinder - 1) % self.workers
             queue = self._queues[w]
             with self._queue_lock:
                 if not self._accepting or self._worker_stop:
@@ -823,31 +1081,68 @@ class Device:
                     queue.append(job)
                     if not self._inline:
                         self._queue_cvs[w].notify()
-                    record.update(status="ACCEPTED", reason="")
-                    self._rec.command(record)
+                    if record is not None:
+                        record.update(status="ACCEPTED", reason="")
+                        self._rec.command(record)
                     return
         status, reason = problem
-        record.update(status=status.name, reason=reason)
-        self._rec.command(record)
+        if record is not None:
+            record.update(status=status.name, reason=reason)
+            self._rec.command(record)
         log.debug("command rejected: %s", reason)
         self._answer(cyl_raw, pulse_raw, counter, status, rx_time, reason=reason)
 
     # ---- simulation --------------------------------------------------------------------
     def _worker_loop(self, w: int = 0) -> None:
-        queue, cv = self._queues[w], self._queue_cvs[w]
+        queue, cv, busy = self._queues[w], self._queue_cvs[w], self._worker_busy
         while True:
             with cv:
                 while not queue and not self._worker_stop:
+                    busy[w] = False
                     cv.wait()
+                busy[w] = True
                 if not queue:
+                    busy[w] = False
                     return
+            self._simulate_next(w, block=True)
+
+    def _run_queued_until_empty(self) -> None:
+        """Stopping: simulate what is queued until the drain deadline, answer the rest
+        OVERLOAD (alongside the workers)."""
+        for w, queue in enumerate(self._queues):
+            while queue:
+                self._simulate_next(w, block=True)
+
+    def _simulate_next(self, w: int, block: bool) -> bool:
+        """Take the oldest command of worker ``w``'s queue and simulate it (or answer it
+        OVERLOAD if it waited too long); False if there was none or, without ``block``,
+        another thread is simulating for this worker."""
+        lock = self._sim_locks[w]
+        if not lock.acquire(block):
+            return False
+        try:
+            with self._queue_lock:
+                queue = self._queues[w]
+                if not queue:
+                    return False
                 job = queue.popleft()
                 late = self._worker_stop and time.perf_counter() > self._drain_deadline
             if late:
                 self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                              job.rx_time_s, reason="device stopping: not simulated in time")
-                continue
+                return True
+            waited = self.now_s() - job.rx_time_s
+            if waited > self._stats.worst_queue_wait_s:
+                self._stats.worst_queue_wait_s = waited
+            if waited > self.queue_wait_s:
+                self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
+                             job.rx_time_s, reason=f"waited {waited * 1e3:.1f} ms for "
+                             f"simulation; the allowed wait is {self.queue_wait_s * 1e3:g} ms")
+                return True
             self._simulate_guarded(job)
+            return True
+        finally:
+            lock.release()
 
     def _simulate_guarded(self, job: _Job) -> None:
         """``_simulate``, and should anything in it fail unexpectedly, still an answer (the
@@ -855,12 +1150,12 @@ class Device:
         try:
             self._simulate(job)
         except Exception as exc:  # noqa: BLE001
-            log.exception("internal error on %s", job.record)
+            log.exception("internal error on %r", job)
             try:
                 self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                              job.rx_time_s, reason=f"internal error: {exc}")
             except Exception:  # noqa: BLE001
-                log.exception("cannot answer %s", job.record)
+                log.exception("cannot answer %r", job)
 
     def _simulate(self, job: _Job) -> None:
         index = job.cylinder - 1
@@ -891,7 +1186,7 @@ class Device:
                          job.rx_time_s, reason=str(exc))
             return
         except Exception as exc:  # noqa: BLE001 - every command gets its answer
-            log.exception("simulation failed for %s", job.record)
+            log.exception("simulation failed for %r", job)
             self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                          job.rx_time_s, reason=f"simulation failed: {exc}")
             return
@@ -944,6 +1239,7 @@ class Device:
                              intended_wait_s=wait, shot=shot, reason=reason)
             if send_status:
                 try:
+                    self._report_health()
                     self._send_status()
                 except Exception:  # noqa: BLE001
                     log.exception("cannot send status")

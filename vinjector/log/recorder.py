@@ -33,6 +33,10 @@ class Recorder:
     def status(self, record: dict[str, Any]) -> None:
         """A decoded ``VINJ_Status`` as sent."""
 
+    def event(self, record: dict[str, Any]) -> None:
+        """Something the device noticed about the bus (``kind``: ``second_device``,
+        ``rx_errors``, ``frames_lost``; ``text``; ``time_ns``; counts)."""
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """A named metadata record (version, parameters, command line...)."""
 

@@ -29,11 +29,15 @@ RESULT = "VINJ_InjectionResult"
 RESULT2 = "VINJ_InjectionResult2"
 STATUS = "VINJ_Status"
 STATUS2 = "VINJ_Status2"
+STATUS3 = "VINJ_Status3"
 FAULT_CONTROL = "TEST_FaultControl"
 
 DEVICE_RX_MESSAGES = (INJECTION_CMD, ENGINE_STATE, FAULT_CONTROL)
-DEVICE_TX_MESSAGES = (RESULT, RESULT2, STATUS, STATUS2)
+DEVICE_TX_MESSAGES = (RESULT, RESULT2, STATUS, STATUS2, STATUS3)
 MESSAGE_NAMES = DEVICE_RX_MESSAGES + DEVICE_TX_MESSAGES
+# Messages a user's --dbc may leave out (added after the first contract): the device then
+# does not send them.
+OPTIONAL_MESSAGES = (STATUS3,)
 
 # The signals each message must have (the public contract; a user's --dbc may move them).
 REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
@@ -43,6 +47,7 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
     RESULT2: ("Cylinder", "PulseType", "CmdCounter", "Status", "InjectionDuration"),
     STATUS: ("DeviceState", "ShotsSimulated", "CommandsRejected"),
     STATUS2: ("TimingMode", "Overruns", "WorstLatency", "FramesIgnored"),
+    STATUS3: ("FramesLost", "RxErrors", "ForeignFrames"),
     FAULT_CONTROL: ("Cylinder", "FaultType", "FlowLoss", "CoilTemperature"),
 }
 E2E_SIGNALS = ("CRC", "Counter")
@@ -85,6 +90,7 @@ class DeviceState(enum.IntEnum):
     NO_ENGINE_STATE = 1
     READY = 2
     STOPPING = 3
+    SECOND_DEVICE = 4
 
 
 class TimingMode(enum.IntEnum):
@@ -114,6 +120,16 @@ class SignalError(WireError):
         self.allowed = allowed
         verb = "is not one of the allowed" if status == Status.UNKNOWN_VALUE else "is outside the allowed"
         super().__init__(status, f"{message}.{signal} = {value} {verb} {allowed}")
+
+
+def _crc_ok(spec: "MessageSpec", data: bytes) -> bool:
+    return e2e.e2e_crc(spec.frame_id, data, spec.crc_index) == data[spec.crc_index]
+
+
+def _raw_ok(sig: "SignalSpec", raw: int) -> bool:
+    if sig.enumerated:
+        return raw in sig.choices
+    return sig.raw_min <= raw <= sig.raw_max or raw in sig.choices
 
 
 def _default_dbc_path() -> str:
@@ -267,6 +283,89 @@ class MessageSpec:
     def counter_spec(self) -> SignalSpec:
         return self.signals["Counter"]
 
+    # ---- fast paths (the device's receive-to-answer path) ----------------------------
+    def checked_unpacker(self, names: tuple[str, ...]):
+        """A function ``data -> tuple | None``: the raw values of signals ``names`` (and the
+        Counter last) when ``data`` has the right length, a good CRC and every signal in
+        range or a named choice, else None (the caller then finds out why with
+        ``Codec.decode``, which gives the message). No dict, no exception on the good path."""
+        if self.layout is None or self.crc_index != 0:
+            def slow(data: bytes):
+                if len(data) != self.length or not _crc_ok(self, data):
+                    return None
+                raw = self.unpack(data)
+                for n, value in raw.items():
+                    if n not in E2E_SIGNALS and not _raw_ok(self.signals[n], value):
+                        return None
+                return tuple(raw[n] for n in names) + (raw["Counter"],)
+            return slow
+        where = {n: (shift, mask) for n, shift, mask in self.layout}
+        checks = []
+        for n, shift, mask in self.layout:
+            if n in E2E_SIGNALS:
+                continue
+            sig = self.signals[n]
+            allowed = (frozenset(sig.choices) if sig.enumerated else None)
+            checks.append((shift, mask, sig.raw_min, sig.raw_max, allowed,
+                           frozenset(sig.choices)))
+        fields = [where[n] for n in names] + [where["Counter"]]
+        crc0 = e2e.crc_start(self.frame_id)
+        table = e2e.CRC_TABLE
+        length = self.length
+        from_bytes = int.from_bytes
+
+        def unpack(data: bytes):
+            if len(data) != length:
+                return None
+            crc = crc0
+            for byte in data[1:]:
+                crc = table[crc ^ byte]
+            if crc ^ 0xFF != data[0]:
+                return None
+            word = from_bytes(data, "little")
+            for shift, mask, low, high, allowed, named in checks:
+                v = (word >> shift) & mask
+                if allowed is not None:
+                    if v not in allowed:
+                        return None
+                elif not (low <= v <= high or v in named):
+                    return None
+            return tuple((word >> shift) & mask for shift, mask in fields)
+
+        return unpack
+
+    def packer(self, names: tuple[str, ...]):
+        """A function ``(counter, *raw values of names) -> bytes``: the frame with Counter
+        and CRC filled in, values masked to their bits (the caller guarantees they fit).
+        Every other signal is 0."""
+        if self.layout is None or self.crc_index != 0:
+            others = {n: 0 for n in self.signals if n not in names}
+
+            def slow(counter: int, *values: int) -> bytes:
+                raw = dict(others, **dict(zip(names, values)), Counter=counter, CRC=0)
+                data = self.pack(raw)
+                data[self.crc_index] = e2e.e2e_crc(self.frame_id, data, self.crc_index)
+                return bytes(data)
+            return slow
+        where = {n: (shift, mask) for n, shift, mask in self.layout}
+        fields = [where[n] for n in names]
+        c_shift, c_mask = where["Counter"]
+        crc0 = e2e.crc_start(self.frame_id)
+        table = e2e.CRC_TABLE
+        length = self.length
+
+        def pack(counter: int, *values: int) -> bytes:
+            word = (counter & c_mask) << c_shift
+            for (shift, mask), v in zip(fields, values):
+                word |= (v & mask) << shift
+            body = (word >> 8).to_bytes(length - 1, "little")
+            crc = crc0
+            for byte in body:
+                crc = table[crc ^ byte]
+            return bytes((crc ^ 0xFF,)) + body
+
+        return pack
+
 
 def _signal_spec(sig) -> SignalSpec:
     factor = float(sig.scale)
@@ -304,6 +403,8 @@ class Codec:
             try:
                 message = database.get_message_by_name(name)
             except KeyError:
+                if name in OPTIONAL_MESSAGES:
+                    continue
                 raise ValueError(f"DBC has no message {name!r}; the contract needs "
                                  f"{', '.join(MESSAGE_NAMES)}") from None
             spec = self._message_spec(message)

@@ -35,6 +35,15 @@ def _make_table(poly: int) -> tuple[int, ...]:
 
 
 _TABLE = _make_table(CRC8_SAE_J1850_POLY)
+CRC_TABLE = _TABLE
+"""The CRC-8 SAE J1850 lookup table (for callers with their own tight loop)."""
+
+
+def crc_start(data_id: int) -> int:
+    """The CRC register after the data ID's two bytes (before the payload), for
+    ``e2e_crc`` computed in a caller's own loop: then one table step per payload byte and
+    the final XOR."""
+    return _TABLE[_TABLE[CRC8_SAE_J1850_INIT ^ (data_id & 0xFF)] ^ (data_id >> 8)]
 
 
 def crc8_sae_j1850(data: bytes | bytearray | memoryview, start: int = CRC8_SAE_J1850_INIT) -> int:
