@@ -17,6 +17,7 @@ class ListRecorder(Recorder):
         self.results: list[dict] = []
         self.shots: list[tuple[int, int, object]] = []
         self.statuses: list[dict] = []
+        self.events: list[dict] = []
         self.metadatas: dict[str, dict] = {}
         self.attachments: list[tuple[str, bytes, str]] = []
         self.closed = False
@@ -40,6 +41,10 @@ class ListRecorder(Recorder):
     def status(self, record):
         with self.lock:
             self.statuses.append(record)
+
+    def event(self, record):
+        with self.lock:
+            self.events.append(record)
 
     def metadata(self, name, data):
         self.metadatas[name] = data

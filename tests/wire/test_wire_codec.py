@@ -223,3 +223,58 @@ def test_a_dbc_with_big_endian_signals_falls_back_to_cantools(tmp_path):
                                              "EnergizingTime": 800, "StartDelay": 70000}, 3)
     values = codec.decode("ECU_InjectionCmd", data)
     assert values["StartDelay"] == 70000 and values["EnergizingTime"] == 800
+
+
+# ---- the device's fast paths agree with the checked codec ---------------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_CMD_NAMES = ("Cylinder", "PulseType", "EnergizingTime", "StartDelay")
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.binary(min_size=0, max_size=10), fix_crc=st.booleans())
+def test_checked_unpacker_accepts_exactly_what_decode_accepts(data, fix_crc):
+    from vinjector.wire import e2e_crc
+
+    codec = Codec()
+    spec = codec.spec("ECU_InjectionCmd")
+    if fix_crc and len(data) >= 1:
+        data = bytes([e2e_crc(spec.frame_id, data)]) + data[1:]
+    fast = spec.checked_unpacker(_CMD_NAMES)(data)
+    try:
+        values = codec.decode("ECU_InjectionCmd", data)
+    except Exception:  # noqa: BLE001 - any refusal
+        assert fast is None
+        return
+    pulse_raw = spec.signals["PulseType"].raw_by_name[values["PulseType"]]
+    assert fast == (values["Cylinder"], pulse_raw, values["EnergizingTime"],
+                    values["StartDelay"], values["Counter"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(cyl=st.integers(0, 15), pulse=st.integers(0, 15), echo=st.integers(0, 15),
+       status=st.integers(0, 15), quantity=st.integers(0, 65535), hd=st.integers(0, 65535),
+       counter=st.integers(0, 14))
+def test_result_packer_matches_encode_raw(cyl, pulse, echo, status, quantity, hd, counter):
+    codec = Codec()
+    names = ("Cylinder", "PulseType", "CmdCounter", "Status", "Quantity", "HydraulicDelay")
+    packed = codec.spec("VINJ_InjectionResult").packer(names)(
+        counter, cyl, pulse, echo, status, quantity, hd)
+    expected = codec.encode_raw("VINJ_InjectionResult",
+                                dict(zip(names, (cyl, pulse, echo, status, quantity, hd))),
+                                counter)
+    assert packed == expected
+    assert codec.decode("VINJ_InjectionResult", packed, check=False)["Counter"] == counter
+
+
+def test_a_dbc_without_vinj_status3_still_loads(tmp_path):
+    text = open(load_database.__globals__["_default_dbc_path"]()).read()
+    start = text.index("BO_ 402 VINJ_Status3")
+    end = text.index("BO_ 768")
+    text = text[:start] + text[end:]
+    text = "\n".join(line for line in text.splitlines() if " 402 " not in line)
+    path = tmp_path / "old.dbc"
+    path.write_text(text)
+    codec = Codec(str(path))
+    assert "VINJ_Status3" not in codec.specs and "VINJ_Status2" in codec.specs

@@ -18,6 +18,7 @@ import time
 import uuid
 from typing import Any
 
+from vinjector.cli._common import add_params_argument, params_from_args
 from vinjector.errors import UsageError
 from vinjector.units import parse_duration_s, parse_fraction
 
@@ -54,8 +55,7 @@ def add_subparser(subparsers) -> None:
                    help="extra python-can bus argument, repeatable (e.g. port=43113, fd=True)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged vinjector.dbc)")
     p.add_argument("--injectors", type=int, default=4, help="number of cylinders 1..8 (default 4)")
-    p.add_argument("--params", default=None, metavar="FILE.toml",
-                   help="injector parameters ([parameters] table; default: calibrated set)")
+    add_params_argument(p)
     p.add_argument("--tolerance", type=parse_fraction, default=0.0,
                    help="seeded scatter of the manufacturing parameters per injector, e.g. 2%%")
     p.add_argument("--seed", type=int, default=0, help="seed of the tolerance scatter (default 0)")
@@ -64,6 +64,13 @@ def add_subparser(subparsers) -> None:
                         "immediate: as soon as computed")
     p.add_argument("--queue-limit", type=int, default=128,
                    help="commands waiting for simulation before OVERLOAD (default 128)")
+    p.add_argument("--queue-wait", type=parse_duration_s, default=0.25, metavar="DURATION",
+                   help="longest a command may wait for its simulation before it is answered "
+                        "OVERLOAD (default 250ms)")
+    p.add_argument("--exclusive", action="store_true",
+                   help="exit with status 2 when another device answers on the bus (frames "
+                        "on this device's own result or status IDs that it did not send); "
+                        "without it the device warns and serves on")
     p.add_argument("--workers", type=int, default=1,
                    help="simulation workers, cylinders shared among them (default 1: the "
                         "receiving thread simulates; more: a thread each)")
@@ -107,10 +114,11 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
     # With --log the recorder has the interval and recomputes the traces in its writer
     # process; the device then simulates without them.
     trace = None if args.log else _trace_interval_s(args)
-    return dict(dbc=args.dbc, injectors=args.injectors, params=args.params,
+    return dict(dbc=args.dbc, injectors=args.injectors, params=params_from_args(args),
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,
-                queue_limit=args.queue_limit, workers=args.workers,
+                queue_limit=args.queue_limit, queue_wait_s=args.queue_wait,
+                workers=args.workers,
                 simulation=args.simulation,
                 freeze_gc=True)      # our own process: no full-collection stalls later
 
@@ -140,18 +148,29 @@ def run(args) -> int:
         print(f"vinjector serve: {device.describe()}; stop with Ctrl-C", file=sys.stderr,
               flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        second = False
         while not stop.is_set():
+            if args.exclusive and device.second_device.is_set():
+                second = True
+                break
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 break
-            stop.wait(0.2 if left is None else min(0.2, left))
+            stop.wait(0.05 if left is None else min(0.05, left))
         device.stop()
         st = device.stats()
-        print(f"vinjector serve: stopped ({'signal ' + str(received[0]) if received else 'done'})"
-              f"; {st.commands_received} commands, {st.shots_simulated} shots, "
-              f"{st.commands_rejected} rejected, {st.overruns} overload, "
-              f"{st.frames_ignored} frames ignored, worst latency "
-              f"{st.worst_latency_s * 1e3:.2f} ms", file=sys.stderr, flush=True)
+        why = ("signal " + str(received[0]) if received
+               else "another device on the bus, --exclusive" if second else "done")
+        print(f"vinjector serve: stopped ({why}); {st.commands_received} commands, "
+              f"{st.shots_simulated} shots, {st.commands_rejected} rejected, "
+              f"{st.overruns} overload, {st.frames_ignored} frames ignored, worst latency "
+              f"{st.worst_latency_s * 1e3:.2f} ms; {device.describe_losses()}",
+              file=sys.stderr, flush=True)
+        if second:
+            print("vinjector serve: error: another device answers on this bus (frames on "
+                  "this device's own result or status IDs that it did not send); exit 2 "
+                  "(--exclusive)", file=sys.stderr, flush=True)
+            return 2
     finally:
         recorder.close()
         for s, handler in previous.items():

@@ -75,6 +75,7 @@ _U32 = _struct.Struct("=I")
 # bus that fails every read (an interface gone down) must not spin a CPU. A bad datagram
 # between good ones never pauses.
 BROKEN_AFTER = 50
+_pause = _time.sleep
 
 
 def _grow_receive_buffer(sock: _socket.socket, size: int = 4 << 20) -> None:
@@ -137,14 +138,17 @@ class FrameIO:
                               cls.kind, exc)
         return FrameIO(bus)
 
-    def _error(self, kind: str, text: str) -> None:
+    def _error(self, kind: str, text: str, read_failed: bool = True) -> None:
+        """Count a receive error; ``read_failed``: the read itself failed (not merely its
+        content), which after ``BROKEN_AFTER`` in a row pauses 10 ms."""
         self.rx_errors += 1
         self.rx_error_kinds[kind] = self.rx_error_kinds.get(kind, 0) + 1
         self.last_rx_error = text
-        self._failing += 1
-        if self._failing >= BROKEN_AFTER:
-            self._failing = 0
-            _time.sleep(0.01)
+        if read_failed:
+            self._failing += 1
+            if self._failing >= BROKEN_AFTER:
+                self._failing = 0
+                _pause(0.01)
 
     def poll_drops(self) -> None:
         """Refresh ``dropped`` where the interface can only be asked (see subclasses)."""
@@ -228,7 +232,7 @@ class UdpMulticastIO(FrameIO):
         except Exception as exc:  # noqa: BLE001 - anything not a python-can message
             self._error("undecodable datagram",
                         f"undecodable datagram of {len(raw)} bytes ({type(exc).__name__}: "
-                        f"{exc})")
+                        f"{exc})", read_failed=False)
             return None
         if flags & FD and not self._fd:
             return None     # as python-can: FD frames ignored on a bus opened without FD
@@ -374,7 +378,8 @@ class SocketcanIO(FrameIO):
             try:
                 frame = self.parse(cf, ancdata)
             except Exception as exc:  # noqa: BLE001
-                self._error("undecodable frame", f"undecodable frame of {len(cf)} bytes: {exc}")
+                self._error("undecodable frame", f"undecodable frame of {len(cf)} bytes: {exc}",
+                            read_failed=False)
                 continue
             self._failing = 0
             out.append(frame)

@@ -377,7 +377,7 @@ class Device:
         self._unprocessed = 0
         self._error_frames = 0
         self._reported = {"rx_errors": 0, "frames_lost": 0}
-        self._reported_at = 0.0
+        self._reported_at = {"rx_errors": -REPORT_EVERY_S, "frames_lost": -REPORT_EVERY_S}
         self._checkers = {self._id_cmd: CounterChecker(), self._id_engine: CounterChecker(),
                           self._id_fault: CounterChecker()}
         self._tx_counters = {n: AliveCounter() for n in DEVICE_TX_MESSAGES}
@@ -766,10 +766,10 @@ class Device:
             return
         io.poll_drops()
         now = self.now_s()
-        if now - self._reported_at < REPORT_EVERY_S:
-            return
         st = None
         for kind in ("rx_errors", "frames_lost"):
+            if now - self._reported_at[kind] < REPORT_EVERY_S:
+                continue
             if st is None:
                 st = self.stats()
             total = getattr(st, kind)
@@ -777,7 +777,7 @@ class Device:
             if new <= 0:
                 continue
             self._reported[kind] = total
-            self._reported_at = now
+            self._reported_at[kind] = now
             if kind == "rx_errors":
                 text = (f"{new} receive errors in the last {REPORT_EVERY_S:g} s or more "
                         f"({total} since start"

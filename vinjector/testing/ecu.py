@@ -4,7 +4,8 @@ Sends ``ECU_EngineState`` (once, or cyclically every 10 ms), ``ECU_InjectionCmd`
 ``TEST_FaultControl`` with their E2E counter and CRC filled in, raw frames for bad-input
 tests, and collects the device's ``VINJ_InjectionResult``/``VINJ_InjectionResult2`` pairs
 (as ``InjectionResult``) and ``VINJ_Status``/``VINJ_Status2`` pairs (as
-``DeviceStatusReport``), checking their CRC and counters.
+``DeviceStatusReport``, completed by ``VINJ_Status3``'s signals when that follows),
+checking their CRC and counters.
 
 Stable API (the scenario runner builds on it)::
 
@@ -44,6 +45,7 @@ from vinjector.wire import (
     RESULT2,
     STATUS,
     STATUS2,
+    STATUS3,
     AliveCounter,
     Codec,
     CounterChecker,
@@ -121,6 +123,11 @@ class DeviceStatusReport:
     def frames_ignored(self) -> int:
         return self.signals["FramesIgnored"]
 
+    @property
+    def frames_lost(self) -> int | None:
+        """``VINJ_Status3.FramesLost`` (None until that frame came, right after Status2)."""
+        return self.signals.get("FramesLost")
+
 
 @dataclass(eq=False)      # a handle is itself: found and removed by identity, not by value
 class PendingCommand:
@@ -161,9 +168,11 @@ class EcuClient:
         self.bus = bus
         self._counters = {name: AliveCounter() for name in (INJECTION_CMD, ENGINE_STATE,
                                                             FAULT_CONTROL)}
-        self._checkers = {name: CounterChecker() for name in (RESULT, RESULT2, STATUS, STATUS2)}
+        device_tx = tuple(n for n in (RESULT, RESULT2, STATUS, STATUS2, STATUS3)
+                          if n in self.codec.specs)
+        self._checkers = {name: CounterChecker() for name in device_tx}
         spec = self.codec.spec
-        self._rx_names = {spec(n).frame_id: n for n in (RESULT, RESULT2, STATUS, STATUS2)}
+        self._rx_names = {spec(n).frame_id: n for n in device_tx}
         self._cmd_id = spec(INJECTION_CMD).frame_id
         self._lock = threading.Condition()
         self._send_lock = threading.Lock()
@@ -545,6 +554,12 @@ class EcuClient:
         self.unmatched.append(result)
 
     def _on_status_part(self, name: str, values: dict[str, Any], now: float) -> None:
+        if name == STATUS3:
+            # sent right after VINJ_Status2: completes the report that one made
+            if self.statuses:
+                self.statuses[-1].signals.update(
+                    {k: v for k, v in values.items() if k not in ("CRC", "Counter")})
+            return
         if name == STATUS:
             self._half_status = values
             return
