@@ -1,15 +1,36 @@
-"""Device benchmark: command-to-result latency on the virtual bus in immediate timing.
+"""Device benchmark: command-to-result latency in immediate timing, in two modes.
 
-    .venv/bin/python benchmarks/bench_device.py                 # 1000 cmd/s for 10 s + ceiling
+    .venv/bin/python benchmarks/bench_device.py                 # in-process: 1000 cmd/s + ceiling
+    .venv/bin/python benchmarks/bench_device.py --mode udp      # serve in its own process
+    .venv/bin/python benchmarks/bench_device.py --mode udp --rate 5000 --no-ceiling  # overload
     .venv/bin/python benchmarks/bench_device.py --rate 2000 --duration 5 --no-ceiling
     .venv/bin/python benchmarks/bench_device.py --log /tmp/bench.mcap   # with the MCAP log
     .venv/bin/python benchmarks/bench_device.py --cpus 0        # the process on CPU 0 only
 
-Targets (issue 3): p99 <= 1 ms at 1,000 commands/s with nothing lost; ceiling (highest rate
-with p99 < 5 ms and nothing lost) >= 2,000 commands/s. Latency is measured on the ECU side
-(from just after ``bus.send`` of the command to the reception of the second result frame),
-device and ECU in one process as a user's test would have them. The figures are printed,
-never asserted.
+Modes:
+
+* ``--mode virtual`` (default): device and ECU helper (``EcuClient``) in this process on
+  python-can's virtual bus, as a user's test has them.
+* ``--mode udp``: the device is ``vinjector serve --interface udp_multicast`` in a process
+  of its own (how users run it beside their ECU code on one machine); the ECU is a lean
+  load generator in this process (commands encoded before the run, results read from the
+  socket), so the ECU side costs little of the machine. The device's CPU time comes from
+  its process's kernel accounting; its losses from its VINJ_Status3.
+
+Targets: p99 <= 1 ms at 1,000 commands/s with nothing lost; ceiling (highest rate with
+p99 < 5 ms, nothing lost, no OVERLOAD) >= 2,000 commands/s in-process (issue 3) and
+>= 4,000 commands/s with the ECU in another process (issue 15); device CPU per command
+<= 1.5 times the shot's own cost. At 5,000 commands/s (more than the device simulates on
+this machine) every command answered exactly once (OK or OVERLOAD), none lost, the worst
+answer <= 100 ms beyond the machine's own freezes (issue 14). Latency is measured on the
+ECU side (from just after sending the command to the reception of the second result
+frame). The figures are printed, never asserted.
+
+The shot's own cost is measured in the same run, in this process, before each rate: one
+``Injector.fire`` per command as the device calls it (cylinders round robin at the
+commanded rate, so a pulse continues from its injector's state as in the device), CPU time
+per shot. The device's CPU per command is printed beside it as a ratio, which compares
+across machines and busy moments where absolute figures do not.
 
 Two things about the machine are measured beside the device, because they bound what any
 device can show on it:
@@ -36,6 +57,7 @@ and counted at the end.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import resource
@@ -50,6 +72,8 @@ import numpy as np
 from vinjector.device import Device
 from vinjector.testing import EcuClient
 from vinjector.wire import Status
+
+GROUP = "239.74.163.2"
 
 FREEZE_THRESHOLD_S = 0.001
 PACING_MAX_LAG_S = 0.002
@@ -122,6 +146,7 @@ def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_u
              trace_interval_s: float | None = None, workers: int = 1,
              simulation: str = "thread", pacing: str = "steady") -> dict:
     """Send ``rate`` commands/s for ``duration`` s (cylinders round robin); return figures."""
+    shot_us = shot_cost_us(rate, injectors, energizing_time_us, rail_bar)
     channel = f"bench-{uuid.uuid4().hex[:8]}"
     probe = FreezeProbe()
     with Device(interface="virtual", channel=channel, timing="immediate", injectors=injectors,
@@ -198,6 +223,329 @@ def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_u
         "ecu_cpu_us_per_cmd": ecu_cpu / n * 1e6,
         "device_worst_latency_ms": stats.worst_latency_s * 1e3,
         "shots_simulated": stats.shots_simulated,
+        "shot_cost_us": shot_us,
+        "device_cpu_per_shot_cost": device_cpu / n * 1e6 / shot_us,
+        "mode": "virtual",
+    }
+
+
+def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
+                 rail_bar: float = 800.0, n: int = 1500) -> float:
+    """CPU us per ``Injector.fire`` in the device's pattern (round robin at ``rate``)."""
+    from vinjector.physics import Injector
+
+    fleet = [Injector() for _ in range(injectors)]
+    fleet[0].fire(0.0, energizing_time_us * 1e-6, rail_bar * 1e5)       # compiled, warm
+    fleet[0].reset()
+    t0 = time.process_time()
+    for i in range(n):
+        fleet[i % injectors].fire(i / rate, energizing_time_us * 1e-6, rail_bar * 1e5)
+    return (time.process_time() - t0) / n * 1e6
+
+
+def proc_cpu_s(pid: int) -> float:
+    tick = os.sysconf("SC_CLK_TCK")
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / tick
+
+
+class LeanEcu:
+    """The ECU side of ``--mode udp``: commands encoded before the run and sent with one
+    ``sendto`` each, results read from the socket by one thread and paired by their echo
+    (CmdCounter, Cylinder, PulseType: 4 cylinders x 4 pulse types against 15 counter values
+    repeat only every 240 commands, so pairing stays unambiguous with the queue full)."""
+
+    PULSES = (0, 1, 2, 3)        # PILOT2, PILOT1, MAIN, POST1: echoed only, same shot
+
+    def __init__(self, port: int) -> None:
+        import can
+
+        from vinjector.device.bus import FrameIO
+        from vinjector.wire import Codec
+
+        self.codec = Codec()
+        self.bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port)
+        self.io = FrameIO.open(self.bus)
+        spec = self.codec.spec
+        self._res = spec("VINJ_InjectionResult").checked_unpacker(
+            ("Cylinder", "PulseType", "CmdCounter", "Status"))
+        self._res2 = spec("VINJ_InjectionResult2").checked_unpacker(
+            ("Cylinder", "PulseType", "CmdCounter", "Status"))
+        self._ids = {spec(n).frame_id: n for n in ("VINJ_InjectionResult",
+                                                   "VINJ_InjectionResult2", "VINJ_Status",
+                                                   "VINJ_Status2", "VINJ_Status3")}
+        self.status: dict = {}
+        self.e2e_errors = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._pending: dict = {}
+        self._half: dict = {}
+        self._engine_counter = 0
+        self.sent = self.received = self.status_out = self.results = None
+        self.answers = 0
+        self.duplicates = 0
+        self._thread = threading.Thread(target=self._rx, name="lean-ecu-rx", daemon=True)
+        self._thread.start()
+
+    def engine_state(self, rail_bar: float) -> None:
+        data = self.codec.encode("ECU_EngineState", {
+            "RailPressure": rail_bar, "EngineSpeed": 800, "FuelTemperature": "NOT_AVAILABLE",
+            "SupplyVoltage": "DEFAULT"}, self._engine_counter)
+        self._engine_counter = (self._engine_counter + 1) % 15
+        self.io.send(0x110, data, 0.1)
+
+    def prepare(self, n: int, injectors: int, energizing_time_us: int, counter0: int):
+        """Datagrams of ``n`` commands (and each one's echo key)."""
+        import msgpack
+
+        template = {"timestamp": 0.0, "arbitration_id": 0x100, "is_extended_id": False,
+                    "is_remote_frame": False, "is_error_frame": False, "channel": None,
+                    "dlc": 8, "data": b"", "is_fd": False, "bitrate_switch": False,
+                    "error_state_indicator": False}
+        datagrams, keys = [], []
+        for i in range(n):
+            counter = (counter0 + i) % 15
+            cyl = 1 + i % injectors
+            pulse = self.PULSES[(i // injectors) % len(self.PULSES)]
+            template["data"] = self.codec.encode("ECU_InjectionCmd", {
+                "Cylinder": cyl, "PulseType": pulse, "EnergizingTime": energizing_time_us,
+                "StartDelay": 0}, counter)
+            datagrams.append(msgpack.packb(template, use_bin_type=True))
+            keys.append((counter, cyl, pulse))
+        return datagrams, keys
+
+    def start_run(self, n: int) -> None:
+        with self._lock:
+            self.sent = np.full(n, np.nan)
+            self.received = np.full(n, np.nan)
+            self.results = np.full(n, -1, dtype=np.int64)
+            self._pending = {}
+            self._half = {}
+            self.answers = 0
+            self.duplicates = 0
+
+    def sent_command(self, i: int, key, t: float) -> None:
+        with self._lock:
+            self.sent[i] = t
+            self._pending.setdefault(key, collections.deque()).append(i)
+
+    def _rx(self) -> None:
+        batch: list = []
+        ids = self._ids
+        while not self._stop.is_set():
+            self.io.recv_batch(0.05, 256, batch)
+            now = time.perf_counter()
+            for fid, data, _flags, _ts, _m in batch:
+                name = ids.get(fid)
+                if name is None:
+                    continue            # our own commands and engine state, echoed
+                if name.startswith("VINJ_Status"):
+                    try:
+                        self.status.update(self.codec.decode(name, data))
+                    except Exception:  # noqa: BLE001
+                        self.e2e_errors += 1
+                    continue
+                values = (self._res if name == "VINJ_InjectionResult" else self._res2)(data)
+                if values is None:
+                    self.e2e_errors += 1
+                    continue
+                cyl, pulse, echo, status, _c = values
+                key = (echo, cyl, pulse)
+                other = "2" if name == "VINJ_InjectionResult" else "1"
+                with self._lock:
+                    halves = self._half.get((other, key))
+                    if not halves:
+                        self._half.setdefault(("1" if other == "2" else "2", key),
+                                              collections.deque()).append(status)
+                        continue
+                    halves.popleft()
+                    waiting = self._pending.get(key)
+                    if not waiting:
+                        self.duplicates += 1
+                        continue
+                    i = waiting.popleft()
+                    self.received[i] = now
+                    self.results[i] = status
+                    self.answers += 1
+            batch.clear()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.bus.shutdown()
+
+
+class ServeProcess:
+    """``vinjector serve`` on udp_multicast in a process of its own."""
+
+    def __init__(self, port: int, injectors: int, extra: list[str]) -> None:
+        cmd = [sys.executable, "-m", "vinjector", "serve", "--interface", "udp_multicast",
+               "--channel", GROUP, "--bus-option", f"port={port}", "--timing", "immediate",
+               "--injectors", str(injectors), *extra]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+        self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+        self.lines: list[str] = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            if not line:
+                raise RuntimeError("serve ended while starting: " + "".join(self.lines))
+            self.lines.append(line)
+            if "stop with Ctrl-C" in line:
+                break
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    def cpu_s(self) -> float:
+        return proc_cpu_s(self.proc.pid)
+
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU seconds of each of serve's threads, by name."""
+        tick = os.sysconf("SC_CLK_TCK")
+        out: dict[str, float] = {}
+        for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+            try:
+                with open(f"/proc/{self.proc.pid}/task/{tid}/comm") as fh:
+                    name = fh.read().strip()
+                with open(f"/proc/{self.proc.pid}/task/{tid}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+        return out
+
+    def stop(self) -> str:
+        import signal
+
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(30)
+        self._reader.join(5)
+        return "".join(line for line in self.lines if "stopped" in line).strip()
+
+
+def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProcess,
+                 injectors: int = 4, energizing_time_us: int = 800, rail_bar: float = 800.0,
+                 grace_s: float = 2.0, pacing: str = "steady") -> dict:
+    """``run_rate`` with the device in ``serve`` and the lean ECU over udp_multicast."""
+    shot_us = shot_cost_us(rate, injectors, energizing_time_us, rail_bar)
+    n = int(round(rate * duration))
+    counter0 = getattr(ecu, "_counter_next", 0)
+    datagrams, keys = ecu.prepare(n, injectors, energizing_time_us, counter0)
+    ecu._counter_next = (counter0 + n) % 15
+    ecu.start_run(n)
+    probe = FreezeProbe()
+    stop_engine = threading.Event()
+
+    def engine() -> None:
+        while not stop_engine.wait(0.010):
+            ecu.engine_state(rail_bar)
+
+    ecu.engine_state(rail_bar)
+    engine_thread = threading.Thread(target=engine, name="lean-ecu-engine", daemon=True)
+    engine_thread.start()
+    time.sleep(0.05)
+    before = dict(ecu.status)
+    sock, dest = ecu.io.sock, ecu.io._dest
+    dev0, ru0 = serve.cpu_s(), resource.getrusage(resource.RUSAGE_SELF)
+    threads0 = serve.thread_cpu_s()
+    t0 = start = time.perf_counter()
+    behind_max, moves, moved_s = 0.0, 0, 0.0
+    for i in range(n):
+        target = t0 + i / rate
+        now = time.perf_counter()
+        if target > now:
+            time.sleep(target - now)
+        else:
+            lag = now - target
+            behind_max = max(behind_max, lag)
+            if pacing == "steady" and lag > PACING_MAX_LAG_S:
+                t0 += lag
+                moves += 1
+                moved_s += lag
+        # registered before it goes out: its answer may come before this thread runs again
+        ecu.sent_command(i, keys[i], time.perf_counter())
+        sock.sendto(datagrams[i], dest)
+    send_span = time.perf_counter() - start
+    deadline = time.perf_counter() + grace_s
+    while ecu.answers < n and time.perf_counter() < deadline:
+        time.sleep(0.01)
+    dev1, ru1 = serve.cpu_s(), resource.getrusage(resource.RUSAGE_SELF)
+    threads1 = serve.thread_cpu_s()
+    time.sleep(0.25)                      # the next status pair carries the counts
+    after = dict(ecu.status)
+    stop_engine.set()
+    engine_thread.join(2)
+    gaps = probe.stop()
+    statuses = ecu.results.copy()
+    answered = statuses >= 0
+    lost = int((~answered).sum())
+    lat_all = (ecu.received - ecu.sent)[answered] * 1e3
+    ok = statuses == int(Status.OK)
+    overload = int((statuses == int(Status.OVERLOAD)).sum())
+    other = int((answered & ~ok & (statuses != int(Status.OVERLOAD))).sum())
+    lat = (ecu.received - ecu.sent)[ok] * 1e3
+    sent_ok = ecu.sent[ok]
+    hit = overlaps(sent_ok, sent_ok + lat / 1e3, gaps)
+    clean = lat[~hit]
+    sent_all = ecu.sent[answered]
+    hit_all = overlaps(sent_all, sent_all + lat_all / 1e3, gaps)
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if len(a) else float("nan")
+
+    def delta(key):
+        return (after.get(key, 0) or 0) - (before.get(key, 0) or 0)
+
+    in_window = gaps[(gaps[:, 1] > start) & (gaps[:, 0] < start + send_span)] if len(gaps) \
+        else gaps
+    # The worst answer, less the freezes that overlap its own window.
+    worst_beyond = float("nan")
+    if len(lat_all):
+        k = int(np.argmax(lat_all))
+        a, b = sent_all[k], sent_all[k] + lat_all[k] / 1e3
+        frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
+        worst_beyond = lat_all[k] - frozen * 1e3
+    device_cpu = dev1 - dev0
+    return {
+        "mode": "udp", "rate_cmd_per_s": rate, "duration_s": duration, "commands": n,
+        "pacing": pacing,
+        "achieved_rate_cmd_per_s": n / send_span if send_span > 0 else float("nan"),
+        "sender_behind_max_ms": behind_max * 1e3, "schedule_moves": moves,
+        "schedule_moved_ms": moved_s * 1e3,
+        "p50_ms": pct(lat, 50), "p99_ms": pct(lat, 99),
+        "max_ms": float(lat.max()) if len(lat) else float("nan"),
+        "over_1ms": int((lat > 1.0).sum()),
+        "worst_answer_ms": float(lat_all.max()) if len(lat_all) else float("nan"),
+        "worst_answer_beyond_freezes_ms": worst_beyond,
+        "answers_clear_of_freezes_max_ms": float(lat_all[~hit_all].max())
+        if (~hit_all).any() else float("nan"),
+        "lost": lost, "overload": overload, "other_status": other,
+        "duplicate_answers": ecu.duplicates, "e2e_errors": ecu.e2e_errors,
+        "device_frames_lost": delta("FramesLost"), "device_rx_errors": delta("RxErrors"),
+        "device_overruns": delta("Overruns"),
+        "freezes": int(len(in_window)),
+        "frozen_ms": float((in_window[:, 1] - in_window[:, 0]).sum() * 1e3) if len(in_window)
+        else 0.0,
+        "freeze_probe_realtime": probe.realtime,
+        "commands_overlapping_freeze": int(hit.sum()),
+        "freeze_free_p50_ms": pct(clean, 50), "freeze_free_p99_ms": pct(clean, 99),
+        "freeze_free_max_ms": float(clean.max()) if len(clean) else float("nan"),
+        "cpu_us_per_cmd": (device_cpu + (ru1.ru_utime - ru0.ru_utime)
+                           + (ru1.ru_stime - ru0.ru_stime)) / n * 1e6,
+        "device_cpu_us_per_cmd": device_cpu / n * 1e6,
+        "ecu_cpu_us_per_cmd": ((ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime))
+        / n * 1e6,
+        "shot_cost_us": shot_us,
+        "device_cpu_per_shot_cost": device_cpu / n * 1e6 / shot_us,
+        "shots_simulated": int(ok.sum()),
+        "device_threads_us_per_cmd": {k: round((v - threads0.get(k, 0.0)) / n * 1e6, 1)
+                                      for k, v in threads1.items()
+                                      if v - threads0.get(k, 0.0) > 0},
     }
 
 
@@ -211,22 +559,37 @@ def fmt(r: dict) -> str:
             f"{r['freeze_free_p99_ms']:.3f} ms, max {r['freeze_free_max_ms']:.1f} ms\n"
             f"      CPU per command {r['cpu_us_per_cmd']:.0f} us (device "
             f"{r['device_cpu_us_per_cmd']:.0f}, ECU side {r['ecu_cpu_us_per_cmd']:.0f}); "
-            f"sent at {r['achieved_rate_cmd_per_s']:.0f} cmd/s, schedule moved "
-            f"{r['schedule_moves']}x ({r['schedule_moved_ms']:.0f} ms)")
+            f"the shot itself {r['shot_cost_us']:.0f} us: device / shot = "
+            f"{r['device_cpu_per_shot_cost']:.2f} (target <= 1.5)\n"
+            f"      sent at {r['achieved_rate_cmd_per_s']:.0f} cmd/s, schedule moved "
+            f"{r['schedule_moves']}x ({r['schedule_moved_ms']:.0f} ms)"
+            + ("" if r.get("mode") != "udp" else
+               f"\n      every answer: worst {r['worst_answer_ms']:.1f} ms, "
+               f"{r['worst_answer_beyond_freezes_ms']:.1f} ms beyond the freezes in its "
+               f"window, worst clear of freezes {r['answers_clear_of_freezes_max_ms']:.1f} ms;"
+               f" duplicates {r['duplicate_answers']}, E2E errors {r['e2e_errors']}; the "
+               f"device's own count: {r['device_overruns']} OVERLOAD, "
+               f"{r['device_frames_lost']} frames lost, {r['device_rx_errors']} receive "
+               f"errors; device CPU by thread (us per command): "
+               f"{r['device_threads_us_per_cmd']}"))
 
 
 def passes(r: dict, p99_limit_ms: float, key: str = "p99_ms") -> bool:
     return r["lost"] == 0 and r["overload"] == 0 and r[key] < p99_limit_ms
 
 
-def ceiling_search(args, recorder, trace, key: str) -> tuple[float | None, list[dict]]:
+def ceiling_search(args, recorder, trace, key: str, run=None) -> tuple[float | None, list[dict]]:
     """Highest rate passing ``key`` < limit with nothing lost (bisection, 8 steps at most)."""
     best, steps = None, []
     rate, low, high = max(args.rate, 500.0), None, None
+    if run is None:
+        def run(rate):
+            return run_rate(rate, args.ceiling_duration, args.injectors,
+                            args.energizing_time_us, recorder=recorder,
+                            trace_interval_s=trace, workers=args.workers,
+                            simulation=args.simulation, pacing=args.pacing)
     for _ in range(8):
-        r = run_rate(rate, args.ceiling_duration, args.injectors, args.energizing_time_us,
-                     recorder=recorder, trace_interval_s=trace, workers=args.workers,
-                     simulation=args.simulation, pacing=args.pacing)
+        r = run(rate)
         steps.append(r)
         ok = passes(r, args.ceiling_p99_ms, key)
         print(("  pass " if ok else "  fail ") + fmt(r), flush=True)
@@ -243,8 +606,66 @@ def ceiling_search(args, recorder, trace, key: str) -> tuple[float | None, list[
     return best, steps
 
 
+def main_udp(args) -> int:
+    import random
+
+    if args.log or args.workers != 1 or args.simulation != "thread":
+        args.serve_option += ([f"--log={args.log}"] if args.log else []) + [
+            f"--workers={args.workers}", f"--simulation={args.simulation}"]
+    port = args.port or random.randrange(20000, 60000)
+    affinity = sorted(os.sched_getaffinity(0))
+    print(f"vinjector device benchmark: vinjector serve in its own process, the ECU in this "
+          f"one, udp_multicast {GROUP} port {port}, immediate timing, {args.injectors} "
+          f"injectors, {args.energizing_time_us} us at 800 bar, cylinders round robin, pacing "
+          f"{args.pacing}" + (f", serve {' '.join(args.serve_option)}"
+                               if args.serve_option else ""), flush=True)
+    print(f"machine: {os.cpu_count()} CPUs (this process on {','.join(map(str, affinity))}), "
+          f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    serve = ServeProcess(port, args.injectors, args.serve_option)
+    ecu = LeanEcu(port)
+    report = {"main": None, "ceiling": None, "steps": []}
+    try:
+        def run(rate, duration=None):
+            return run_rate_udp(rate, duration or args.ceiling_duration, ecu, serve,
+                                args.injectors, args.energizing_time_us, pacing=args.pacing)
+
+        run(200, 0.5)                                  # warm: first shots, first frames
+        main_run = run(args.rate, args.duration)
+        report["main"] = main_run
+        print(fmt(main_run), flush=True)
+        once = (main_run["lost"] == 0 and main_run["duplicate_answers"] == 0)
+        print(f"every command answered exactly once (OK or OVERLOAD): "
+              f"{'yes' if once else 'NO'}; p99 <= 1 ms with nothing lost: "
+              f"{'met' if main_run['p99_ms'] <= 1.0 and main_run['lost'] == 0 else 'NOT met'}",
+              flush=True)
+        if not args.no_ceiling:
+            key = "p99_ms" if args.ceiling_by == "all" else "freeze_free_p99_ms"
+            best, report["steps"] = ceiling_search(args, None, None, key, run=run)
+            report["ceiling"] = best
+            print(f"ceiling with the ECU in another process (p99 "
+                  f"{'of all commands' if key == 'p99_ms' else 'clear of freezes'} < "
+                  f"{args.ceiling_p99_ms:g} ms, nothing lost or overloaded): "
+                  f"{best if best is None else round(best)} cmd/s (target >= 4000)",
+                  flush=True)
+    finally:
+        ecu.close()
+        print(serve.stop(), flush=True)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", choices=("virtual", "udp"), default="virtual",
+                    help="virtual: device and ECU helper in this process (default); udp: "
+                         "vinjector serve in its own process, the ECU here, over "
+                         "udp_multicast")
+    ap.add_argument("--port", type=int, default=None,
+                    help="udp_multicast port with --mode udp (default: a random one)")
+    ap.add_argument("--serve-option", action="append", default=[],
+                    help="extra argument for vinjector serve with --mode udp (repeatable, "
+                         "e.g. --serve-option=--queue-limit=32)")
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--injectors", type=int, default=4)
@@ -279,6 +700,8 @@ def main(argv=None) -> int:
         except (ValueError, OSError) as exc:
             ap.error(f"--cpus {args.cpus!r}: {exc}; expected CPU numbers such as 0 or 0,1 "
                      f"(this machine has {os.cpu_count()})")
+    if args.mode == "udp":
+        return main_udp(args)
     recorder = None
     trace = None
     if args.log:

@@ -64,9 +64,9 @@ def add_subparser(subparsers) -> None:
                         "immediate: as soon as computed")
     p.add_argument("--queue-limit", type=int, default=128,
                    help="commands waiting for simulation before OVERLOAD (default 128)")
-    p.add_argument("--queue-wait", type=parse_duration_s, default=0.25, metavar="DURATION",
+    p.add_argument("--queue-wait", type=parse_duration_s, default=0.1, metavar="DURATION",
                    help="longest a command may wait for its simulation before it is answered "
-                        "OVERLOAD (default 250ms)")
+                        "OVERLOAD (default 100ms)")
     p.add_argument("--exclusive", action="store_true",
                    help="exit with status 2 when another device answers on the bus (frames "
                         "on this device's own result or status IDs that it did not send); "
@@ -74,6 +74,10 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--workers", type=int, default=1,
                    help="simulation workers, cylinders shared among them (default 1: the "
                         "receiving thread simulates; more: a thread each)")
+    p.add_argument("--no-overlap", dest="overlap", action="store_false",
+                   help="with one worker: the receiving thread simulates every command "
+                        "itself (default: it hands queued commands to the worker thread, so "
+                        "receiving and simulating overlap on two cores)")
     p.add_argument("--simulation", choices=("thread", "process"), default="thread",
                    help="compute shots in the device's threads (default) or in child "
                         "processes (no GIL contention, several cores; slower start)")
@@ -118,7 +122,7 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,
                 queue_limit=args.queue_limit, queue_wait_s=args.queue_wait,
-                workers=args.workers,
+                workers=args.workers, overlap=args.overlap,
                 simulation=args.simulation,
                 freeze_gc=True)      # our own process: no full-collection stalls later
 

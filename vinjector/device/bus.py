@@ -57,7 +57,9 @@ def supports_kernel_filters(bus: can.BusABC) -> bool:
 # with the kernel's count of dropped datagrams/frames (SO_RXQ_OVFL); any other interface
 # through python-can's ``recv``.
 
+import collections
 import errno as _errno
+import threading
 import logging as _logging
 import select as _select
 import socket as _socket
@@ -75,6 +77,26 @@ _U32 = _struct.Struct("=I")
 # bus that fails every read (an interface gone down) must not spin a CPU. A bad datagram
 # between good ones never pauses.
 BROKEN_AFTER = 50
+
+
+def _drop_from_port(sock: _socket.socket, port: int) -> bool:
+    """Attach a classic BPF socket filter to the UDP socket ``sock`` that drops datagrams
+    whose UDP source port is ``port`` (a UDP socket's filter sees the packet from its UDP
+    header on). False where it cannot be attached."""
+    import ctypes
+
+    code = [(0x28, 0, 0, 0),            # ldh [0]: the UDP source port
+            (0x15, 0, 1, port),         # jeq #port ? next : accept
+            (0x06, 0, 0, 0),            # ret #0: drop
+            (0x06, 0, 0, 0xFFFFFFFF)]   # ret #-1: keep the whole datagram
+    program = b"".join(_struct.pack("=HBBI", *insn) for insn in code)
+    buf = ctypes.create_string_buffer(program)
+    fprog = _struct.pack("@HP", len(code), ctypes.addressof(buf))
+    try:
+        sock.setsockopt(_socket.SOL_SOCKET, getattr(_socket, "SO_ATTACH_FILTER", 26), fprog)
+    except OSError:
+        return False
+    return True
 _pause = _time.sleep
 
 
@@ -150,6 +172,9 @@ class FrameIO:
                 self._failing = 0
                 _pause(0.01)
 
+    def close(self) -> None:
+        """Release what the reader opened itself (not the bus)."""
+
     def poll_drops(self) -> None:
         """Refresh ``dropped`` where the interface can only be asked (see subclasses)."""
 
@@ -208,7 +233,27 @@ class UdpMulticastIO(FrameIO):
         self._pack = msgpack.packb
         self._fd = getattr(bus, "_can_protocol", None) is not can.CanProtocol.CAN_20
         self._anc = _socket.CMSG_SPACE(_TIMESPEC.size) + _socket.CMSG_SPACE(_U32.size)
-        self.echoes = True      # every member of the group, the sender too, gets a datagram
+        # Every member of the group, the sender too, gets each datagram. We send from a
+        # socket of our own (its own port) and have the kernel drop what comes from that
+        # port before it reaches the receive queue (a socket filter): our echoes then cost
+        # neither a read nor room in the queue. Where the filter cannot be set, they are
+        # dropped here by their sender's port, before decoding.
+        self.echoes = False
+        family = self.sock.family
+        self.tx = _socket.socket(family, _socket.SOCK_DGRAM)
+        hops = _struct.pack("@I", int(getattr(mc, "hop_limit", 1)))
+        if family == _socket.AF_INET:
+            self.tx.setsockopt(_socket.IPPROTO_IP, _socket.IP_MULTICAST_TTL, hops)
+        else:
+            self.tx.setsockopt(_socket.IPPROTO_IPV6, _socket.IPV6_MULTICAST_HOPS, hops)
+        self.tx.bind(("", 0) if family == _socket.AF_INET else ("::", 0))
+        self.src_port = self.tx.getsockname()[1]
+        self.kernel_filter = _drop_from_port(self.sock, self.src_port)
+        self.echoes_dropped = 0
+        # The kernel counts what the filter drops among the socket's drops: one per
+        # datagram we sent (counted before it goes out, so the difference never
+        # over-counts).
+        self._own_sent = 0
         self._template = {
             "timestamp": 0.0, "arbitration_id": 0, "is_extended_id": False,
             "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": 8,
@@ -268,6 +313,9 @@ class UdpMulticastIO(FrameIO):
                         ts = sec + ns * 1e-9
                     elif kind == SO_RXQ_OVFL and len(value) >= 4:
                         self._count_drops(_U32.unpack_from(value)[0])
+            if _addr and _addr[1] == self.src_port:
+                self.echoes_dropped += 1        # our own (no kernel filter)
+                continue
             if not ts:
                 ts = _time.time()
             frame = self._decode(raw, ts)
@@ -277,7 +325,9 @@ class UdpMulticastIO(FrameIO):
 
     def _count_drops(self, total: int) -> None:
         # The kernel puts the socket's drops since it was opened on each datagram queued
-        # after a drop.
+        # after a drop (a 32-bit counter).
+        if getattr(self, "kernel_filter", False):
+            total -= self._own_sent & 0xFFFFFFFF
         if total > self.dropped:
             self.dropped = total
 
@@ -295,6 +345,9 @@ class UdpMulticastIO(FrameIO):
         except (OSError, ValueError):
             pass
 
+    def close(self) -> None:
+        self.tx.close()
+
     def send(self, frame_id: int, data: bytes, timeout: float) -> None:
         d = self._template
         d["timestamp"] = _time.time()
@@ -302,9 +355,11 @@ class UdpMulticastIO(FrameIO):
         d["data"] = data
         d["dlc"] = len(data)
         packet = self._pack(d, use_bin_type=True)
+        self._own_sent += 1
         try:
-            self.sock.sendto(packet, self._dest)
+            self.tx.sendto(packet, self._dest)
         except OSError as exc:
+            self._own_sent -= 1
             raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
         return None
 

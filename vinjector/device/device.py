@@ -244,13 +244,18 @@ class Device:
       while nothing queues up, the worker thread takes over when commands wait, see the
       module doc); with more, each is a thread of its own and cylinder ``c`` goes to
       worker ``(c - 1) % workers``, so each injector's pulses stay in order.
+      ``overlap`` (default True): with one in-process worker, hand queued commands to the
+      worker thread so that receiving and simulating overlap on two cores; False: the
+      receiver simulates every command itself (one core, no hand-off ever).
     - ``simulation``: ``"thread"`` (default: the injectors live in this process) or
       ``"process"`` (each worker's injectors live in a child process: the model then holds
       no GIL the receiver needs, and workers use several cores; about a second more
       start-up per worker). Results are identical.
     - ``queue_limit``: commands waiting for simulation (per worker) before OVERLOAD
       (default 128); ``queue_wait_s``: longest a command may wait from its reception to
-      the start of its simulation, else it is answered OVERLOAD (default 0.25 s);
+      the start of its simulation (default 0.1 s): a command that would wait longer at the
+      recent time per shot is answered OVERLOAD at once, one that did wait longer when
+      its turn comes is answered OVERLOAD instead of being simulated;
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
@@ -288,7 +293,7 @@ class Device:
                  tolerance: float = 0.0, seed: int = 0, timing: str = "realtime",
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
-                 queue_wait_s: float = 0.25,
+                 queue_wait_s: float = 0.1, overlap: bool = True,
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0, workers: int = 1,
                  simulation: str = "thread", freeze_gc: bool = False) -> None:
@@ -324,6 +329,9 @@ class Device:
         self.trace_interval_s = trace_interval_s
         self.queue_limit = int(queue_limit)
         self.queue_wait_s = float(queue_wait_s)
+        # Recent wall time per command taken from the queue (shot and answer), per worker:
+        # how long the queue ahead of a new command will take.
+        self._shot_wall_s = [0.0] * int(workers)
         self.max_in_flight = int(max_in_flight)
         self.status_period_s = float(status_period_s)
         self.drain_timeout_s = float(drain_timeout_s)
@@ -407,6 +415,7 @@ class Device:
         # The receiver may simulate itself unless there are several workers or child
         # processes (then it only hands over).
         self._inline = self.workers == 1 and simulation == "thread"
+        self._overlap = bool(overlap)
         self._started = False
         self._stopped = False
         self._t0_perf = 0.0
@@ -535,6 +544,8 @@ class Device:
             self._timer_stop = True
             self._timer_cv.notify_all()
         self._timer_thread.join(timeout)
+        if self._io is not None:
+            self._io.close()
         if self._bus_given is None and self.bus is not None:
             self.bus.shutdown()
         log.info("device stopped: %s", self.stats())
@@ -823,7 +834,7 @@ class Device:
                     handle(frame)
                 batch.clear()
             if inline and queue and not busy[0]:
-                if len(queue) > 1:
+                if len(queue) > 1 and self._overlap:
                     # Commands queue up: the worker simulates, this thread reads on.
                     with self._queue_lock:
                         self._queue_cvs[0].notify()
@@ -1074,6 +1085,10 @@ class Device:
                 elif len(queue) >= self.queue_limit:
                     problem = (Status.OVERLOAD, f"{len(queue)} commands waiting for "
                                f"simulation; the allowed queue is {self.queue_limit}")
+                elif len(queue) * self._shot_wall_s[w] > self.queue_wait_s:
+                    problem = (Status.OVERLOAD, f"{len(queue)} commands waiting for "
+                               f"simulation would take {len(queue) * self._shot_wall_s[w] * 1e3:.0f}"
+                               f" ms; the allowed wait is {self.queue_wait_s * 1e3:g} ms")
                 elif len(self._pending) >= self.max_in_flight:
                     problem = (Status.OVERLOAD, f"{len(self._pending)} results pending; the "
                                f"allowed number is {self.max_in_flight}")
@@ -1139,7 +1154,11 @@ class Device:
                              job.rx_time_s, reason=f"waited {waited * 1e3:.1f} ms for "
                              f"simulation; the allowed wait is {self.queue_wait_s * 1e3:g} ms")
                 return True
+            t0 = time.perf_counter()
             self._simulate_guarded(job)
+            took = time.perf_counter() - t0
+            # (an exponential average over ~16 shots; a freeze weighs in and fades)
+            self._shot_wall_s[w] += (took - self._shot_wall_s[w]) * 0.0625
             return True
         finally:
             lock.release()
