@@ -243,6 +243,62 @@ def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
     return (time.process_time() - t0) / n * 1e6
 
 
+def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
+                   rail_bar: float = 800.0, n: int = 1500) -> tuple[float, float]:
+    """CPU us per command of the device's own path without any bus (frames handed to
+    ``Device._handle``, the shot, the answer packed; sending is a no-op), and of the shot
+    alone in the same pattern: what the device's Python costs around the physics."""
+    from vinjector.wire import Codec
+
+    class NullIO:
+        dropped = rx_errors = 0
+        rx_error_kinds: dict = {}
+        last_rx_error = ""
+        echoes = False
+
+        def send(self, frame_id, data, timeout):
+            return None
+
+        def poll_drops(self):
+            pass
+
+        def close(self):
+            pass
+
+        def recv_batch(self, timeout, limit, out):
+            time.sleep(timeout)
+
+    codec = Codec()
+    dev = Device(interface="virtual", channel=f"bench-pure-{uuid.uuid4().hex[:8]}",
+                 timing="immediate", injectors=injectors)
+    dev.start()
+    try:
+        dev._rx_stop.set()
+        dev._rx_thread.join()
+        dev._io = NullIO()
+        dev._handle((0x110, codec.encode("ECU_EngineState", {
+            "RailPressure": rail_bar, "EngineSpeed": 800, "FuelTemperature": "NOT_AVAILABLE",
+            "SupplyVoltage": "DEFAULT"}, 0), 0, 0.0, None))
+        frames = [(0x100, codec.encode("ECU_InjectionCmd", {
+            "Cylinder": 1 + i % injectors, "PulseType": "MAIN",
+            "EnergizingTime": energizing_time_us, "StartDelay": 0}, i % 15), 0, 0.0, None)
+            for i in range(n)]
+        clock = [0.0]
+        dev.now_s = lambda: clock[0]        # received at the commanded rate
+        t0 = time.thread_time()
+        for i, frame in enumerate(frames):
+            clock[0] = 1.0 + i / rate
+            dev._handle(frame)
+            dev._simulate_next(0, block=False)
+        path = (time.thread_time() - t0) / n * 1e6
+        if dev.stats().shots_simulated != n:
+            raise RuntimeError(f"device path: {dev.stats()}")
+    finally:
+        dev._io = NullIO()
+        dev.stop()
+    return path, shot_cost_us(rate, injectors, energizing_time_us, rail_bar, n)
+
+
 def proc_cpu_s(pid: int) -> float:
     tick = os.sysconf("SC_CLK_TCK")
     with open(f"/proc/{pid}/stat") as fh:
@@ -606,6 +662,13 @@ def ceiling_search(args, recorder, trace, key: str, run=None) -> tuple[float | N
     return best, steps
 
 
+def print_device_path(args) -> None:
+    path, shot = device_path_us(args.rate, args.injectors, args.energizing_time_us)
+    print(f"device path without a bus (admission, shot, answer packed): {path:.0f} us per "
+          f"command; the shot alone {shot:.0f} us: ratio {path / shot:.2f} "
+          f"(the rest of a command's cost is the bus: reads, sends, wake-ups)", flush=True)
+
+
 def main_udp(args) -> int:
     import random
 
@@ -630,6 +693,7 @@ def main_udp(args) -> int:
                                 args.injectors, args.energizing_time_us, pacing=args.pacing)
 
         run(200, 0.5)                                  # warm: first shots, first frames
+        print_device_path(args)
         main_run = run(args.rate, args.duration)
         report["main"] = main_run
         print(fmt(main_run), flush=True)
@@ -722,6 +786,7 @@ def main(argv=None) -> int:
     print(f"machine: {os.cpu_count()} CPUs (this process on {','.join(map(str, affinity))}), "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
     run_rate(200, 0.5)        # warm: numba's cache, first bus, first threads
+    print_device_path(args)
     main_run = run_rate(args.rate, args.duration, args.injectors, args.energizing_time_us,
                         recorder=recorder, trace_interval_s=trace, workers=args.workers,
                         simulation=args.simulation, pacing=args.pacing)
