@@ -105,3 +105,33 @@ def test_device_and_ecu_in_two_processes_over_udp_multicast(udp_device):
         _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert "3 shots" in err
+
+
+def test_serve_exclusive_over_udp_multicast_exits_2_on_a_second_device():
+    port = random.randrange(20000, 60000)
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "vinjector", "serve", "--interface", "udp_multicast",
+         "--channel", GROUP, "--bus-option", f"port={port}", "--exclusive",
+         "--duration", "60s"], stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        _wait_for_line(serve.stderr, "stop with Ctrl-C", 60)
+        from vinjector.device import Device
+
+        with EcuClient(interface="udp_multicast", channel=GROUP,
+                       bus_kwargs={"port": port}) as ecu:
+            # alone on the bus: its own frames come back to it and are not another device's
+            status = ecu.await_status(timeout=2)
+            assert status.device_state in ("NO_ENGINE_STATE", "READY")
+            with Device(interface="udp_multicast", channel=GROUP,
+                        bus_kwargs={"port": port}) as twin:
+                t0 = time.monotonic()
+                _out, err = serve.communicate(timeout=20)
+                took = time.monotonic() - t0
+                assert twin.second_device.is_set()
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+    assert serve.returncode == 2, err
+    assert took < 2.0
+    assert "a second device is on the bus" in err              # the warning, on stderr
+    assert "another device answers on this bus" in err and "Traceback" not in err
