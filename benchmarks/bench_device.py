@@ -486,8 +486,10 @@ class ServeProcess:
 
 def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProcess,
                  injectors: int = 4, energizing_time_us: int = 800, rail_bar: float = 800.0,
-                 grace_s: float = 2.0, pacing: str = "steady") -> dict:
-    """``run_rate`` with the device in ``serve`` and the lean ECU over udp_multicast."""
+                 grace_s: float = 2.0, pacing: str = "steady",
+                 full_speed: bool = False) -> dict:
+    """``run_rate`` with the device in ``serve`` and the lean ECU over udp_multicast
+    (``full_speed``: ``rate * duration`` commands sent as fast as this process can)."""
     shot_us = shot_cost_us(rate, injectors, energizing_time_us, rail_bar)
     n = int(round(rate * duration))
     counter0 = getattr(ecu, "_counter_next", 0)
@@ -514,7 +516,9 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     for i in range(n):
         target = t0 + i / rate
         now = time.perf_counter()
-        if target > now:
+        if full_speed:
+            pass
+        elif target > now:
             time.sleep(target - now)
         else:
             lag = now - target
@@ -694,6 +698,24 @@ def main_udp(args) -> int:
 
         run(200, 0.5)                                  # warm: first shots, first frames
         print_device_path(args)
+        if args.full_speed:
+            r = run_rate_udp(args.rate, args.duration, ecu, serve, args.injectors,
+                             args.energizing_time_us, grace_s=5.0, full_speed=True)
+            report["main"] = r
+            print(fmt(r), flush=True)
+            answered = r["commands"] - r["lost"]
+            ecu.io.poll_drops()
+            print(f"full speed: the ECU's own socket dropped {ecu.io.dropped} datagrams "
+                  "(answers among them are missing above); see the device's stop line below "
+                  "for the commands it received and answered", flush=True)
+            print(f"full speed: {r['commands']} commands sent at "
+                  f"{r['achieved_rate_cmd_per_s']:.0f} cmd/s, {answered} answered, "
+                  f"{r['duplicate_answers']} twice; the device counted "
+                  f"{r['device_frames_lost']} frames lost (of every kind); every command "
+                  f"the kernel delivered answered: "
+                  f"{'yes' if answered + r['device_frames_lost'] >= r['commands'] else 'NO'}",
+                  flush=True)
+            return 0
         main_run = run(args.rate, args.duration)
         report["main"] = main_run
         print(fmt(main_run), flush=True)
@@ -730,6 +752,9 @@ def main(argv=None) -> int:
     ap.add_argument("--serve-option", action="append", default=[],
                     help="extra argument for vinjector serve with --mode udp (repeatable, "
                          "e.g. --serve-option=--queue-limit=32)")
+    ap.add_argument("--full-speed", action="store_true",
+                    help="with --mode udp: send rate x duration commands as fast as possible "
+                         "(a fuzz at the bus's speed) and count what was answered and lost")
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--injectors", type=int, default=4)

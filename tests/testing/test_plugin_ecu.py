@@ -64,7 +64,11 @@ def test_results_of_many_commands_pair_in_order(vinjector_device, ecu):
     assert {r.status for r in results} <= {Status.OK, Status.OVERLOAD}   # queue_limit 32
     ok = [(h, r) for h, r in zip(handles, results) if r.ok]
     assert len(ok) >= 16
-    assert len(set(r.quantity_mg for _, r in ok)) == len(ok)            # each its own ET
+    # each its own ET: per cylinder, the longer pulse injects more (two cylinders may
+    # coincide to 0.01 mg: pulses sent 0.1 ms apart interact, each injector from its state)
+    for cyl in range(1, 5):
+        q = [r.quantity_mg for _, r in ok if r.cylinder == cyl]
+        assert q == sorted(q) and len(set(q)) == len(q)
     assert ecu.unmatched == [] and ecu.e2e_errors == []
 
 

@@ -181,6 +181,18 @@ class _Pending:
     payload: Any = field(compare=False)
 
 
+def _name_os_thread(name: str) -> None:
+    """Give the calling thread ``name`` in the OS too (Linux: ``top -H``, ``ps -L``,
+    /proc/PID/task/TID/comm show it; benchmarks account CPU per thread by it)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)      # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 class _SafeRecorder:
     """Calls a recorder and logs (once per method) instead of raising: a broken log must
     not cost a command its answer."""
@@ -817,6 +829,7 @@ class Device:
         return rx
 
     def _rx_loop(self) -> None:
+        _name_os_thread("vinjector-rx")
         io = self._io
         handle = self._handle
         batch: list[tuple] = []
@@ -1109,6 +1122,7 @@ class Device:
 
     # ---- simulation --------------------------------------------------------------------
     def _worker_loop(self, w: int = 0) -> None:
+        _name_os_thread(f"vinjector-sim{w}")
         queue, cv, busy = self._queues[w], self._queue_cvs[w], self._worker_busy
         while True:
             with cv:
@@ -1234,6 +1248,7 @@ class Device:
 
     # ---- timer: status and realtime results --------------------------------------------
     def _timer_loop(self) -> None:
+        _name_os_thread("vinjector-timer")
         next_status = self.now_s()
         while True:
             due: list[_Pending] = []
