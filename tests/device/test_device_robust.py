@@ -302,3 +302,23 @@ def test_frame_tuples_round_trip_to_messages():
     made = busmod.message_of((0x7FF, b"", busmod.REMOTE, 1.0, None))
     assert made.is_remote_frame and made.arbitration_id == 0x7FF and made.timestamp == 1.0
     assert Codec().spec("VINJ_Status3").frame_id == 0x192
+
+
+def test_a_dbc_without_vinj_status3_serves_without_it(tmp_path):
+    from vinjector.wire.codec import _default_dbc_path
+
+    text = open(_default_dbc_path()).read()
+    text = text[:text.index("BO_ 402 VINJ_Status3")] + text[text.index("BO_ 768"):]
+    text = "\n".join(line for line in text.splitlines() if " 402 " not in line)
+    path = tmp_path / "old.dbc"
+    path.write_text(text)
+    rec = ListRecorder()
+    with Device(interface="virtual", channel="old-dbc", timing="immediate", dbc=str(path),
+                recorder=rec) as dev, \
+            EcuClient(interface="virtual", channel="old-dbc", dbc=str(path)) as ecu:
+        ecu.send_engine_state(800)
+        assert ecu.inject(1, "MAIN", 800).status == Status.OK
+        report = ecu.await_status(timeout=1)
+        assert report.frames_lost is None              # no VINJ_Status3 on this bus
+        assert dev.stats().foreign_frames == 0
+    assert rec.statuses and not any(f.arbitration_id == 0x192 for d, f in rec.frames)
