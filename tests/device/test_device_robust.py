@@ -322,3 +322,17 @@ def test_a_dbc_without_vinj_status3_serves_without_it(tmp_path):
         assert report.frames_lost is None              # no VINJ_Status3 on this bus
         assert dev.stats().foreign_frames == 0
     assert rec.statuses and not any(f.arbitration_id == 0x192 for d, f in rec.frames)
+
+
+def test_a_bus_that_hands_back_our_own_frames_is_not_a_second_device():
+    bus = can.Bus(interface="virtual", channel="own-echo", receive_own_messages=True)
+    try:
+        with Device(bus=bus, timing="immediate") as dev, \
+                EcuClient(interface="virtual", channel="own-echo") as ecu:
+            ecu.send_engine_state(800)
+            assert all(ecu.inject(1 + i % 4, "MAIN", 800).status == Status.OK
+                       for i in range(20))
+            time.sleep(0.35)                       # status frames, handed back too
+            assert not dev.second_device.is_set() and dev.stats().foreign_frames == 0
+    finally:
+        bus.shutdown()
