@@ -1,0 +1,335 @@
+"""The engine: batches of shots on a Dask cluster, results streamed to a sink as they finish.
+
+A batch is one rail pressure, a range of parameter sets (injectors, or rows of the Sobol
+sample) and a range of the operating points' pulse programs. Each parameter set is drawn
+from its own child of ``numpy.random.SeedSequence(seed)`` (Sobol: its own row of the Saltelli
+sample), and each shot starts from rest, so a shot's result depends only on the study and its
+(parameter set, operating point): not on how the work is split, on which worker it runs, or
+whether a lost worker's batch ran twice. The client writes each finished batch once
+(``as_completed`` yields every future once, Dask re-runs a lost one).
+
+With no cluster given, a ``LocalCluster`` of worker processes (one thread each, the
+numba solver holds the GIL) starts on this machine's cores and stops with the study.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import uuid
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Protocol
+
+import numpy as np
+
+from vinjector.errors import UsageError
+from vinjector.sweep.study import Program, Scatter, Study
+
+# ~100-120 us per shot: 4000 shots are ~0.5 s of work against a few ms of scheduling.
+DEFAULT_BATCH_SHOTS = 4000
+# A study small enough to be split finer for load balance still keeps batches this large.
+MIN_BATCH_SHOTS = 200
+TASKS_PER_WORKER = 4
+SCHEDULER_TIMEOUT_S = 10
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a worker needs to run any batch of a study (small, picklable)."""
+
+    base: Any                             # InjectorParameters
+    scatter: tuple[Scatter, ...]
+    rails_pa: tuple[float, ...]
+    programs: tuple[Program, ...]
+    seed: int
+    method: str
+    kind: str
+
+    @classmethod
+    def of(cls, study: Study) -> "Plan":
+        return cls(study.base, study.scatter, study.rails_pa, study.programs, study.seed,
+                   study.method, study.kind)
+
+
+@dataclass(frozen=True)
+class Batch:
+    rail_index: int
+    set_start: int
+    set_stop: int
+    program_start: int
+    program_stop: int
+
+    @property
+    def key(self) -> str:
+        return (f"{self.rail_index}-{self.set_start}-{self.set_stop}-{self.program_start}-"
+                f"{self.program_stop}")
+
+
+def injector_seed(seed: int, index: int) -> np.random.SeedSequence:
+    """The ``index``-th child of ``SeedSequence(seed).spawn(n)``, made directly (a spawned
+    child is ``SeedSequence(seed, spawn_key=(index,))``), so a worker need not spawn all n."""
+    return np.random.SeedSequence(seed, spawn_key=(int(index),))
+
+
+def unit_draws(seed: int, start: int, stop: int, dims: int) -> np.ndarray:
+    """Monte Carlo: each parameter set's point in the unit cube, from its own child seed."""
+    out = np.empty((stop - start, dims))
+    for row, i in enumerate(range(start, stop)):
+        out[row] = np.random.default_rng(injector_seed(seed, i)).random(dims)
+    return out
+
+
+def sobol_sample(study: Study) -> np.ndarray:
+    """The Saltelli sample (first-order and total indices) in the unit cube, one row per
+    parameter set: ``injectors * (D + 2)`` rows."""
+    from SALib.sample import sobol
+
+    return sobol.sample(salib_problem(study), study.injectors, calc_second_order=False,
+                        scramble=True, seed=study.seed)
+
+
+def salib_problem(study: Study) -> dict[str, Any]:
+    # Sampled in the unit cube, mapped to each distribution by its inverse CDF
+    # (Scatter.values), the same mapping as the Monte Carlo draws.
+    return {"num_vars": len(study.scatter), "names": [s.name for s in study.scatter],
+            "bounds": [[0.0, 1.0]] * len(study.scatter)}
+
+
+def parameter_values(plan: Plan, start: int, stop: int, units: np.ndarray | None
+                     ) -> np.ndarray:
+    dims = len(plan.scatter)
+    if units is None:
+        units = unit_draws(plan.seed, start, stop, dims)
+    values = np.empty((stop - start, dims))
+    for d, s in enumerate(plan.scatter):
+        values[:, d] = s.values(units[:, d])
+    return values
+
+
+def columns_of(plan: Plan) -> list[tuple[str, str]]:
+    """The result columns (name, numpy dtype) of one row per (parameter set, operating point)."""
+    cols = [("injector", "int64"), ("op", "int32"), ("program", "int32")]
+    if plan.kind == "grid":
+        cols.append(("energizing_time_us", "float64"))
+    else:
+        cols.append(("pattern", "str"))
+    cols += [("quantity_mg", "float64"), ("hydraulic_delay_us", "float64"),
+             ("injection_duration_us", "float64"), ("injected", "bool")]
+    if plan.kind == "patterns":
+        labels = []
+        for program in plan.programs:
+            labels += [p.label for p in program.pulses if p.label not in labels]
+        for label in labels:
+            cols += [(f"{label}_quantity_mg", "float64"),
+                     (f"{label}_hydraulic_delay_us", "float64"),
+                     (f"{label}_injection_duration_us", "float64")]
+    cols += [(s.name, "float64") for s in plan.scatter]
+    return cols
+
+
+def run_batch(plan: Plan, batch: Batch, units: np.ndarray | None = None,
+              keep_results: bool = False) -> dict[str, Any]:
+    """Simulate one batch; returns its columns (numpy arrays) in (parameter set, program)
+    order. Runs on a worker."""
+    from vinjector.physics.shot import Injector, simulate_shot
+
+    values = parameter_values(plan, batch.set_start, batch.set_stop, units)
+    programs = plan.programs[batch.program_start:batch.program_stop]
+    rail = plan.rails_pa[batch.rail_index]
+    rows = (batch.set_stop - batch.set_start) * len(programs)
+    cols: dict[str, Any] = {}
+    for name, dtype in columns_of(plan):
+        cols[name] = np.empty(rows, dtype=object if dtype == "str" else dtype)
+    for name, dtype in columns_of(plan):
+        if name.endswith(("_quantity_mg", "_us")) and name not in (
+                "quantity_mg", "hydraulic_delay_us", "injection_duration_us",
+                "energizing_time_us"):
+            cols[name][:] = np.nan          # a pulse label absent from a pattern
+    results = []
+    names = [s.name for s in plan.scatter]
+    row = 0
+    for k, i in enumerate(range(batch.set_start, batch.set_stop)):
+        params = plan.base.replace(**dict(zip(names, values[k].tolist()))) if names \
+            else plan.base
+        for j, program in enumerate(programs):
+            p_index = batch.program_start + j
+            cols["injector"][row] = i
+            cols["program"][row] = p_index
+            cols["op"][row] = batch.rail_index * len(plan.programs) + p_index
+            if plan.kind == "grid":
+                pulse = program.pulses[0]
+                r = simulate_shot(pulse.energizing_time_s, rail, params)
+                cols["energizing_time_us"][row] = pulse.energizing_time_s * 1e6
+                cols["quantity_mg"][row] = r.quantity_mg
+                cols["hydraulic_delay_us"][row] = _us(r.hydraulic_delay_s)
+                cols["injection_duration_us"][row] = _us(r.injection_duration_s)
+                cols["injected"][row] = r.injected
+                if keep_results:
+                    results.append(r)
+            else:
+                injector = Injector(params)
+                start_s, total, delay, duration, injected = 0.0, 0.0, math.nan, 0.0, False
+                for n, pulse in enumerate(program.pulses):
+                    if n:
+                        start_s += program.pulses[n - 1].energizing_time_s + pulse.dwell_s
+                    r = injector.fire(start_s, pulse.energizing_time_s, rail)
+                    total += r.quantity_mg
+                    if r.injected:
+                        if not injected:
+                            delay = _us(r.hydraulic_delay_s)
+                        injected = True
+                        duration += _us(r.injection_duration_s)
+                    cols[f"{pulse.label}_quantity_mg"][row] = r.quantity_mg
+                    cols[f"{pulse.label}_hydraulic_delay_us"][row] = _us(r.hydraulic_delay_s)
+                    cols[f"{pulse.label}_injection_duration_us"][row] = \
+                        _us(r.injection_duration_s)
+                cols["pattern"][row] = program.name
+                cols["quantity_mg"][row] = total
+                cols["hydraulic_delay_us"][row] = delay
+                cols["injection_duration_us"][row] = duration if injected else math.nan
+                cols["injected"][row] = injected
+            for d, name in enumerate(names):
+                cols[name][row] = values[k, d]
+            row += 1
+    if keep_results:
+        cols["_results"] = results
+    return cols
+
+
+def _us(seconds: float | None) -> float:
+    return math.nan if seconds is None else seconds * 1e6
+
+
+def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> list[Batch]:
+    """Cut the study into batches of about ``batch_shots`` shots (at least
+    ``TASKS_PER_WORKER`` per worker when the study is small, for balance)."""
+    sets = study.parameter_sets
+    per_set = sum(len(p.pulses) for p in study.programs)    # shots per set and rail
+    total = study.shots
+    target = batch_shots or min(DEFAULT_BATCH_SHOTS,
+                                max(MIN_BATCH_SHOTS,
+                                    total // max(1, TASKS_PER_WORKER * workers)))
+    batches = []
+    for r in range(len(study.rails_pa)):
+        if per_set >= target:
+            # Few parameter sets with many operating points (a map): split the programs.
+            pulses = per_set / len(study.programs)
+            step = max(1, int(target // pulses))
+            for i in range(sets):
+                for p0 in range(0, len(study.programs), step):
+                    batches.append(Batch(r, i, i + 1, p0, min(p0 + step, len(study.programs))))
+        else:
+            step = max(1, target // per_set)
+            for i0 in range(0, sets, step):
+                batches.append(Batch(r, i0, min(i0 + step, sets), 0, len(study.programs)))
+    return batches
+
+
+class Sink(Protocol):
+    def write(self, batch: Batch, columns: dict[str, Any]) -> None: ...
+
+
+@contextlib.contextmanager
+def dask_client(client=None, workers: int | None = None, scheduler: str | None = None
+                ) -> Iterator[Any]:
+    """The client a study runs on: the one given; one connected to ``scheduler``
+    (``tcp://HOST:PORT``); or a ``LocalCluster`` of ``workers`` processes (default: all
+    cores) that starts here and stops on leaving."""
+    if client is not None:
+        yield client
+        return
+    from distributed import Client, LocalCluster
+
+    if workers is not None and (isinstance(workers, bool) or int(workers) != workers
+                                or workers < 1):
+        raise UsageError(f"--workers {workers!r} is not a positive whole number of processes")
+    if scheduler is not None:
+        client = connect(scheduler)
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = int(workers or os.cpu_count() or 1)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        with Client(cluster) as client:
+            yield client
+    finally:
+        cluster.close()
+
+
+def connect(scheduler: str):
+    """A client of an existing cluster; an unreachable one is bad input (one line)."""
+    from distributed import Client
+
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        raise UsageError(f"--scheduler {scheduler!r} is not an address like "
+                         "tcp://HOST:PORT")
+    try:
+        client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsageError(f"scheduler {scheduler} is unreachable: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                         ) from None
+    return client
+
+
+def worker_count(client) -> int:
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+def warm_up(client) -> None:
+    """Have every worker compile (or load) the solver before the study's clock starts."""
+    client.run(_warm)
+
+
+def _warm() -> None:
+    from vinjector.physics.shot import simulate_shot
+
+    simulate_shot(1e-3, 800e5)
+
+
+def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
+            progress: Callable[[int], None] | None = None,
+            on_batch: Callable[[Batch], None] | None = None,
+            keep_results: bool = False) -> int:
+    """Run every batch of ``study`` on ``client``, handing each finished batch to ``sink``
+    as it completes (never all held); returns the number of shots."""
+    from distributed import as_completed
+
+    plan = Plan.of(study)
+    units = sobol_sample(study) if study.method == "sobol" else None
+    batches = plan_batches(study, worker_count(client), batch_shots)
+    # The plan goes with every task (a few kB): scattered data lost with a worker could not
+    # be recomputed, a task's own arguments can.
+    token = uuid.uuid4().hex[:12]
+    futures = {}
+    for b in batches:
+        rows = None if units is None else units[b.set_start:b.set_stop]
+        f = client.submit(run_batch, plan, b, rows, keep_results,
+                          key=f"vinjector-sweep-{token}-{b.key}", pure=False)
+        futures[f.key] = (f, b)
+    pulses = {k: len(p.pulses) for k, p in enumerate(study.programs)}
+    shots = 0
+    ac = as_completed([f for f, _ in futures.values()], with_results=True)
+    try:
+        for future, columns in ac:
+            _, batch = futures.pop(future.key)
+            sink.write(batch, columns)
+            n = (batch.set_stop - batch.set_start) * sum(
+                pulses[k] for k in range(batch.program_start, batch.program_stop))
+            shots += n
+            future.release()
+            del columns
+            if progress is not None:
+                progress(n)
+            if on_batch is not None:
+                on_batch(batch)
+    finally:
+        for f, _ in futures.values():       # interrupted: do not leave work on the cluster
+            f.cancel()
+    return shots
