@@ -17,6 +17,7 @@ SUBCOMMANDS = [
     "calibrate",
     "sensitivity",
     "map",
+    "sweep",
     "serve",
     "replay",
     "report",

@@ -1,25 +1,43 @@
-"""``vinjector map``: the injector characteristic, quantity against energizing time."""
+"""``vinjector map``: the injector characteristic, quantity against energizing time.
+
+It runs on the sweep's engine (a Dask ``LocalCluster`` on all cores, or ``--scheduler``):
+a map is a study of one injector over a grid.
+"""
 
 from __future__ import annotations
 
 import csv
+import math
 
 from vinjector.cli._common import add_params_argument, params_from_args, print_json
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
+
+DEFAULT_ET = "0.2ms:10ms:0.2ms"
+DEFAULT_RAIL = "250bar:2000bar:250bar"
+# Steps a preset's default grid picks from: about 50 energizing times, 6-9 rail pressures.
+ET_STEPS_US = (10, 20, 25, 50, 100, 200, 250, 500, 1000)
+RAIL_STEPS_BAR = (25, 50, 100, 200, 250, 500)
 
 
 def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
         "map", help="quantity against energizing time, one curve per rail pressure",
         description="Compute the injector characteristic over a grid of energizing times and "
-        "rail pressures (all cores), write it as CSV and optionally plot it.")
-    parser.add_argument("--et", default="0.2ms:10ms:0.2ms", metavar="START:STOP:STEP",
-                        help="energizing times (default 0.2ms:10ms:0.2ms)")
-    parser.add_argument("--rail", default="250bar:2000bar:250bar", metavar="START:STOP:STEP",
-                        help="rail pressures (default 250bar:2000bar:250bar)")
+        "rail pressures (on a local Dask cluster of all cores, or --scheduler), write it as "
+        "CSV and optionally plot it. With --injector the default grid is the preset's range.")
+    parser.add_argument("--et", metavar="START:STOP:STEP",
+                        help=f"energizing times (default {DEFAULT_ET}, or the preset's range "
+                        "with --injector)")
+    parser.add_argument("--rail", metavar="START:STOP:STEP",
+                        help=f"rail pressures (default {DEFAULT_RAIL}, or the preset's range "
+                        "with --injector)")
     parser.add_argument("--out", default="map.csv", metavar="FILE.csv")
-    parser.add_argument("--plot", metavar="FILE.png")
-    parser.add_argument("--workers", type=int, help="processes (default: all cores)")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="the map, beside it on a log quantity axis (small quantities)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="processes (default: all cores)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="run on an existing Dask cluster")
     parser.add_argument("--log", metavar="RUN.mcap",
                         help="record every shot of the map (results, parameters) to MCAP")
     add_params_argument(parser)
@@ -27,49 +45,83 @@ def add_subparser(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
+def _nice_step(low: float, high: float, steps, most: int) -> float:
+    """The finest step giving at most ``most`` intervals, one that ends on ``high`` if any."""
+    fitting = [s for s in steps if (high - low) / s <= most] or [steps[-1]]
+    exact = [s for s in fitting if abs((high - low) / s - round((high - low) / s)) < 1e-9]
+    return (exact or fitting)[0]
+
+
+def preset_grid(name: str) -> tuple[str, str]:
+    """The ``--et`` and ``--rail`` ranges covering the preset's range of use."""
+    from vinjector.physics.presets import preset_info
+
+    info = preset_info(name)
+    et_lo, et_hi = info.energizing_time_range_us
+    step = _nice_step(et_lo, et_hi, ET_STEPS_US, 60)
+    rail_lo, rail_hi = info.rail_pressure_range_bar
+    rstep = _nice_step(rail_lo, rail_hi, RAIL_STEPS_BAR, 8)
+    # The lowest curve at the first step above the range's start (10 bar is not a curve).
+    rail_lo = max(rstep, math.ceil(rail_lo / rstep) * rstep)
+    return f"{et_lo:g}us:{et_hi:g}us:{step:g}us", f"{rail_lo:g}bar:{rail_hi:g}bar:{rstep:g}bar"
+
+
 def run(args) -> int:
+    import numpy as np
     from tqdm import tqdm
 
-    from vinjector.physics.characteristic import characteristic_map
+    from vinjector.sweep.engine import dask_client, execute
+    from vinjector.sweep.results import MemorySink
+    from vinjector.sweep.study import grid_study
 
-    ets = parse_range(args.et, parse_duration_s)
-    rails = parse_range(args.rail, parse_pressure_pa)
+    et_text, rail_text = args.et, args.rail
+    if args.injector is not None and (et_text is None or rail_text is None):
+        et_default, rail_default = preset_grid(args.injector)
+        et_text = et_text or et_default
+        rail_text = rail_text or rail_default
+    ets = parse_range(et_text or DEFAULT_ET, parse_duration_s)
+    rails = parse_range(rail_text or DEFAULT_RAIL, parse_pressure_pa)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers} must be at least 1")
     params = params_from_args(args)
-    with tqdm(total=len(ets) * len(rails), unit="shot", desc="map",
-              disable=None) as bar:
-        cmap = characteristic_map(params, ets, rails, workers=args.workers,
-                                  progress=bar.update, keep_results=bool(args.log))
+    study = grid_study(params, ets, rails, injector=args.injector or "paper")
+    sink = MemorySink()
+    with dask_client(None, args.workers, args.scheduler) as client, \
+            tqdm(total=study.shots, unit="shot", desc="map", disable=None) as bar:
+        execute(study, client, sink, progress=bar.update, keep_results=bool(args.log))
+    # Rows arrive in the order batches finished; the map is in (rail, energizing time) order.
+    order = np.argsort(sink.column("op"), kind="stable")
+    shape = (len(rails), len(ets))
+    q = sink.column("quantity_mg")[order].reshape(shape)
+    d = sink.column("hydraulic_delay_us")[order].reshape(shape)
+    dur = sink.column("injection_duration_us")[order].reshape(shape)
     if args.log:
         import time
 
         from vinjector.log.mcap_recorder import McapRecorder
 
+        results = sink.results()
         with McapRecorder(args.log, writer="thread") as rec:
             rec.injector_parameters(1, params)
             start_ns = time.time_ns()
             # One shot per millisecond of log time, in map order (rail, then energizing time).
-            for k, result in enumerate(cmap.results):
-                rec.shot(1, start_ns + k * 1_000_000, result)
+            for k, index in enumerate(order):
+                rec.shot(1, start_ns + k * 1_000_000, results[index])
     with open(args.out, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["rail_pressure_bar", "energizing_time_us", "quantity_mg",
                          "hydraulic_delay_us", "injection_duration_us"])
-        for k, rail in enumerate(cmap.rail_pressure_pa):
-            for j, et in enumerate(cmap.energizing_time_s):
-                writer.writerow([f"{rail / 1e5:g}", f"{et * 1e6:g}",
-                                 f"{cmap.quantity_mg[k, j]:.4f}",
-                                 f"{cmap.hydraulic_delay_s[k, j] * 1e6:.2f}",
-                                 f"{cmap.injection_duration_s[k, j] * 1e6:.2f}"])
+        for k, rail in enumerate(rails):
+            for j, et in enumerate(ets):
+                writer.writerow([f"{rail / 1e5:g}", f"{et * 1e6:g}", f"{q[k, j]:.4f}",
+                                 f"{d[k, j]:.2f}", f"{dur[k, j]:.2f}"])
     if args.plot:
-        from vinjector.plots import save_map_plot
+        from vinjector.sweep.plots import save_map_plot
 
-        save_map_plot(cmap, args.plot)
+        save_map_plot(ets, rails, q, args.plot,
+                      title=f"Injector characteristic ({args.injector or 'paper'})")
     if args.json:
-        print_json({"energizing_time_s": cmap.energizing_time_s,
-                    "rail_pressure_pa": cmap.rail_pressure_pa,
-                    "quantity_mg": cmap.quantity_mg})
+        print_json({"energizing_time_s": ets, "rail_pressure_pa": rails, "quantity_mg": q})
     else:
         print(f"{len(rails)} rail pressures x {len(ets)} energizing times written to {args.out}"
               + (f", plot {args.plot}" if args.plot else ""))

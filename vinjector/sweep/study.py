@@ -619,3 +619,25 @@ def load_study(path) -> Study:
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError([Mistake(str(path), None, f"cannot read: {exc}")]) from None
     return parse_study_text(text, str(path), path.parent)
+
+
+def grid_study(params, energizing_time_s, rail_pressure_pa, name: str = "map",
+               injector: str = "paper") -> Study:
+    """One injector (``params``, nothing scattered) over a grid: ``vinjector map``'s study.
+    The values are taken as they are (exact floats), checked against the model's range."""
+    from vinjector.physics.shot import ENERGIZING_TIME_RANGE_S, RAIL_PRESSURE_RANGE_PA
+
+    ets = [float(v) for v in np.atleast_1d(energizing_time_s)]
+    rails = [float(v) for v in np.atleast_1d(rail_pressure_pa)]
+    for values, (low, high), what, scale, unit in (
+            (ets, ENERGIZING_TIME_RANGE_S, "energizing time", 1e3, "ms"),
+            (rails, RAIL_PRESSURE_RANGE_PA, "rail pressure", 1e-5, "bar")):
+        for v in values:
+            if not low <= v <= high:
+                raise UsageError(f"{what} {v * scale:g} {unit} is outside the model's range "
+                                 f"{low * scale:g}..{high * scale:g} {unit}")
+    return Study(name=name, description="", method="monte-carlo", injectors=1, seed=0,
+                 injector=injector, params_path=None, base=params, scatter=(),
+                 rails_pa=tuple(rails),
+                 programs=tuple(Program(f"{et * 1e6:g}us", (Pulse("main", et),))
+                                for et in ets), kind="grid")
