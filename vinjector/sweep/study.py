@@ -511,6 +511,8 @@ class _Parser:
                 self.mistake(path + (other,), f"{other} does not apply to a {dist} "
                              f"distribution", f"use {width_key}")
             if width_key not in spec:
+                if other in spec:
+                    continue
                 self.mistake(path, f"{width_key} is missing for the {dist} scatter of {name}",
                              f'{width_key} = "1%" (relative) or a number in the '
                              "parameter's unit (absolute)")

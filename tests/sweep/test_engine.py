@@ -1,0 +1,167 @@
+"""Same study, same seed: the same rows, bit for bit, however and wherever it runs.
+
+Real clusters of worker processes: a LocalCluster with 1 and 2 workers, an external
+``dask scheduler`` with two ``dask worker`` processes, and a LocalCluster that loses a worker
+(SIGKILL) in the middle of the study.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+
+from vinjector.sweep import make_study, run
+from vinjector.sweep.engine import Batch, Plan, run_batch
+
+BIN = Path(sys.executable).parent
+
+STUDY = make_study(
+    name="determinism", injector="paper", injectors=60, seed=2024,
+    energizing_time_s=["0.6ms", "0.8ms", "1.5ms"], rail_pressure_pa=["500bar", "1200bar"],
+    scatter={"nozzle_hole_diameter_m": {"distribution": "normal", "sigma": "2%"},
+             "outlet_orifice_diameter_m": {"distribution": "uniform", "within": "3%"},
+             "armature_spring_preload_n": {"distribution": "normal", "sigma": 1.0,
+                                           "truncate": 2}})
+BATCH_SHOTS = 15        # many batches: the split differs from the in-process one
+
+
+def rows(path) -> dict[str, np.ndarray]:
+    table = ds.dataset(str(path), format="parquet", partitioning="hive").to_table()
+    cols = {n: table.column(n).to_numpy(zero_copy_only=False) for n in table.column_names}
+    order = np.lexsort((cols["injector"], cols["op"]))
+    return {n: v[order] for n, v in cols.items()}
+
+
+def assert_bitwise_equal(a: dict, b: dict) -> None:
+    assert sorted(a) == sorted(b)
+    for name in a:
+        x, y = np.asarray(a[name]), np.asarray(b[name])
+        assert x.shape == y.shape, name
+        if x.dtype.kind == "f":
+            assert np.array_equal(x.view(np.int64), y.view(np.int64)), name
+        else:
+            assert np.array_equal(x, y), name
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict[str, np.ndarray]:
+    """The study in this process, one batch per rail pressure: no Dask at all."""
+    plan = Plan.of(STUDY)
+    parts = [run_batch(plan, Batch(r, 0, STUDY.injectors, 0, len(STUDY.programs)))
+             for r in range(len(STUDY.rails_pa))]
+    cols = {n: np.concatenate([p[n] for p in parts]) for n in parts[0]}
+    cols["rail_pressure_bar"] = np.repeat([int(r / 1e5) for r in STUDY.rails_pa],
+                                          [len(p["op"]) for p in parts]).astype(np.int32)
+    order = np.lexsort((cols["injector"], cols["op"]))
+    return {n: v[order] for n, v in cols.items()}
+
+
+def test_rows_are_complete(reference):
+    assert len(reference["op"]) == STUDY.shots == 60 * 6
+    assert np.all(np.isfinite(reference["quantity_mg"]))
+    # the scatter shows in the rows: injectors differ at every operating point
+    assert np.std(reference["quantity_mg"][reference["op"] == 5]) > 0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_cluster_gives_the_same_rows(tmp_path, reference, workers):
+    result = run(STUDY, tmp_path / "r.parquet", workers=workers, batch_shots=BATCH_SHOTS)
+    assert result.workers == workers and result.shots == STUDY.shots
+    assert_bitwise_equal(rows(result.path), reference)
+    files = list((tmp_path / "r.parquet").glob("rail_pressure_bar=*/*.parquet"))
+    assert len(files) > 2 * len(STUDY.rails_pa)       # written batch by batch
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def external_cluster(tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"], cwd=tmp_path, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(2):
+        procs.append(subprocess.Popen(
+            [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-dashboard",
+             "--host", "127.0.0.1"], cwd=tmp_path, env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    try:
+        from distributed import Client
+
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with Client(address, timeout="2s") as c:
+                    c.wait_for_workers(2, timeout=60)
+                break
+            except (OSError, TimeoutError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+@pytest.mark.slow
+def test_external_scheduler_with_two_worker_processes(tmp_path, reference, external_cluster):
+    result = run(STUDY, tmp_path / "r.parquet", scheduler=external_cluster,
+                 batch_shots=BATCH_SHOTS)
+    assert result.workers == 2
+    assert_bitwise_equal(rows(result.path), reference)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_study_costs_only_time(tmp_path, reference):
+    from distributed import Client, LocalCluster
+
+    killed, lost = [], []
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        pids = client.run(os.getpid)
+
+        def kill_one(batch):
+            if not killed:
+                # the worker with work in hand (running, or finished and not yet fetched)
+                busy = client.processing()
+                held = client.has_what()
+                address = max(pids, key=lambda a: len(busy.get(a, ())) + len(held.get(a, ())))
+                lost.append(len(busy.get(address, ())) + len(held.get(address, ())))
+                os.kill(pids[address], signal.SIGKILL)
+                killed.append(pids[address])
+
+        done = []
+        result = run(STUDY, tmp_path / "r.parquet", client=client, batch_shots=BATCH_SHOTS,
+                     on_batch=lambda b: (done.append(b), kill_one(b)))
+        assert killed and lost[0] > 0        # it died with batches in hand
+        # the killed worker is gone (its nanny started a new one)
+        assert killed[0] not in client.run(os.getpid).values()
+    assert len(done) == len(set(done))           # every batch written once
+    assert_bitwise_equal(rows(result.path), reference)
+    # and the summary, computed from the rows, is the same as from an undisturbed run
+    from vinjector.sweep import summarize
+
+    calm = run(STUDY, tmp_path / "calm.parquet", workers=1, batch_shots=200)
+    assert summarize(result.path, STUDY) == summarize(calm.path, STUDY)
