@@ -69,7 +69,7 @@ def render(result) -> str:
     op_headers = ["bar", "ET us" if study.kind == "grid" else "pattern"]
     out = [f"{study.name}: {study.method}, {study.parameter_sets} parameter sets x "
            f"{study.operating_points} operating points = {result.shots} shots on "
-           f"{result.workers} workers in {result.wall_s:.1f} s; rows in {result.path}"]
+           f"{result.workers} worker{'s' if result.workers != 1 else ''} in {result.wall_s:.1f} s; rows in {result.path}"]
     stats = ["mean", "std", "p1", "p5", "p50", "p95", "p99"]
     for name, label in (("quantity_mg", "quantity (mg)"),
                         ("hydraulic_delay_us", "hydraulic delay (us)"),

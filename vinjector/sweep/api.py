@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from vinjector.sweep.engine import dask_client, execute, worker_count
-from vinjector.sweep.results import ParquetSink, SweepResult, sobol_indices, summarize
+from vinjector.sweep.results import ParquetSink, check_output, SweepResult, sobol_indices, summarize
 from vinjector.sweep.study import Study, load_study
 
 
@@ -29,6 +29,7 @@ def run(study: Study | str | os.PathLike, out: str | os.PathLike = "sweep.parque
         study = load_study(study)
     if injectors is not None:
         study = study.with_injectors(injectors)
+    check_output(out)                 # before a cluster starts
     bar = None
     if progress is True:
         from tqdm import tqdm

@@ -47,14 +47,23 @@ def arrow_schema(study: Study):
     return pa.schema([(name, types[dtype]) for name, dtype in columns_of(Plan.of(study))])
 
 
-def prepare_output(path: str | os.PathLike) -> Path:
-    """An empty results directory at ``path``: a previous study's results there are
-    replaced; anything else is refused (nothing of the user's is deleted)."""
+def check_output(path: str | os.PathLike) -> Path:
+    """``path`` may take a study's results: absent, empty, or a previous study's results
+    (which are replaced); anything else is refused (nothing of the user's is deleted)."""
     path = Path(path)
     if path.exists():
         if not path.is_dir() or (any(path.iterdir()) and not (path / STUDY_FILE).exists()):
             raise UsageError(f"--out {path} exists and is not a sweep result directory; "
                              "choose another path")
+    elif not path.resolve().parent.is_dir():
+        raise UsageError(f"--out {path}: directory {path.parent} does not exist")
+    return path
+
+
+def prepare_output(path: str | os.PathLike) -> Path:
+    """An empty results directory at ``path`` (see ``check_output``)."""
+    path = check_output(path)
+    if path.exists():
         shutil.rmtree(path)
     path.mkdir(parents=True)
     return path

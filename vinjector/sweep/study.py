@@ -189,9 +189,9 @@ class Study:
 
 def check_count(count: Any, what: str, method: str) -> None:
     if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise UsageError(f"{what} = {count!r} is not a positive whole number of injectors")
+        raise UsageError(f"{what} {count!r} is not a positive whole number of injectors")
     if method == "sobol" and count & (count - 1):
-        raise UsageError(f"{what} = {count} is not a power of 2 (Sobol sampling needs the "
+        raise UsageError(f"{what} {count} is not a power of 2 (Sobol sampling needs the "
                          f"base sample N = 2^k, e.g. {1 << max(0, int(count).bit_length() - 1)})")
 
 
@@ -348,7 +348,7 @@ class _Parser:
                                what="the number of injectors (injectors = N)")
         if injectors is not None:
             try:
-                check_count(injectors, "injectors", method)
+                check_count(injectors, "injectors =", method)
             except UsageError as exc:
                 self.mistake(("study", "injectors"), str(exc))
         seed = self.typed(study, ("study",), "seed", int, required=True,
