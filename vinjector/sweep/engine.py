@@ -117,16 +117,21 @@ def columns_of(plan: Plan) -> list[tuple[str, str]]:
         cols.append(("pattern", "str"))
     cols += [("quantity_mg", "float64"), ("hydraulic_delay_us", "float64"),
              ("injection_duration_us", "float64"), ("injected", "bool")]
-    if plan.kind == "patterns":
-        labels = []
-        for program in plan.programs:
-            labels += [p.label for p in program.pulses if p.label not in labels]
-        for label in labels:
-            cols += [(f"{label}_quantity_mg", "float64"),
-                     (f"{label}_hydraulic_delay_us", "float64"),
-                     (f"{label}_injection_duration_us", "float64")]
+    cols += [(name, "float64") for name in pulse_columns(plan)]
     cols += [(s.name, "float64") for s in plan.scatter]
     return cols
+
+
+def pulse_columns(plan: Plan) -> list[str]:
+    """A pattern study's per-pulse columns, by pulse label (NaN where a pattern has no
+    pulse of that label)."""
+    if plan.kind != "patterns":
+        return []
+    labels: list[str] = []
+    for program in plan.programs:
+        labels += [p.label for p in program.pulses if p.label not in labels]
+    return [f"{label}_{what}" for label in labels
+            for what in ("quantity_mg", "hydraulic_delay_us", "injection_duration_us")]
 
 
 def run_batch(plan: Plan, batch: Batch, units: np.ndarray | None = None,
@@ -138,64 +143,74 @@ def run_batch(plan: Plan, batch: Batch, units: np.ndarray | None = None,
     values = parameter_values(plan, batch.set_start, batch.set_stop, units)
     programs = plan.programs[batch.program_start:batch.program_stop]
     rail = plan.rails_pa[batch.rail_index]
-    rows = (batch.set_stop - batch.set_start) * len(programs)
-    cols: dict[str, Any] = {}
-    for name, dtype in columns_of(plan):
-        cols[name] = np.empty(rows, dtype=object if dtype == "str" else dtype)
-    for name, dtype in columns_of(plan):
-        if name.endswith(("_quantity_mg", "_us")) and name not in (
-                "quantity_mg", "hydraulic_delay_us", "injection_duration_us",
-                "energizing_time_us"):
-            cols[name][:] = np.nan          # a pulse label absent from a pattern
-    results = []
     names = [s.name for s in plan.scatter]
+    n_sets, n_prog = batch.set_stop - batch.set_start, len(programs)
+    quantity, delay, duration, injected, results = [], [], [], [], []
+    per_pulse = {name: [math.nan] * (n_sets * n_prog) for name in pulse_columns(plan)}
     row = 0
-    for k, i in enumerate(range(batch.set_start, batch.set_stop)):
+    for k in range(n_sets):
         params = plan.base.replace(**dict(zip(names, values[k].tolist()))) if names \
             else plan.base
-        for j, program in enumerate(programs):
-            p_index = batch.program_start + j
-            cols["injector"][row] = i
-            cols["program"][row] = p_index
-            cols["op"][row] = batch.rail_index * len(plan.programs) + p_index
+        for program in programs:
             if plan.kind == "grid":
-                pulse = program.pulses[0]
-                r = simulate_shot(pulse.energizing_time_s, rail, params)
-                cols["energizing_time_us"][row] = pulse.energizing_time_s * 1e6
-                cols["quantity_mg"][row] = r.quantity_mg
-                cols["hydraulic_delay_us"][row] = _us(r.hydraulic_delay_s)
-                cols["injection_duration_us"][row] = _us(r.injection_duration_s)
-                cols["injected"][row] = r.injected
+                r = simulate_shot(program.pulses[0].energizing_time_s, rail, params)
+                quantity.append(r.quantity_mg)
+                delay.append(_us(r.hydraulic_delay_s))
+                duration.append(_us(r.injection_duration_s))
+                injected.append(r.injected)
                 if keep_results:
                     results.append(r)
             else:
-                injector = Injector(params)
-                start_s, total, delay, duration, injected = 0.0, 0.0, math.nan, 0.0, False
-                for n, pulse in enumerate(program.pulses):
-                    if n:
-                        start_s += program.pulses[n - 1].energizing_time_s + pulse.dwell_s
-                    r = injector.fire(start_s, pulse.energizing_time_s, rail)
-                    total += r.quantity_mg
-                    if r.injected:
-                        if not injected:
-                            delay = _us(r.hydraulic_delay_s)
-                        injected = True
-                        duration += _us(r.injection_duration_s)
-                    cols[f"{pulse.label}_quantity_mg"][row] = r.quantity_mg
-                    cols[f"{pulse.label}_hydraulic_delay_us"][row] = _us(r.hydraulic_delay_s)
-                    cols[f"{pulse.label}_injection_duration_us"][row] = \
-                        _us(r.injection_duration_s)
-                cols["pattern"][row] = program.name
-                cols["quantity_mg"][row] = total
-                cols["hydraulic_delay_us"][row] = delay
-                cols["injection_duration_us"][row] = duration if injected else math.nan
-                cols["injected"][row] = injected
-            for d, name in enumerate(names):
-                cols[name][row] = values[k, d]
+                q, d, dur, inj = _fire_pattern(Injector(params), program, rail,
+                                               per_pulse, row)
+                quantity.append(q)
+                delay.append(d)
+                duration.append(dur)
+                injected.append(inj)
             row += 1
+    program_index = np.arange(batch.program_start, batch.program_stop, dtype=np.int32)
+    cols: dict[str, Any] = {
+        "injector": np.repeat(np.arange(batch.set_start, batch.set_stop, dtype=np.int64),
+                              n_prog),
+        "op": np.tile(batch.rail_index * len(plan.programs) + program_index, n_sets),
+        "program": np.tile(program_index, n_sets),
+    }
+    if plan.kind == "grid":
+        cols["energizing_time_us"] = np.tile(
+            [p.pulses[0].energizing_time_s * 1e6 for p in programs], n_sets)
+    else:
+        cols["pattern"] = np.tile(np.array([p.name for p in programs], dtype=object), n_sets)
+    cols["quantity_mg"] = np.array(quantity, dtype=np.float64)
+    cols["hydraulic_delay_us"] = np.array(delay, dtype=np.float64)
+    cols["injection_duration_us"] = np.array(duration, dtype=np.float64)
+    cols["injected"] = np.array(injected, dtype=bool)
+    for name, column in per_pulse.items():
+        cols[name] = np.array(column, dtype=np.float64)
+    for d, name in enumerate(names):
+        cols[name] = np.repeat(values[:, d], n_prog)
     if keep_results:
         cols["_results"] = results
     return cols
+
+
+def _fire_pattern(injector, program: Program, rail: float, per_pulse: dict, row: int):
+    """A pattern's pulses on one injector (each continuing from the state the previous one
+    left): total quantity, the first injecting pulse's delay, the summed durations."""
+    start_s, total, delay, duration, injected = 0.0, 0.0, math.nan, 0.0, False
+    for n, pulse in enumerate(program.pulses):
+        if n:
+            start_s += program.pulses[n - 1].energizing_time_s + pulse.dwell_s
+        r = injector.fire(start_s, pulse.energizing_time_s, rail)
+        total += r.quantity_mg
+        if r.injected:
+            if not injected:
+                delay = _us(r.hydraulic_delay_s)
+            injected = True
+            duration += _us(r.injection_duration_s)
+        per_pulse[f"{pulse.label}_quantity_mg"][row] = r.quantity_mg
+        per_pulse[f"{pulse.label}_hydraulic_delay_us"][row] = _us(r.hydraulic_delay_s)
+        per_pulse[f"{pulse.label}_injection_duration_us"][row] = _us(r.injection_duration_s)
+    return total, delay, duration if injected else math.nan, injected
 
 
 def _us(seconds: float | None) -> float:
@@ -253,8 +268,13 @@ def dask_client(client=None, workers: int | None = None, scheduler: str | None =
             client.close()
         return
     n = int(workers or os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    import dask
+
+    # The workers' statistical profiler samples every 10 ms: about 1 % of a shot's time,
+    # for a dashboard this cluster does not have.
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
     try:
         with Client(cluster) as client:
             yield client
