@@ -98,5 +98,6 @@ def short(name: str) -> str:
     """A column title for a parameter: its words' initials before the unit."""
     words = name.split("_")
     units = {"m", "n", "ohm", "a", "kg", "s", "pa", "v", "c"}
-    body = [w for w in words if w not in units and not w.startswith("per")]
+    body = [w for w in words if w not in units and not w.startswith("per")
+            and not any(ch.isdigit() for ch in w)]
     return "".join(w[0] for w in body) if len(body) > 1 else body[0]
