@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,7 +80,9 @@ def cluster(workers: int):
     from vinjector.sweep.engine import warm_up
 
     # as the engine's own LocalCluster: no statistical profiler
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Port .* is already in use")
         c = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(c)
@@ -139,22 +142,27 @@ def main() -> int:
                         help="alternating repetitions; medians are reported")
     parser.add_argument("--million", action="store_true",
                         help="also the 1,000,000-shot memory check (~1 min on 2 free cores)")
+    parser.add_argument("--only-million", action="store_true",
+                        help="the 1,000,000-shot memory check alone")
     args = parser.parse_args()
+    if args.only_million:
+        print_million(million(MILLION_INJECTORS, 2))
+        return 0
     s = study(args.injectors)
     print(f"study: {s.injectors} injectors x {s.operating_points} operating points = "
           f"{s.shots} shots; {os.cpu_count()} cores")
-    clusters = {w: cluster(w) for w in (1, 2)}
     loops, runs = [], {1: [], 2: []}
-    try:
-        # Alternate the three, so the other load on the machine hits each alike.
-        for rep in range(args.repeats):
-            loops.append(plain_loop(s))
-            for w in (1, 2):
-                runs[w].append(dask_run(s, clusters[w][1]))
-    finally:
-        for c, client in clusters.values():
-            client.close()
-            c.close()
+    # Alternate the three, so the other load on the machine hits each alike; one cluster
+    # at a time, started (and warmed up) before its clock starts.
+    for rep in range(args.repeats):
+        loops.append(plain_loop(s))
+        for w in (1, 2):
+            c, client = cluster(w)
+            try:
+                runs[w].append(dask_run(s, client))
+            finally:
+                client.close()
+                c.close()
     med = statistics.median
     loop_wall, loop_cpu = med(x[0] for x in loops), med(x[1] for x in loops)
     print(f"plain in-process loop: {s.shots / loop_wall:,.0f} shots/s wall, "
@@ -183,13 +191,16 @@ def main() -> int:
           f"(1 worker), {over_cpu * 100:+.1f} % CPU (worker + client), "
           f"{over_worker * 100:+.1f} % CPU of the worker alone (target <= 15 %)")
     if args.million:
-        m = million(MILLION_INJECTORS, 2)
-        print(f"1,000,000-shot study ({m['shots']:,} shots, 2 workers): {m['wall_s']:.0f} s "
-              f"({m['shots'] / m['wall_s']:,.0f} shots/s), {m['files']} Parquet files, "
-              f"{m['parquet_mb']:.0f} MB, summary of {m['summary_rows']} operating points; "
-              f"client peak RSS {m['client_peak_rss_mb']:.0f} MB (target < 1024 MB), "
-              f"client CPU {m['client_cpu_s']:.1f} s")
+        print_million(million(MILLION_INJECTORS, 2))
     return 0
+
+
+def print_million(m: dict) -> None:
+    print(f"1,000,000-shot study ({m['shots']:,} shots, 2 workers): {m['wall_s']:.0f} s "
+          f"({m['shots'] / m['wall_s']:,.0f} shots/s), {m['files']} Parquet files, "
+          f"{m['parquet_mb']:.0f} MB, summary of {m['summary_rows']} operating points; "
+          f"client peak RSS {m['client_peak_rss_mb']:.0f} MB (target < 1024 MB), "
+          f"client CPU {m['client_cpu_s']:.1f} s")
 
 
 if __name__ == "__main__":

@@ -51,9 +51,7 @@ def test_sweep_json_plot_and_parquet(capsys, tmp_path, study):
     q = data["summary"][1]["quantity_mg"]
     assert q["p1"] <= q["p5"] <= q["p50"] <= q["p95"] <= q["p99"] and q["std"] > 0
     assert png.stat().st_size > 10_000
-    import pandas  # noqa: F401  (read back as a user would)
-
-    import pyarrow.dataset as ds
+    import pyarrow.dataset as ds       # read back as a user would
 
     table = ds.dataset(str(out_dir), partitioning="hive").to_table()
     assert table.num_rows == 16 and set(table.column("rail_pressure_bar").to_pylist()) == {800}

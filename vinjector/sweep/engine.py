@@ -272,7 +272,12 @@ def dask_client(client=None, workers: int | None = None, scheduler: str | None =
 
     # The workers' statistical profiler samples every 10 ms: about 1 % of a shot's time,
     # for a dashboard this cluster does not have.
-    with dask.config.set({"distributed.worker.profile.enabled": False}):
+    import warnings
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            warnings.catch_warnings():
+        # The scheduler's HTTP server (health checks) takes another port if 8787 is taken.
+        warnings.filterwarnings("ignore", "Port .* is already in use")
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.ERROR)
     try:
@@ -335,9 +340,12 @@ def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
         futures[f.key] = (f, b)
     pulses = {k: len(p.pulses) for k, p in enumerate(study.programs)}
     shots = 0
-    ac = as_completed([f for f, _ in futures.values()], with_results=True)
+    # Results are fetched here, in this thread, one finished batch at a time: a failure to
+    # fetch raises here instead of leaving as_completed waiting.
+    ac = as_completed([f for f, _ in futures.values()])
     try:
-        for future, columns in ac:
+        for future in ac:
+            columns = future.result()
             _, batch = futures.pop(future.key)
             sink.write(batch, columns)
             n = (batch.set_stop - batch.set_start) * sum(
