@@ -68,6 +68,35 @@ def plain_loop(s) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
+def interleaved(s, chunk: int = 40) -> tuple[float, float]:
+    """CPU s of the engine's batch function and of the plain loop over the same shots,
+    alternating every ``chunk`` injectors (batches of ``chunk`` injectors x one rail
+    pressure), so other load on the machine hits both alike."""
+    from vinjector import simulate_shot
+    from vinjector.sweep.engine import Batch, Plan, parameter_values, run_batch
+
+    plan = Plan.of(s)
+    names = [x.name for x in s.scatter]
+    n_prog = len(s.programs)
+    run_batch(plan, Batch(0, 0, 1, 0, n_prog))
+    engine = plain = 0.0
+    for i0 in range(0, s.injectors, chunk):
+        i1 = min(i0 + chunk, s.injectors)
+        t = time.process_time()
+        for r in range(len(s.rails_pa)):
+            run_batch(plan, Batch(r, i0, i1, 0, n_prog))
+        engine += time.process_time() - t
+        t = time.process_time()
+        values = parameter_values(plan, i0, i1, None)
+        for k in range(i1 - i0):
+            params = s.base.replace(**dict(zip(names, values[k].tolist())))
+            for rail in s.rails_pa:
+                for program in s.programs:
+                    simulate_shot(program.pulses[0].energizing_time_s, rail, params)
+        plain += time.process_time() - t
+    return engine, plain
+
+
 def worker_cpu(client) -> float:
     return sum(client.run(time.process_time).values())
 
@@ -163,6 +192,7 @@ def main() -> int:
             finally:
                 client.close()
                 c.close()
+    engine_cpu, plain_cpu = interleaved(s)
     med = statistics.median
     loop_wall, loop_cpu = med(x[0] for x in loops), med(x[1] for x in loops)
     print(f"plain in-process loop: {s.shots / loop_wall:,.0f} shots/s wall, "
@@ -190,6 +220,8 @@ def main() -> int:
     print(f"Dask path against the plain loop, per shot: {over_wall * 100:+.1f} % wall "
           f"(1 worker), {over_cpu * 100:+.1f} % CPU (worker + client), "
           f"{over_worker * 100:+.1f} % CPU of the worker alone (target <= 15 %)")
+    print(f"the engine's batch function against the plain loop, in this process, "
+          f"alternating every 40 injectors: {(engine_cpu / plain_cpu - 1) * 100:+.1f} % CPU")
     if args.million:
         print_million(million(MILLION_INJECTORS, 2))
     return 0
