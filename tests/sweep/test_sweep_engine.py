@@ -87,8 +87,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def external_cluster(tmp_path):
+@pytest.fixture(scope="module")
+def external_cluster(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("dask")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
@@ -133,6 +134,22 @@ def test_external_scheduler_with_two_worker_processes(tmp_path, reference, exter
 
 
 @pytest.mark.slow
+def test_map_on_the_external_scheduler(tmp_path, external_cluster, capsys):
+    import vinjector
+    from vinjector.cli import main
+
+    csv = tmp_path / "m.csv"
+    assert main(["map", "--et", "1ms:2ms:1ms", "--rail", "600bar", "--out", str(csv),
+                 "--scheduler", external_cluster]) == 0
+    rows = [r.split(",") for r in csv.read_text().splitlines()[1:]]
+    assert [r[1] for r in rows] == ["1000", "2000"]
+    for r in rows:
+        shot = vinjector.simulate_shot(float(r[1]) * 1e-6, 600e5)
+        assert r[2] == f"{shot.quantity_mg:.4f}"
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:Port .* is already in use")
 def test_a_worker_killed_mid_study_costs_only_time(tmp_path, reference):
     from distributed import Client, LocalCluster
 
