@@ -82,6 +82,10 @@ pulses = [
     (12, GOOD.replace('sigma = "1%"', 'sigma = "1"'), ["relative width is written with %"]),
     (12, GOOD.replace('sigma = "1%"', 'within = "1%"'), ["within does not apply"]),
     (13, GOOD.replace('"uniform"', '"gauss"'), ["distribution 'gauss' is not known"]),
+    (8, GOOD.replace('"0.5ms:1ms:0.25ms"', '[]'), ["energizing_time is empty"]),
+    (9, GOOD.replace('["500bar", "1000bar"]', '[]'), ["rail_pressure is empty"]),
+    (4, GOOD.replace("injectors = 4", "injectors = 2.5"), ["not a whole number"]),
+    (12, GOOD.replace('sigma = "1%"', 'sigma = true'), ["not a number or a percentage"]),
     (3, GOOD.replace('name = "t"', 'name = "t"\nmethd = "sobol"'), ["unknown key 'methd'",
                                                                     "method"]),
 ])

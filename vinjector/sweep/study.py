@@ -400,6 +400,9 @@ class _Parser:
             rails = self.pressures(ops["rail_pressure"], path + ("rail_pressure",))
             if len(set(rails)) != len(rails):
                 self.mistake(path + ("rail_pressure",), "a rail pressure is given twice")
+            if ops["rail_pressure"] == []:
+                self.mistake(path + ("rail_pressure",), "rail_pressure is empty",
+                             'rail_pressure = ["800bar"]')
         if ("energizing_time" in ops) == ("pattern" in ops):
             self.mistake(path, "give exactly one of energizing_time and [[...pattern]]",
                          'energizing_time = "0.2ms:2ms:0.1ms" for a grid')
@@ -410,10 +413,14 @@ class _Parser:
             self.energizing_range(ets, path + ("energizing_time",))
             if len(set(ets)) != len(ets):
                 self.mistake(path + ("energizing_time",), "an energizing time is given twice")
+            if ops["energizing_time"] == []:
+                self.mistake(path + ("energizing_time",), "energizing_time is empty",
+                             'energizing_time = "0.2ms:2ms:0.1ms"')
             return rails, [Program(f"{et * 1e6:g}us", (Pulse("main", et),)) for et in ets], \
                 "grid"
         patterns = ops["pattern"]
-        if not isinstance(patterns, list) or not all(isinstance(p, dict) for p in patterns):
+        if not isinstance(patterns, list) or not patterns or \
+                not all(isinstance(p, dict) for p in patterns):
             self.mistake(path + ("pattern",), "pattern must be an array of tables",
                          "write [[operating_points.pattern]]")
             return rails, [], "patterns"
