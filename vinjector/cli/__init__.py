@@ -27,6 +27,7 @@ SUBCOMMANDS = [
     "calibrate",
     "sensitivity",
     "map",
+    "sweep",
     "serve",
     "replay",
     "report",
