@@ -88,3 +88,17 @@ def test_modern_presets_are_of_their_class():
         1.5 * car.nozzle_hole_count * car.nozzle_hole_diameter_m ** 2
     assert truck.outlet_orifice_diameter_m > car.outlet_orifice_diameter_m
     assert truck.valve_seat_diameter_m > car.valve_seat_diameter_m
+
+
+@pytest.mark.parametrize("name", ["passenger-car", "heavy-duty"])
+def test_hold_current_keeps_a_fleet_injector_open(name):
+    # A production fleet scatters preload and force constant by a few sigma; the hold phase
+    # must keep such an injector's armature up (a drop ends injection mid-pulse).
+    from vinjector import simulate_shot
+
+    nominal = InjectorParameters.preset(name)
+    weak = nominal.replace(
+        armature_spring_preload_n=nominal.armature_spring_preload_n * 1.10,
+        force_constant_n_per_a=nominal.force_constant_n_per_a * 0.95)
+    full = simulate_shot(2e-3, 1500e5, nominal).quantity_mg
+    assert simulate_shot(2e-3, 1500e5, weak).quantity_mg > 0.95 * full
