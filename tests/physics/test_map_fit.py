@@ -14,10 +14,13 @@ from vinjector.physics.map_fit import (MapRow, default_free_parameters, fit_map,
                                        write_map_csv)
 from vinjector.physics.presets import preset_info
 
-# The preset the fit-recovery test starts from; switching it is all the test needs.
-RECOVERY_INJECTOR = "paper"
+# The presets the fit-recovery test starts from, each with an ECU table of its pilots to
+# its mains; switching or adding one is all the test needs.
+RECOVERY_CASES = {
+    "passenger-car": (1.0, 3.0, 10.0, 30.0, 60.0),
+    "heavy-duty": (2.0, 5.0, 20.0, 60.0, 150.0),
+}
 RECOVERY_MOVES = (1.15, 0.85, 1.12, 0.88)      # four free parameters moved by 12-15 %
-RECOVERY_QUANTITIES_MG = (1.0, 3.0, 10.0, 30.0, 60.0)   # an ECU table: pilots to mains
 
 
 def recovery_rails_bar(name):
@@ -29,33 +32,28 @@ def moved(params, names, factors):
     return params.replace(**{n: getattr(params, n) * f for n, f in zip(names, factors)})
 
 
-def recovery_start(name):
-    """The preset as ECUs drive it: a square-pulse preset (the paper's) gets the
-    peak-and-hold drive, so the map covers pilots at 100-300 us as an ECU's does."""
-    params = InjectorParameters.preset(name)
-    if params.drive_peak_current_a == 0.0:
-        params = params.replace(drive_peak_current_a=19.0)
-    return params
-
-
-@pytest.fixture(scope="module")
-def recovery():
-    start = recovery_start(RECOVERY_INJECTOR)
-    free = default_free_parameters(start)[:4]
-    truth = moved(start, free, RECOVERY_MOVES)
-    rows = model_ecu_table(truth, recovery_rails_bar(RECOVERY_INJECTOR),
-                           RECOVERY_QUANTITIES_MG, workers=2)
-    fit = fit_map(rows, start, free, workers=2)
+@pytest.fixture(scope="module", params=sorted(RECOVERY_CASES))
+def recovery(request):
+    """A map from the preset with four of its default free parameters moved, fitted back
+    from the unmoved preset with all its default free parameters."""
+    name = request.param
+    start = InjectorParameters.preset(name)
+    free = default_free_parameters(start)
+    truth = moved(start, free[:4], RECOVERY_MOVES)
+    rows = model_ecu_table(truth, recovery_rails_bar(name), RECOVERY_CASES[name], workers=2)
+    fit = fit_map(rows, start, workers=2)
     return start, truth, free, rows, fit
 
 
 def test_fit_recovers_moved_parameters(recovery):
     start, truth, free, rows, fit = recovery
-    assert len(rows) >= 16        # the table is there: the model reaches its quantities
+    assert len(rows) == 20        # the table is there: the model reaches its quantities
+    assert fit.free == free and len(free) > 4
     assert fit.rms_quantity_error_pct <= 1.0
     assert fit.report.summary()["rms_quantity_error_pct"] <= 1.0
-    for name in free:
+    for name in free[:4]:
         assert getattr(start, name) != pytest.approx(getattr(truth, name), rel=0.09)
+    for name in free:
         assert fit.values[name] == pytest.approx(getattr(truth, name), rel=0.02), name
     assert not fit.at_bound
 
@@ -124,16 +122,43 @@ def test_deterministic_across_workers():
     assert one.values == two.values and one.evaluations == two.evaluations
 
 
-def test_default_free_parameters_follow_the_drive_and_the_stroke():
-    square = InjectorParameters.preset("paper")
-    assert square.drive_peak_current_a == 0.0
-    free = default_free_parameters(square)
-    assert free == map_fit.BASE_FREE_PARAMETERS
-    assert not any(n.startswith("drive_") for n in free)
-    peak = square.replace(drive_peak_current_a=19.0)
-    assert "drive_hold_current_a" in default_free_parameters(peak)
-    short = peak.replace(armature_stroke_m=0.05e-3)
-    assert "armature_stroke_m" in default_free_parameters(short)
+def test_default_free_parameters_follow_the_valve_and_the_stroke():
+    paper = InjectorParameters.preset("paper")
+    assert default_free_parameters(paper) == map_fit.BASE_FREE_PARAMETERS
+    # no drive current, square pulse or peak-and-hold
+    peak = paper.replace(drive_peak_current_a=19.0)
+    assert default_free_parameters(peak) == map_fit.BASE_FREE_PARAMETERS
+    # a curtain-limited ball valve: the seat instead of the orifice; a short stroke: the
+    # control-chamber volume
+    for name in ("passenger-car", "heavy-duty"):
+        params = InjectorParameters.preset(name)
+        assert map_fit.curtain_limited(params)
+        free = default_free_parameters(params)
+        assert "valve_seat_diameter_m" in free and "outlet_orifice_diameter_m" not in free
+        assert "chamber_dead_volume_m3" in free
+        assert not any(n.startswith("drive_") for n in free)
+    # the same valve with an orifice well below the curtain: the orifice limits
+    car = InjectorParameters.preset("passenger-car")
+    narrow = car.replace(outlet_orifice_diameter_m=0.8 * car.outlet_orifice_diameter_m)
+    assert not map_fit.curtain_limited(narrow)
+    assert "outlet_orifice_diameter_m" in default_free_parameters(narrow)
+
+
+def test_identifiability_sees_the_passage_that_limits():
+    """On the heavy-duty valve the curtain limits over the whole stroke: a map does not see
+    the outlet orifice at all; the default free set is told apart."""
+    params = InjectorParameters.preset("heavy-duty")
+    rows = model_ecu_table(params, recovery_rails_bar("heavy-duty"), RECOVERY_CASES["heavy-duty"],
+                           workers=2)
+    names = default_free_parameters(params) + ("outlet_orifice_diameter_m",)
+    ident = map_fit.identifiability(rows, params, names, workers=2)
+    sens = dict(zip(ident.names, ident.sensitivity))
+    assert sens["outlet_orifice_diameter_m"] < 1e-3 * sens["valve_seat_diameter_m"]   # solver noise
+    assert sens["valve_seat_diameter_m"] > 1.0
+    default = map_fit.identifiability(rows, params, default_free_parameters(params), workers=2)
+    assert default.singular_value_ratio > 5e-3                  # measured 0.0105
+    assert default.max_abs_correlation() < 0.99                 # measured 0.979
+    assert set(default.to_dict()) >= {"sensitivity", "correlation", "singular_value_ratio"}
 
 
 def test_bounds_come_from_the_range_and_the_start():

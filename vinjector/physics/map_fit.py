@@ -7,6 +7,7 @@ time for given quantities) are both just such rows.
 - ``read_map_csv(path)``: the rows, or ``ValueError`` naming ``file:line``, the value and
   what was expected, before anything is simulated.
 - ``default_free_parameters(params)``: what ``fit_map`` fits unless told otherwise.
+- ``identifiability(rows, params, names)``: how well a map tells those parameters apart.
 - ``fit_map(rows, start, free)``: ``scipy.optimize.least_squares`` on the quantity residuals,
   every shot of an evaluation spread over all cores; returns a ``MapFit``.
 - ``map_report(rows, params)``: per row the model's quantity at the row's energizing time and
@@ -49,29 +50,55 @@ MIN_QUANTITY_MG = 0.1        # "the first 0.1 mg": the minimum energizing time, 
 START_FACTOR = (0.5, 2.0)    # each free parameter within this factor of its start (and
 #                              within its range)
 DIFF_STEP = 1e-3             # relative step of the finite-difference Jacobian
-ET_TOLERANCE_S = 1e-9
+ET_TOLERANCE_S = 1e-9        # brentq's tolerance on an inverted energizing time
 RESTARTS = 4                 # least_squares restarted from where it stopped, at most
-RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction        # brentq's tolerance on an inverted energizing time
+RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction
 
-# What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md):
-# the spray holes set the slope (flow at full lift), the inlet and outlet orifices how fast
-# the working chamber empties and refills (opening and closing delay), the armature preload
-# when the valve opens and closes against the magnet force.
+# What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md,
+# "What is fitted", has the measured sensitivities and correlations behind this choice):
+# the spray holes set the slope (flow at full lift), the inlet orifice how fast the working
+# chamber refills (closing delay), the armature preload when the valve opens and closes
+# against the magnet force, and the control valve's outflow passage how fast the chamber
+# empties (opening delay).
 BASE_FREE_PARAMETERS = (
     "nozzle_hole_diameter_m",
     "inlet_orifice_diameter_m",
     "outlet_orifice_diameter_m",
     "armature_spring_preload_n",
 )
-# A peak-and-hold drive: the hold current sets how fast the armature drops at the end of the
-# pulse (the closing delay that grows the quantity with energizing time), which the preload
-# alone cannot mimic at every pressure. The peak current is left to the user (--free):
-# on a map it is almost indistinguishable from the preload.
-PEAK_AND_HOLD_FREE_PARAMETERS = ("drive_hold_current_a",)
-# A short armature stroke (ballistic armature, modern injectors): the stroke sets the
-# small-quantity region.
+# The outflow passage is whichever of the two limits the flow: the outlet orifice, or, for a
+# ball-seat valve whose curtain (pi d_seat x) stays the narrower passage over (nearly) the
+# whole stroke, the seat. The valve law is min(orifice, curtain): a passage that does not
+# limit has no effect at all (sensitivity 0 on the heavy-duty preset), and one that limits
+# only over the last few um of the stroke loses its effect as soon as the fit moves it by a
+# few % (on passenger-car the curtain reaches the orifice at 0.050 of 0.055 mm: an orifice
+# 10 % larger is never the limit, and a fit freeing it wanders to its bound). The seat
+# moves the curtain on either side of that crossing, so it stays identifiable.
+CURTAIN_LIMITED_RATIO = 1.25     # curtain at full stroke below this times the orifice area
+CURTAIN_FREE_PARAMETER = "valve_seat_diameter_m"
+# No drive current by default. On an ECU table (1-60 mg at 400-1600 bar) the hold current's
+# sensitivity is 1-2 % of the others' on every preset (0.02 on the paper's armature with a
+# 19 A peak, 0.09 passenger-car, 0.2 heavy-duty, against 1-28): the pulses that matter end
+# in the peak phase or the armature drops in the same time from any hold current. The peak
+# current is almost indistinguishable from the preload. Both are the ECU's power-stage
+# settings, which the user knows; --free frees them.
+# A short armature stroke (modern ballistic control valves): the control-chamber volume sets
+# how fast the chamber pressure falls, so when the needle lifts; with it the table is the
+# best conditioned of the sets measured.
 SHORT_STROKE_M = 0.1e-3
-SHORT_STROKE_FREE_PARAMETERS = ("armature_stroke_m",)
+SHORT_STROKE_FREE_PARAMETERS = ("chamber_dead_volume_m3",)
+
+
+def curtain_limited(params: InjectorParameters) -> bool:
+    """A ball-seat valve whose curtain at full stroke is below ``CURTAIN_LIMITED_RATIO``
+    times the outlet orifice's area: the curtain sets the outflow over (nearly) the whole
+    stroke, the orifice at most over its last part."""
+    if params.valve_curtain_flow_coefficient <= 0.0:
+        return False
+    curtain = (params.valve_curtain_flow_coefficient * math.pi * params.valve_seat_diameter_m
+               * params.armature_stroke_m)
+    orifice = params.outlet_flow_coefficient * math.pi / 4 * params.outlet_orifice_diameter_m ** 2
+    return curtain < CURTAIN_LIMITED_RATIO * orifice
 
 
 @dataclass(frozen=True)
@@ -168,12 +195,13 @@ def write_map_csv(path: str | Path, rows: Sequence[MapRow]) -> None:
 # free parameters
 
 def default_free_parameters(params: InjectorParameters) -> tuple[str, ...]:
-    """The parameters ``fit_map`` fits by default for this parameter set: the four that set
-    any characteristic, plus the hold current for a peak-and-hold drive and the armature
-    stroke for a short (ballistic) armature. A square-pulse set gets no drive currents."""
+    """The parameters ``fit_map`` fits by default for this parameter set: spray holes, inlet
+    orifice, the outflow passage that limits (outlet orifice, or the valve seat of a
+    curtain-limited ball valve), armature preload; and the control-chamber volume for a
+    short-stroke armature. No drive current (see above)."""
     free = list(BASE_FREE_PARAMETERS)
-    if params.drive_peak_current_a > 0.0:
-        free += PEAK_AND_HOLD_FREE_PARAMETERS
+    if curtain_limited(params):
+        free[free.index("outlet_orifice_diameter_m")] = CURTAIN_FREE_PARAMETER
     if params.armature_stroke_m <= SHORT_STROKE_M:
         free += SHORT_STROKE_FREE_PARAMETERS
     return tuple(free)
@@ -496,6 +524,61 @@ def _reference_quantities(job) -> list[float]:
     params, points = job
     return [simulate_shot(et_s, rail_pa, params, solver="reference").quantity_mg
             for et_s, rail_pa in points]
+
+
+# ---------------------------------------------------------------------------------------
+# identifiability
+
+IDENTIFIABILITY_STEP = 0.01      # relative step of the central differences: wide enough to
+#                                  see past a kink (a body reaching its stop or not)
+
+
+@dataclass
+class Identifiability:
+    """How well a map tells the parameters ``names`` apart at ``params``: the Jacobian of
+    the fit's relative residuals with respect to log parameters (central differences)."""
+
+    names: tuple[str, ...]
+    sensitivity: np.ndarray          # RMS over rows of d residual / d ln parameter
+    singular_value_ratio: float      # smallest / largest of the unit-column Jacobian
+    correlation: np.ndarray          # of the fitted parameters, from (J^T J)^-1
+
+    def max_abs_correlation(self) -> float:
+        off = np.abs(self.correlation - np.eye(len(self.names)))
+        return float(np.nanmax(off)) if len(self.names) > 1 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"names": list(self.names), "sensitivity": self.sensitivity.tolist(),
+                "singular_value_ratio": self.singular_value_ratio,
+                "correlation": self.correlation.tolist(),
+                "max_abs_correlation": self.max_abs_correlation()}
+
+
+def identifiability(rows: Sequence[MapRow], params: InjectorParameters,
+                    names: Sequence[str], *, workers: int | None = None) -> Identifiability:
+    """Sensitivities, the singular-value ratio and the parameter correlations of a fit of
+    ``names`` to ``rows`` at ``params``. A sensitivity near 0 is a parameter the map does not
+    see; a ratio near 0 or a correlation near +-1, parameters it cannot tell apart."""
+    names = check_free_parameters(names)
+    rows = list(rows)
+    map_q = np.array([r.quantity_mg for r in rows])
+    weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+    h = IDENTIFIABILITY_STEP
+    sets = ([params.replace(**{n: getattr(params, n) * (1 + h)}) for n in names]
+            + [params.replace(**{n: getattr(params, n) * (1 - h)}) for n in names])
+    with _Shots(workers, None) as shots:
+        q = shots.quantities(sets, _points(rows))
+    k = len(names)
+    jac = ((q[:k] - q[k:]) / (2 * h) * weight).T
+    norms = np.linalg.norm(jac, axis=0)
+    unit = jac / np.where(norms > 0, norms, 1.0)
+    sv = np.linalg.svd(unit, compute_uv=False)
+    with np.errstate(all="ignore"):
+        cov = np.linalg.pinv(jac.T @ jac)
+        d = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(d, d)
+    return Identifiability(names, norms / math.sqrt(len(rows)),
+                           float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0, corr)
 
 
 # ---------------------------------------------------------------------------------------
