@@ -1,11 +1,11 @@
 """Fit a 16 x 20 map (16 rail pressures x 20 energizing times) on 2 cores.
 
-    .venv/bin/python benchmarks/bench_map_fit.py [--injector paper] [--workers 2]
+    .venv/bin/python benchmarks/bench_map_fit.py [--injector passenger-car] [--workers 2]
                                                  [--peak-and-hold] [--free NAME,...]
 
-The map is generated from the preset with four of its default free parameters moved by
-12-15 %, then fitted back from the unmoved preset (``vinjector.physics.map_fit.fit_map``),
-the report included. Target (issue 10): under 3 minutes on 2 cores; recovery within 1 % RMS
+The map is generated from the preset (default passenger-car) with the first four of its
+default free parameters moved by 12-15 %, then fitted back from the unmoved preset with all
+its default free parameters (``vinjector.physics.map_fit.fit_map``), the report included. Target (issue 10): under 3 minutes on 2 cores; recovery within 1 % RMS
 in quantity and 2 % per parameter. Prints wall time, CPU time (this process and the
 workers), evaluations, shots, RMS and parameter errors.
 """
@@ -35,19 +35,19 @@ def main() -> int:
     from vinjector.physics.presets import preset_info
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--injector", default="paper")
+    parser.add_argument("--injector", default="passenger-car")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--peak-and-hold", action="store_true",
                         help="the preset with drive_peak_current_a = 19 A")
-    parser.add_argument("--free", help="fit these (default: the four moved ones)")
+    parser.add_argument("--free", help="fit these (default: the default free parameters)")
     args = parser.parse_args()
 
     start = InjectorParameters.preset(args.injector)
     if args.peak_and_hold:
         start = start.replace(drive_peak_current_a=19.0)
-    moved_names = default_free_parameters(start)[:4]
-    truth = start.replace(**{n: getattr(start, n) * f for n, f in zip(moved_names, MOVES)})
-    free = check_free_parameters(args.free.split(",")) if args.free else moved_names
+    default_free = default_free_parameters(start)
+    truth = start.replace(**{n: getattr(start, n) * f for n, f in zip(default_free, MOVES)})
+    free = check_free_parameters(args.free.split(",")) if args.free else default_free
 
     info = preset_info(args.injector)
     low, high = info.rail_pressure_range_bar

@@ -53,6 +53,13 @@ DIFF_STEP = 1e-3             # relative step of the finite-difference Jacobian
 ET_TOLERANCE_S = 1e-9        # brentq's tolerance on an inverted energizing time
 RESTARTS = 4                 # least_squares restarted from where it stopped, at most
 RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction
+ONSET_QUANTITY_MG = 2.0      # the fit's first stage leaves out the rows below this: at the
+#                              onset the quantity is a rough function of the parameters (the
+#                              armature's ballistic launch, bounces, a needle that just lifts
+#                              or not), and a trust region started there stops in a local
+#                              minimum (passenger-car 16 x 20 bench map: 12 % RMS, parameters
+#                              4-12 % off; started from a fit to the rest: exact)
+ONSET_ROWS_PER_FREE = 2      # ... when at least this many rows per free parameter remain
 
 # What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md,
 # "What is fitted", has the measured sensitivities and correlations behind this choice):
@@ -598,6 +605,7 @@ class MapFit:
     rms_quantity_error_pct: float
     status: str                           # least_squares' message
     report: MapReport | None = None
+    stages: int = 1                       # 2: also fitted from a fit to the map's body
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -608,7 +616,7 @@ class MapFit:
                      for n in self.free},
             "evaluations": self.evaluations, "jacobians": self.jacobians,
             "shots": self.shots, "rms_quantity_error_pct": self.rms_quantity_error_pct,
-            "status": self.status,
+            "status": self.status, "stages": self.stages,
             "report": None if self.report is None else self.report.to_dict(),
         }
 
@@ -632,7 +640,10 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
 
     ``scipy.optimize.least_squares`` (trust region, bounds from ``parameter_bounds``) on
     the relative residuals; the Jacobian is forward differences, all its shots in one batch
-    over the workers. Deterministic: the same rows, start and free give the same fit.
+    over the workers. Fitted to all rows from the start, and (when the map has rows below
+    ``ONSET_QUANTITY_MG`` and enough above) also from where a fit to the rows above ended;
+    the lower cost wins. ``max_evaluations`` is per least-squares run. Deterministic: the same rows, start and free give the
+    same fit.
     """
     rows = list(rows)
     free = check_free_parameters(default_free_parameters(start) if free is None else free)
@@ -644,54 +655,73 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
     bounds = {n: parameter_bounds(start, n) for n in free}
     lb = np.array([bounds[n][0] for n in free]) / scale
     ub = np.array([bounds[n][1] for n in free]) / scale
-    points = _points(rows)
-    map_q = np.array([r.quantity_mg for r in rows])
-    weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+    body = [r for r in rows if r.quantity_mg >= ONSET_QUANTITY_MG]
+    stages = [body, rows] if ONSET_ROWS_PER_FREE * len(free) <= len(body) < len(rows) \
+        else [rows]
 
     def params_of(z: np.ndarray) -> InjectorParameters:
         return start.replace(**{n: float(v * s) for n, v, s in zip(free, z, scale)})
 
-    cache: dict[bytes, np.ndarray] = {}
     counts = {"fun": 0, "jac": 0}
 
     with _Shots(workers, progress) as shots:
-        def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
-            missing = [z for z in zs if z.tobytes() not in cache]
-            if missing:
-                q = shots.quantities([params_of(z) for z in missing], points)
-                for z, qz in zip(missing, q):
-                    cache[z.tobytes()] = (qz - map_q) * weight
-            return [cache[z.tobytes()] for z in zs]
+        def solve(stage_rows: list[MapRow], z: np.ndarray):
+            points = _points(stage_rows)
+            map_q = np.array([r.quantity_mg for r in stage_rows])
+            weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+            cache: dict[bytes, np.ndarray] = {}
+            used = counts["fun"]
 
-        def fun(z: np.ndarray) -> np.ndarray:
-            counts["fun"] += 1
-            return residuals_of([z])[0]
+            def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
+                missing = [z for z in zs if z.tobytes() not in cache]
+                if missing:
+                    q = shots.quantities([params_of(z) for z in missing], points)
+                    for z, qz in zip(missing, q):
+                        cache[z.tobytes()] = (qz - map_q) * weight
+                return [cache[z.tobytes()] for z in zs]
 
-        def jac(z: np.ndarray) -> np.ndarray:
-            counts["jac"] += 1
-            steps = DIFF_STEP * np.maximum(1.0, np.abs(z))
-            steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
-            moved = []
-            for k, h in enumerate(steps):
-                zk = z.copy()
-                zk[k] += h
-                moved.append(zk)
-            f0, *fk = residuals_of([z] + moved)
-            return np.column_stack([(f - f0) / h for f, h in zip(fk, steps)])
+            def fun(z: np.ndarray) -> np.ndarray:
+                counts["fun"] += 1
+                return residuals_of([z])[0]
 
-        z = np.clip(x0 / scale, lb, ub)
-        # A trust region that collapsed on a kink of the characteristic (a body reaching
-        # its stop or not) stops the solver early; a restart from where it stopped, with a
-        # fresh radius, goes on while that still lowers the cost noticeably.
-        for _ in range(RESTARTS + 1):
-            fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
-                                ftol=1e-10, xtol=1e-8, gtol=1e-10,
-                                max_nfev=max(1, max_evaluations - counts["fun"]))
-            improved = fit.cost < (1.0 - RESTART_GAIN) * float(
-                0.5 * np.sum(residuals_of([z])[0] ** 2))
-            z = fit.x
-            if not improved or counts["fun"] >= max_evaluations:
-                break
+            def jac(z: np.ndarray) -> np.ndarray:
+                counts["jac"] += 1
+                steps = DIFF_STEP * np.maximum(1.0, np.abs(z))
+                steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
+                moved = []
+                for k, h in enumerate(steps):
+                    zk = z.copy()
+                    zk[k] += h
+                    moved.append(zk)
+                f0, *fk = residuals_of([z] + moved)
+                return np.column_stack([(f - f0) / h for f, h in zip(fk, steps)])
+
+            # A trust region that collapsed on a kink of the characteristic (a body reaching
+            # its stop or not) stops the solver early; a restart from where it stopped, with
+            # a fresh radius, goes on while that still lowers the cost noticeably.
+            for _ in range(RESTARTS + 1):
+                fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
+                                    ftol=1e-10, xtol=1e-8, gtol=1e-10,
+                                    max_nfev=max(1, max_evaluations - (counts["fun"] - used)))
+                improved = fit.cost < (1.0 - RESTART_GAIN) * float(
+                    0.5 * np.sum(residuals_of([z])[0] ** 2))
+                z = fit.x
+                if not improved or counts["fun"] - used >= max_evaluations:
+                    break
+            return fit
+
+        # Two starts for the fit to all rows: the start itself, and where a fit to the
+        # body of the map (the rows of ONSET_QUANTITY_MG or more) ended. The one with the
+        # lower cost wins (the first on a tie): either can stop in a local minimum that the
+        # other avoids (the body alone may not tell the parameters apart; the onset may
+        # trap a start far from the answer).
+        z0 = np.clip(x0 / scale, lb, ub)
+        fit = solve(rows, z0)
+        if len(stages) > 1:
+            body_fit = solve(stages[0], z0)
+            other = solve(rows, body_fit.x)
+            if other.cost < fit.cost:
+                fit = other
         params = params_of(fit.x)
         at_bound = [n for n, z, a, b in zip(free, fit.x, lb, ub)
                     if math.isclose(z, a, rel_tol=1e-6) or math.isclose(z, b, rel_tol=1e-6)]
@@ -700,7 +730,8 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
                         values={n: getattr(params, n) for n in free}, bounds=bounds,
                         at_bound=at_bound, evaluations=counts["fun"],
                         jacobians=counts["jac"], shots=shots.shots,
-                        rms_quantity_error_pct=rms, status=str(fit.message))
+                        rms_quantity_error_pct=rms, status=str(fit.message),
+                        stages=len(stages))
         if report:
             result.report = map_report(rows, params, _shots=shots)
     return result
