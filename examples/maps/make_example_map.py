@@ -1,6 +1,7 @@
 """Writes example-map.csv: a synthetic ECU-style table (energizing time for given quantities
-at given rail pressures), computed by the model for an injector of the paper's kind that
-differs from the ``paper`` preset in six parameters, two of which no default fit frees.
+at given rail pressures), computed by the model for an injector of the passenger-car kind
+that differs from the ``passenger-car`` preset in seven parameters, three of which no
+default fit frees.
 
     .venv/bin/python examples/maps/make_example_map.py
 
@@ -13,25 +14,27 @@ from pathlib import Path
 from vinjector import InjectorParameters
 from vinjector.physics.map_fit import MapRow, model_ecu_table, write_map_csv
 
-RAIL_PRESSURES_BAR = (400, 800, 1200, 1600)
-QUANTITIES_MG = (1, 3, 10, 20, 40, 60)
-CHANGES = {                                    # factor on the paper preset's value
-    "nozzle_hole_diameter_m": 1.12,
-    "inlet_orifice_diameter_m": 0.9,
-    "outlet_orifice_diameter_m": 1.1,
-    "armature_spring_preload_n": 0.85,
-    "needle_spring_preload_n": 1.3,            # not free by default
-    "coil_inductance_h": 0.85,                 # not free by default
+RAIL_PRESSURES_BAR = (300, 500, 700, 900, 1200, 1500)
+QUANTITIES_MG = (1, 2, 4, 8, 15, 25, 40, 60, 80)
+MAX_ENERGIZING_TIME_US = 3000.0                # the table's axis ends here, as an ECU's does
+CHANGES = {                                    # factor on the passenger-car preset's value
+    "nozzle_hole_diameter_m": 1.08,
+    "inlet_orifice_diameter_m": 0.92,
+    "valve_seat_diameter_m": 1.06,
+    "armature_spring_preload_n": 0.9,
+    "needle_spring_preload_n": 1.25,           # not free by default
+    "coil_inductance_h": 0.9,                  # not free by default
+    "nozzle_flow_coefficient": 0.95,           # not free by default (the holes' diameter is)
 }
 
 
 def main() -> None:
-    paper = InjectorParameters.preset("paper")
-    injector = paper.replace(**{n: getattr(paper, n) * f for n, f in CHANGES.items()})
+    preset = InjectorParameters.preset("passenger-car")
+    injector = preset.replace(**{n: getattr(preset, n) * f for n, f in CHANGES.items()})
     rows = model_ecu_table(injector, RAIL_PRESSURES_BAR, QUANTITIES_MG)
     # An ECU table holds energizing times to 0.1 us.
     rows = [MapRow(r.rail_pressure_bar, round(r.energizing_time_us, 1), r.quantity_mg)
-            for r in rows]
+            for r in rows if r.energizing_time_us <= MAX_ENERGIZING_TIME_US]
     write_map_csv(Path(__file__).with_name("example-map.csv"), rows)
 
 
