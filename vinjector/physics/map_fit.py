@@ -49,7 +49,11 @@ MIN_QUANTITY_MG = 0.1        # "the first 0.1 mg": the minimum energizing time, 
 #                              smallest quantity a row's energizing time is inverted for
 START_FACTOR = (0.5, 2.0)    # each free parameter within this factor of its start (and
 #                              within its range)
-DIFF_STEP = 1e-3             # relative step of the finite-difference Jacobian
+DIFF_STEPS = (1e-2, 1e-3)    # relative steps of the finite-difference Jacobian, in turn: the
+#                              wide one sees past the kinks of the characteristic (1e-3 alone
+#                              left a 6 x 10 passenger-car bench map at 2.5 % RMS, 6 % off),
+#                              the narrow one then converges (1e-2 alone stopped the 16 x 20
+#                              bench at 0.5 % RMS, 0.7 % off; both: exact)
 ET_TOLERANCE_S = 1e-9        # brentq's tolerance on an inverted energizing time
 RESTARTS = 4                 # least_squares restarted from where it stopped, at most
 RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction
@@ -57,8 +61,8 @@ ONSET_QUANTITY_MG = 2.0      # the fit's first stage leaves out the rows below t
 #                              onset the quantity is a rough function of the parameters (the
 #                              armature's ballistic launch, bounces, a needle that just lifts
 #                              or not), and a trust region started there stops in a local
-#                              minimum (passenger-car 16 x 20 bench map: 12 % RMS, parameters
-#                              4-12 % off; started from a fit to the rest: exact)
+#                              minimum (passenger-car 16 x 20 bench map: 3.9 % RMS, parameters
+#                              5-6 % off; started from a fit to the rest: exact)
 ONSET_ROWS_PER_FREE = 2      # ... when at least this many rows per free parameter remain
 
 # What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md,
@@ -642,7 +646,8 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
     the relative residuals; the Jacobian is forward differences, all its shots in one batch
     over the workers. Fitted to all rows from the start, and (when the map has rows below
     ``ONSET_QUANTITY_MG`` and enough above) also from where a fit to the rows above ended;
-    the lower cost wins. ``max_evaluations`` is per least-squares run. Deterministic: the same rows, start and free give the
+    the lower cost wins. Each fit runs with the Jacobian steps ``DIFF_STEPS`` in turn;
+    ``max_evaluations`` is per step. Deterministic: the same rows, start and free give the
     same fit.
     """
     rows = list(rows)
@@ -670,7 +675,6 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
             map_q = np.array([r.quantity_mg for r in stage_rows])
             weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
             cache: dict[bytes, np.ndarray] = {}
-            used = counts["fun"]
 
             def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
                 missing = [z for z in zs if z.tobytes() not in cache]
@@ -686,7 +690,7 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
 
             def jac(z: np.ndarray) -> np.ndarray:
                 counts["jac"] += 1
-                steps = DIFF_STEP * np.maximum(1.0, np.abs(z))
+                steps = step[0] * np.maximum(1.0, np.abs(z))
                 steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
                 moved = []
                 for k, h in enumerate(steps):
@@ -699,15 +703,19 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
             # A trust region that collapsed on a kink of the characteristic (a body reaching
             # its stop or not) stops the solver early; a restart from where it stopped, with
             # a fresh radius, goes on while that still lowers the cost noticeably.
-            for _ in range(RESTARTS + 1):
-                fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
-                                    ftol=1e-10, xtol=1e-8, gtol=1e-10,
-                                    max_nfev=max(1, max_evaluations - (counts["fun"] - used)))
-                improved = fit.cost < (1.0 - RESTART_GAIN) * float(
-                    0.5 * np.sum(residuals_of([z])[0] ** 2))
-                z = fit.x
-                if not improved or counts["fun"] - used >= max_evaluations:
-                    break
+            step = [DIFF_STEPS[0]]
+            for step[0] in DIFF_STEPS:
+                used = counts["fun"]
+                for _ in range(RESTARTS + 1):
+                    fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
+                                        ftol=1e-10, xtol=1e-8, gtol=1e-10,
+                                        max_nfev=max(1, max_evaluations
+                                                     - (counts["fun"] - used)))
+                    improved = fit.cost < (1.0 - RESTART_GAIN) * float(
+                        0.5 * np.sum(residuals_of([z])[0] ** 2))
+                    z = fit.x
+                    if not improved or counts["fun"] - used >= max_evaluations:
+                        break
             return fit
 
         # Two starts for the fit to all rows: the start itself, and where a fit to the
