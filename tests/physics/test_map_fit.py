@@ -56,6 +56,27 @@ def test_fit_recovers_moved_parameters(recovery):
     for name in free:
         assert fit.values[name] == pytest.approx(getattr(truth, name), rel=0.02), name
     assert not fit.at_bound
+    # a table with pilots below 2 mg is also fitted from a fit to its body
+    assert fit.stages == (2 if min(r.quantity_mg for r in rows) < map_fit.ONSET_QUANTITY_MG
+                          else 1)
+
+
+@pytest.mark.slow
+def test_bench_map_with_its_onset_is_fitted_back():
+    """A bench map (16 x 20, as benchmarks/bench_map_fit.py) whose rows start just before
+    the first 0.1 mg: fitted directly, the onset traps the fit (3.9 % RMS, measured); the
+    second start, from a fit to the rows of 2 mg or more, recovers the moved parameters."""
+    start = InjectorParameters.preset("passenger-car")
+    free = default_free_parameters(start)
+    truth = moved(start, free[:4], RECOVERY_MOVES)
+    rails = np.linspace(300.0, 1800.0, 16)
+    first_us = min(r.energizing_time_us for r in model_ecu_table(truth, [rails[-1]], [0.1]))
+    rows = model_map(truth, rails, np.geomspace(0.95 * first_us, 3000.0, 20), workers=2)
+    fit = fit_map(rows, start, workers=2, report=False)
+    assert fit.stages == 2
+    assert fit.rms_quantity_error_pct <= 1.0
+    for name in free:
+        assert fit.values[name] == pytest.approx(getattr(truth, name), rel=0.02), name
 
 
 def test_fitted_report_judges_the_map_as_an_ecu_does(recovery):
