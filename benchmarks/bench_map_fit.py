@@ -5,9 +5,10 @@
 
 The map is generated from the preset (default passenger-car) with the first four of its
 default free parameters moved by 12-15 %, then fitted back from the unmoved preset with all
-its default free parameters (``vinjector.physics.map_fit.fit_map``), the report included. Target (issue 10): under 3 minutes on 2 cores; recovery within 1 % RMS
-in quantity and 2 % per parameter. Prints wall time, CPU time (this process and the
-workers), evaluations, shots, RMS and parameter errors.
+its default free parameters (``vinjector.physics.map_fit.fit_map``), the report included.
+Target (issue 10): under 3 minutes on 2 cores; recovery within 1 % RMS in quantity and 2 %
+per parameter. Prints wall time, CPU time (this process and the workers), evaluations,
+shots, RMS and parameter errors.
 """
 
 from __future__ import annotations

@@ -174,7 +174,7 @@ def test_identifiability_sees_the_passage_that_limits():
     names = default_free_parameters(params) + ("outlet_orifice_diameter_m",)
     ident = map_fit.identifiability(rows, params, names, workers=2)
     sens = dict(zip(ident.names, ident.sensitivity))
-    assert sens["outlet_orifice_diameter_m"] < 1e-3 * sens["valve_seat_diameter_m"]   # solver noise
+    assert sens["outlet_orifice_diameter_m"] < 1e-3 * sens["valve_seat_diameter_m"]  # noise
     assert sens["valve_seat_diameter_m"] > 1.0
     default = map_fit.identifiability(rows, params, default_free_parameters(params), workers=2)
     assert default.singular_value_ratio > 5e-3                  # measured 0.0105

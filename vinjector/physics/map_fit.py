@@ -57,7 +57,7 @@ DIFF_STEPS = (1e-2, 1e-3)    # relative steps of the finite-difference Jacobian,
 ET_TOLERANCE_S = 1e-9        # brentq's tolerance on an inverted energizing time
 RESTARTS = 4                 # least_squares restarted from where it stopped, at most
 RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction
-ONSET_QUANTITY_MG = 2.0      # the fit's first stage leaves out the rows below this: at the
+ONSET_QUANTITY_MG = 2.0      # the fit's second start: a fit without the rows below this; at the
 #                              onset the quantity is a rough function of the parameters (the
 #                              armature's ballistic launch, bounces, a needle that just lifts
 #                              or not), and a trust region started there stops in a local
@@ -108,7 +108,8 @@ def curtain_limited(params: InjectorParameters) -> bool:
         return False
     curtain = (params.valve_curtain_flow_coefficient * math.pi * params.valve_seat_diameter_m
                * params.armature_stroke_m)
-    orifice = params.outlet_flow_coefficient * math.pi / 4 * params.outlet_orifice_diameter_m ** 2
+    orifice = (params.outlet_flow_coefficient * math.pi / 4
+               * params.outlet_orifice_diameter_m ** 2)
     return curtain < CURTAIN_LIMITED_RATIO * orifice
 
 
