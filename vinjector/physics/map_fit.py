@@ -7,6 +7,7 @@ time for given quantities) are both just such rows.
 - ``read_map_csv(path)``: the rows, or ``ValueError`` naming ``file:line``, the value and
   what was expected, before anything is simulated.
 - ``default_free_parameters(params)``: what ``fit_map`` fits unless told otherwise.
+- ``identifiability(rows, params, names)``: how well a map tells those parameters apart.
 - ``fit_map(rows, start, free)``: ``scipy.optimize.least_squares`` on the quantity residuals,
   every shot of an evaluation spread over all cores; returns a ``MapFit``.
 - ``map_report(rows, params)``: per row the model's quantity at the row's energizing time and
@@ -48,30 +49,68 @@ MIN_QUANTITY_MG = 0.1        # "the first 0.1 mg": the minimum energizing time, 
 #                              smallest quantity a row's energizing time is inverted for
 START_FACTOR = (0.5, 2.0)    # each free parameter within this factor of its start (and
 #                              within its range)
-DIFF_STEP = 1e-3             # relative step of the finite-difference Jacobian
-ET_TOLERANCE_S = 1e-9
+DIFF_STEPS = (1e-2, 1e-3)    # relative steps of the finite-difference Jacobian, in turn: the
+#                              wide one sees past the kinks of the characteristic (1e-3 alone
+#                              left a 6 x 10 passenger-car bench map at 2.5 % RMS, 6 % off),
+#                              the narrow one then converges (1e-2 alone stopped the 16 x 20
+#                              bench at 0.5 % RMS, 0.7 % off; both: exact)
+ET_TOLERANCE_S = 1e-9        # brentq's tolerance on an inverted energizing time
 RESTARTS = 4                 # least_squares restarted from where it stopped, at most
-RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction        # brentq's tolerance on an inverted energizing time
+RESTART_GAIN = 0.01          # ... while a run lowers the cost by more than this fraction
+ONSET_QUANTITY_MG = 2.0      # the fit's second start: a fit without the rows below this; at the
+#                              onset the quantity is a rough function of the parameters (the
+#                              armature's ballistic launch, bounces, a needle that just lifts
+#                              or not), and a trust region started there stops in a local
+#                              minimum (passenger-car 16 x 20 bench map: 3.9 % RMS, parameters
+#                              5-6 % off; started from a fit to the rest: exact)
+ONSET_ROWS_PER_FREE = 2      # ... when at least this many rows per free parameter remain
 
-# What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md):
-# the spray holes set the slope (flow at full lift), the inlet and outlet orifices how fast
-# the working chamber empties and refills (opening and closing delay), the armature preload
-# when the valve opens and closes against the magnet force.
+# What sets a characteristic, in the order a fit can tell them apart (docs/calibration.md,
+# "What is fitted", has the measured sensitivities and correlations behind this choice):
+# the spray holes set the slope (flow at full lift), the inlet orifice how fast the working
+# chamber refills (closing delay), the armature preload when the valve opens and closes
+# against the magnet force, and the control valve's outflow passage how fast the chamber
+# empties (opening delay).
 BASE_FREE_PARAMETERS = (
     "nozzle_hole_diameter_m",
     "inlet_orifice_diameter_m",
     "outlet_orifice_diameter_m",
     "armature_spring_preload_n",
 )
-# A peak-and-hold drive: the hold current sets how fast the armature drops at the end of the
-# pulse (the closing delay that grows the quantity with energizing time), which the preload
-# alone cannot mimic at every pressure. The peak current is left to the user (--free):
-# on a map it is almost indistinguishable from the preload.
-PEAK_AND_HOLD_FREE_PARAMETERS = ("drive_hold_current_a",)
-# A short armature stroke (ballistic armature, modern injectors): the stroke sets the
-# small-quantity region.
+# The outflow passage is whichever of the two limits the flow: the outlet orifice, or, for a
+# ball-seat valve whose curtain (pi d_seat x) stays the narrower passage over (nearly) the
+# whole stroke, the seat. The valve law is min(orifice, curtain): a passage that does not
+# limit has no effect at all (sensitivity 0 on the heavy-duty preset), and one that limits
+# only over the last few um of the stroke loses its effect as soon as the fit moves it by a
+# few % (on passenger-car the curtain reaches the orifice at 0.050 of 0.055 mm: an orifice
+# 10 % larger is never the limit, and a fit freeing it wanders to its bound). The seat
+# moves the curtain on either side of that crossing, so it stays identifiable.
+CURTAIN_LIMITED_RATIO = 1.25     # curtain at full stroke below this times the orifice area
+CURTAIN_FREE_PARAMETER = "valve_seat_diameter_m"
+# No drive current by default. On an ECU table (1-60 mg at 400-1600 bar) the hold current's
+# sensitivity is 1-2 % of the others' on every preset (0.02 on the paper's armature with a
+# 19 A peak, 0.09 passenger-car, 0.2 heavy-duty, against 1-28): the pulses that matter end
+# in the peak phase or the armature drops in the same time from any hold current. The peak
+# current is almost indistinguishable from the preload. Both are the ECU's power-stage
+# settings, which the user knows; --free frees them.
+# A short armature stroke (modern ballistic control valves): the control-chamber volume sets
+# how fast the chamber pressure falls, so when the needle lifts; with it the table is the
+# best conditioned of the sets measured.
 SHORT_STROKE_M = 0.1e-3
-SHORT_STROKE_FREE_PARAMETERS = ("armature_stroke_m",)
+SHORT_STROKE_FREE_PARAMETERS = ("chamber_dead_volume_m3",)
+
+
+def curtain_limited(params: InjectorParameters) -> bool:
+    """A ball-seat valve whose curtain at full stroke is below ``CURTAIN_LIMITED_RATIO``
+    times the outlet orifice's area: the curtain sets the outflow over (nearly) the whole
+    stroke, the orifice at most over its last part."""
+    if params.valve_curtain_flow_coefficient <= 0.0:
+        return False
+    curtain = (params.valve_curtain_flow_coefficient * math.pi * params.valve_seat_diameter_m
+               * params.armature_stroke_m)
+    orifice = (params.outlet_flow_coefficient * math.pi / 4
+               * params.outlet_orifice_diameter_m ** 2)
+    return curtain < CURTAIN_LIMITED_RATIO * orifice
 
 
 @dataclass(frozen=True)
@@ -168,12 +207,13 @@ def write_map_csv(path: str | Path, rows: Sequence[MapRow]) -> None:
 # free parameters
 
 def default_free_parameters(params: InjectorParameters) -> tuple[str, ...]:
-    """The parameters ``fit_map`` fits by default for this parameter set: the four that set
-    any characteristic, plus the hold current for a peak-and-hold drive and the armature
-    stroke for a short (ballistic) armature. A square-pulse set gets no drive currents."""
+    """The parameters ``fit_map`` fits by default for this parameter set: spray holes, inlet
+    orifice, the outflow passage that limits (outlet orifice, or the valve seat of a
+    curtain-limited ball valve), armature preload; and the control-chamber volume for a
+    short-stroke armature. No drive current (see above)."""
     free = list(BASE_FREE_PARAMETERS)
-    if params.drive_peak_current_a > 0.0:
-        free += PEAK_AND_HOLD_FREE_PARAMETERS
+    if curtain_limited(params):
+        free[free.index("outlet_orifice_diameter_m")] = CURTAIN_FREE_PARAMETER
     if params.armature_stroke_m <= SHORT_STROKE_M:
         free += SHORT_STROKE_FREE_PARAMETERS
     return tuple(free)
@@ -499,6 +539,61 @@ def _reference_quantities(job) -> list[float]:
 
 
 # ---------------------------------------------------------------------------------------
+# identifiability
+
+IDENTIFIABILITY_STEP = 0.01      # relative step of the central differences: wide enough to
+#                                  see past a kink (a body reaching its stop or not)
+
+
+@dataclass
+class Identifiability:
+    """How well a map tells the parameters ``names`` apart at ``params``: the Jacobian of
+    the fit's relative residuals with respect to log parameters (central differences)."""
+
+    names: tuple[str, ...]
+    sensitivity: np.ndarray          # RMS over rows of d residual / d ln parameter
+    singular_value_ratio: float      # smallest / largest of the unit-column Jacobian
+    correlation: np.ndarray          # of the fitted parameters, from (J^T J)^-1
+
+    def max_abs_correlation(self) -> float:
+        off = np.abs(self.correlation - np.eye(len(self.names)))
+        return float(np.nanmax(off)) if len(self.names) > 1 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"names": list(self.names), "sensitivity": self.sensitivity.tolist(),
+                "singular_value_ratio": self.singular_value_ratio,
+                "correlation": self.correlation.tolist(),
+                "max_abs_correlation": self.max_abs_correlation()}
+
+
+def identifiability(rows: Sequence[MapRow], params: InjectorParameters,
+                    names: Sequence[str], *, workers: int | None = None) -> Identifiability:
+    """Sensitivities, the singular-value ratio and the parameter correlations of a fit of
+    ``names`` to ``rows`` at ``params``. A sensitivity near 0 is a parameter the map does not
+    see; a ratio near 0 or a correlation near +-1, parameters it cannot tell apart."""
+    names = check_free_parameters(names)
+    rows = list(rows)
+    map_q = np.array([r.quantity_mg for r in rows])
+    weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+    h = IDENTIFIABILITY_STEP
+    sets = ([params.replace(**{n: getattr(params, n) * (1 + h)}) for n in names]
+            + [params.replace(**{n: getattr(params, n) * (1 - h)}) for n in names])
+    with _Shots(workers, None) as shots:
+        q = shots.quantities(sets, _points(rows))
+    k = len(names)
+    jac = ((q[:k] - q[k:]) / (2 * h) * weight).T
+    norms = np.linalg.norm(jac, axis=0)
+    unit = jac / np.where(norms > 0, norms, 1.0)
+    sv = np.linalg.svd(unit, compute_uv=False)
+    with np.errstate(all="ignore"):
+        cov = np.linalg.pinv(jac.T @ jac)
+        d = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(d, d)
+    return Identifiability(names, norms / math.sqrt(len(rows)),
+                           float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0, corr)
+
+
+# ---------------------------------------------------------------------------------------
 # the fit
 
 @dataclass
@@ -515,6 +610,7 @@ class MapFit:
     rms_quantity_error_pct: float
     status: str                           # least_squares' message
     report: MapReport | None = None
+    stages: int = 1                       # 2: also fitted from a fit to the map's body
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -525,7 +621,7 @@ class MapFit:
                      for n in self.free},
             "evaluations": self.evaluations, "jacobians": self.jacobians,
             "shots": self.shots, "rms_quantity_error_pct": self.rms_quantity_error_pct,
-            "status": self.status,
+            "status": self.status, "stages": self.stages,
             "report": None if self.report is None else self.report.to_dict(),
         }
 
@@ -549,7 +645,11 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
 
     ``scipy.optimize.least_squares`` (trust region, bounds from ``parameter_bounds``) on
     the relative residuals; the Jacobian is forward differences, all its shots in one batch
-    over the workers. Deterministic: the same rows, start and free give the same fit.
+    over the workers. Fitted to all rows from the start, and (when the map has rows below
+    ``ONSET_QUANTITY_MG`` and enough above) also from where a fit to the rows above ended;
+    the lower cost wins. Each fit runs with the Jacobian steps ``DIFF_STEPS`` in turn;
+    ``max_evaluations`` is per step. Deterministic: the same rows, start and free give the
+    same fit.
     """
     rows = list(rows)
     free = check_free_parameters(default_free_parameters(start) if free is None else free)
@@ -561,54 +661,76 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
     bounds = {n: parameter_bounds(start, n) for n in free}
     lb = np.array([bounds[n][0] for n in free]) / scale
     ub = np.array([bounds[n][1] for n in free]) / scale
-    points = _points(rows)
-    map_q = np.array([r.quantity_mg for r in rows])
-    weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+    body = [r for r in rows if r.quantity_mg >= ONSET_QUANTITY_MG]
+    stages = [body, rows] if ONSET_ROWS_PER_FREE * len(free) <= len(body) < len(rows) \
+        else [rows]
 
     def params_of(z: np.ndarray) -> InjectorParameters:
         return start.replace(**{n: float(v * s) for n, v, s in zip(free, z, scale)})
 
-    cache: dict[bytes, np.ndarray] = {}
     counts = {"fun": 0, "jac": 0}
 
     with _Shots(workers, progress) as shots:
-        def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
-            missing = [z for z in zs if z.tobytes() not in cache]
-            if missing:
-                q = shots.quantities([params_of(z) for z in missing], points)
-                for z, qz in zip(missing, q):
-                    cache[z.tobytes()] = (qz - map_q) * weight
-            return [cache[z.tobytes()] for z in zs]
+        def solve(stage_rows: list[MapRow], z: np.ndarray):
+            points = _points(stage_rows)
+            map_q = np.array([r.quantity_mg for r in stage_rows])
+            weight = 1.0 / np.maximum(map_q, QUANTITY_FLOOR_MG)
+            cache: dict[bytes, np.ndarray] = {}
 
-        def fun(z: np.ndarray) -> np.ndarray:
-            counts["fun"] += 1
-            return residuals_of([z])[0]
+            def residuals_of(zs: list[np.ndarray]) -> list[np.ndarray]:
+                missing = [z for z in zs if z.tobytes() not in cache]
+                if missing:
+                    q = shots.quantities([params_of(z) for z in missing], points)
+                    for z, qz in zip(missing, q):
+                        cache[z.tobytes()] = (qz - map_q) * weight
+                return [cache[z.tobytes()] for z in zs]
 
-        def jac(z: np.ndarray) -> np.ndarray:
-            counts["jac"] += 1
-            steps = DIFF_STEP * np.maximum(1.0, np.abs(z))
-            steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
-            moved = []
-            for k, h in enumerate(steps):
-                zk = z.copy()
-                zk[k] += h
-                moved.append(zk)
-            f0, *fk = residuals_of([z] + moved)
-            return np.column_stack([(f - f0) / h for f, h in zip(fk, steps)])
+            def fun(z: np.ndarray) -> np.ndarray:
+                counts["fun"] += 1
+                return residuals_of([z])[0]
 
-        z = np.clip(x0 / scale, lb, ub)
-        # A trust region that collapsed on a kink of the characteristic (a body reaching
-        # its stop or not) stops the solver early; a restart from where it stopped, with a
-        # fresh radius, goes on while that still lowers the cost noticeably.
-        for _ in range(RESTARTS + 1):
-            fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
-                                ftol=1e-10, xtol=1e-8, gtol=1e-10,
-                                max_nfev=max(1, max_evaluations - counts["fun"]))
-            improved = fit.cost < (1.0 - RESTART_GAIN) * float(
-                0.5 * np.sum(residuals_of([z])[0] ** 2))
-            z = fit.x
-            if not improved or counts["fun"] >= max_evaluations:
-                break
+            def jac(z: np.ndarray) -> np.ndarray:
+                counts["jac"] += 1
+                steps = step[0] * np.maximum(1.0, np.abs(z))
+                steps = np.where(z + steps > ub, -steps, steps)   # stay inside the bounds
+                moved = []
+                for k, h in enumerate(steps):
+                    zk = z.copy()
+                    zk[k] += h
+                    moved.append(zk)
+                f0, *fk = residuals_of([z] + moved)
+                return np.column_stack([(f - f0) / h for f, h in zip(fk, steps)])
+
+            # A trust region that collapsed on a kink of the characteristic (a body reaching
+            # its stop or not) stops the solver early; a restart from where it stopped, with
+            # a fresh radius, goes on while that still lowers the cost noticeably.
+            step = [DIFF_STEPS[0]]
+            for step[0] in DIFF_STEPS:
+                used = counts["fun"]
+                for _ in range(RESTARTS + 1):
+                    fit = least_squares(fun, z, jac=jac, bounds=(lb, ub), x_scale="jac",
+                                        ftol=1e-10, xtol=1e-8, gtol=1e-10,
+                                        max_nfev=max(1, max_evaluations
+                                                     - (counts["fun"] - used)))
+                    improved = fit.cost < (1.0 - RESTART_GAIN) * float(
+                        0.5 * np.sum(residuals_of([z])[0] ** 2))
+                    z = fit.x
+                    if not improved or counts["fun"] - used >= max_evaluations:
+                        break
+            return fit
+
+        # Two starts for the fit to all rows: the start itself, and where a fit to the
+        # body of the map (the rows of ONSET_QUANTITY_MG or more) ended. The one with the
+        # lower cost wins (the first on a tie): either can stop in a local minimum that the
+        # other avoids (the body alone may not tell the parameters apart; the onset may
+        # trap a start far from the answer).
+        z0 = np.clip(x0 / scale, lb, ub)
+        fit = solve(rows, z0)
+        if len(stages) > 1:
+            body_fit = solve(stages[0], z0)
+            other = solve(rows, body_fit.x)
+            if other.cost < fit.cost:
+                fit = other
         params = params_of(fit.x)
         at_bound = [n for n, z, a, b in zip(free, fit.x, lb, ub)
                     if math.isclose(z, a, rel_tol=1e-6) or math.isclose(z, b, rel_tol=1e-6)]
@@ -617,7 +739,8 @@ def fit_map(rows: Sequence[MapRow], start: InjectorParameters,
                         values={n: getattr(params, n) for n in free}, bounds=bounds,
                         at_bound=at_bound, evaluations=counts["fun"],
                         jacobians=counts["jac"], shots=shots.shots,
-                        rms_quantity_error_pct=rms, status=str(fit.message))
+                        rms_quantity_error_pct=rms, status=str(fit.message),
+                        stages=len(stages))
         if report:
             result.report = map_report(rows, params, _shots=shots)
     return result
