@@ -88,7 +88,7 @@ class McapWriter(BinaryIOMessageWriter):
             self._last_flush = now
 
     def file_size(self) -> int:
-        return self.file.tell()
+        return self._sink.bytes_out
 
     def stop(self) -> None:
         if self._stopped:

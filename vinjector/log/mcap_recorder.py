@@ -1,23 +1,30 @@
 """``McapRecorder``: the device's log, written to an MCAP file off the hot path.
 
 The device calls the ``Recorder`` methods on its command-to-result path; each of them only
-puts a tuple on a queue (no encoding, no I/O). A feeder thread turns queued items into
-plain data (``vinjector.log.sink``) and hands them to the writer:
+puts a tuple of the values handed in on a queue (no copying, encoding or I/O). A feeder
+thread turns queued items into compact plain tuples (``vinjector.log.sink``) and hands
+them to the writer, which expands them:
 
 - ``writer="process"`` (default): a child process (``vinjector.log.writer_process``) that
   encodes JSON, compresses and writes, so the encoding of full traces neither holds the
-  device's GIL nor shares its core. If the device process is killed, the child still
-  finishes the file (summary and indexes) with everything it had received.
+  device's GIL nor shares its core. Traces it recomputes come from a stage of their own
+  (``vinjector.log.trace_stage``) and never hold the rest of the log back. If the device
+  process is killed, the child still finishes the file (summary and indexes) with
+  everything it had received.
 - ``writer="thread"``: the same in a thread of this process (no child; for small logs).
 
-Either way the chunk in progress is finished and flushed every ``flush_interval_s``
-(0.5 s): a run killed with SIGKILL, writer included, leaves a file whose messages older than
-about that are readable by ``vinjector.log.reader`` (which copes with the missing summary).
+Either way everything received is written out every ``flush_interval_s`` (0.25 s): a run
+killed with SIGKILL, writer included, leaves a file whose commands, results, frames,
+status and shots older than about that are readable by ``vinjector.log.reader`` (which
+copes with the missing summary); traces may be missing for the last shots (their shot
+says ``has_trace`` and no ``/injector/N/trace`` message has its ``start_time_ns``).
 ``close()`` drains the queue and writes the summary and indexes.
 
-The queue is bounded (``queue_size`` items). When it is full the new item is dropped and
-counted -- never silently: the counts are in ``stats()``, in the ``/log/stats`` message and
-the ``vinjector.log.stats`` metadata written at close, and a warning is logged.
+Nothing is lost silently: an item the queue could not take (full or closed) is dropped and
+counted; a write that fails (disk full, the file or its directory removed) stops the
+writing and every item not written from then on is counted. ``close()`` returns a
+``LogFailures`` (None when everything reached the file; also ``failures``), whose
+``line()`` is what the commands print on stderr before exiting with status 1.
 """
 
 from __future__ import annotations
@@ -35,14 +42,17 @@ import sys
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from vinjector.log import schema as S
 from vinjector.log.recorder import Recorder
 from vinjector.log.sink import (
     COMPRESSIONS,
+    RECOMPUTE,
     McapSink,
     ParamsTracker,
+    compact_shot,
     dist_version,
     make_picklable,
     metadata_value,
@@ -63,13 +73,46 @@ _BATCH_COST = 64  # feeder batch size (a shot with trace costs 8, anything else 
 _GATHER_S = 0.005  # the feeder wakes at most ~200 times/s: fewer GIL hand-overs on the hot path
 
 
+@dataclass
+class LogFailures:
+    """What a log could not record: items by kind (``frame``, ``command``, ``result``,
+    ``shot``, ``status``, ``metadata``, ``attachment``; ``trace`` for a trace a shot
+    announces that is not in the file) and why."""
+
+    path: str
+    not_written: dict[str, int]
+    first_error: str | None = None
+
+    @property
+    def total(self) -> int:
+        return sum(self.not_written.values())
+
+    def line(self) -> str:
+        """One line for stderr."""
+        kinds = ", ".join(f"{n:,} {kind}" for kind, n in sorted(self.not_written.items()))
+        why = self.first_error or "the writer could not keep up (queue full) or stopped"
+        return f"vinjector: log {self.path}: {self.total:,} records not written ({kinds}): {why}"
+
+
+def report_failures(recorder: Recorder, stream=None) -> int:
+    """Close ``recorder``; print its ``LogFailures`` line on ``stream`` (stderr) if any.
+    -> the exit status the commands use for it: 1, else 0."""
+    failures = recorder.close()
+    if failures is None:
+        failures = getattr(recorder, "failures", None)
+    if not failures:
+        return 0
+    print(failures.line(), file=stream or sys.stderr, flush=True)
+    return 1
+
+
 class McapRecorder(Recorder):
     """Log everything the device reports to an MCAP file.
 
     :param path: the ``.mcap`` file to write (overwritten).
     :param chunk_size: uncompressed bytes after which a chunk is finished early.
-    :param flush_interval_s: the chunk in progress is finished and flushed to the file at
-        least this often (crash safety: what is older survives a SIGKILL).
+    :param flush_interval_s: everything received is written to the file at least this
+        often (crash safety: what is older survives a SIGKILL of the whole process group).
     :param queue_size: items the writer may fall behind by before new ones are dropped
         (and counted). The default holds more than 30 s of the device benchmark
         (1,000 commands/s, ~5 items per command) even if the writer stood still.
@@ -78,9 +121,14 @@ class McapRecorder(Recorder):
     :param trace_interval_s: the trace sample interval the device should use for the shots
         it reports here (the device reads ``recorder.trace_interval_s``); None: no traces.
     :param writer: ``"process"`` (default) or ``"thread"``.
-    :param writer_idle_priority: run the writer process under Linux's ``SCHED_IDLE``
-        policy (default True): it gets a CPU only when nothing else wants one, so it never
-        delays the device; the queue absorbs its lag (and counts drops if it overflows).
+    :param writer_idle_priority: run the trace stage (the process that recomputes traces)
+        under Linux's ``SCHED_IDLE`` policy (default True): it gets a CPU only when nothing
+        else wants one, so it never delays the device; traces then come late, never the
+        rest of the log. (The writer process itself runs at ``writer_nice``.)
+    :param trace_backlog: traces the trace stage may fall behind by; shots beyond it are
+        written without trace (``has_trace`` false, counted as ``skipped``).
+    :param trace_drain_timeout_s: at ``close()``, how long to wait for the traces still
+        due; those not back by then are counted as missing.
     :param traces_in_writer: with the process writer and a ``trace_interval_s``, the device
         computes its shots without traces and the writer process recomputes each trace from
         the shot's exact logged inputs and parameters (the model is deterministic, and
@@ -99,7 +147,7 @@ class McapRecorder(Recorder):
         path: str | os.PathLike,
         *,
         chunk_size: int = 256 * 1024,
-        flush_interval_s: float = 0.5,
+        flush_interval_s: float = 0.25,
         queue_size: int = 200_000,
         trace_samples: bool = False,
         trace_interval_s: float | None = 10e-6,
@@ -109,6 +157,8 @@ class McapRecorder(Recorder):
         writer_nice: int = 10,
         traces_in_writer: bool = True,
         writer_idle_priority: bool = True,
+        trace_backlog: int = 20_000,
+        trace_drain_timeout_s: float = 60.0,
     ) -> None:
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -134,6 +184,11 @@ class McapRecorder(Recorder):
         self._closed = False
         self._close_lock = threading.Lock()
         self._error: BaseException | None = None
+        self._writer_error: str | None = None   # the writer's first write failure
+        self._written: dict[str, int] = {}        # confirmed in the file, by kind
+        self._failures: LogFailures | None = None
+        self._flush_waiters: dict[int, threading.Event] = {}
+        self._done = threading.Event()   # the writer said "done", or its output ended
         self._params = ParamsTracker()
         self._child_result: dict[str, Any] = {}
 
@@ -160,6 +215,9 @@ class McapRecorder(Recorder):
             "flush_interval_s": self.flush_interval_s,
             "nice": int(writer_nice),
             "idle_priority": bool(writer_idle_priority),
+            "traces": self.computes_traces,
+            "trace_backlog": int(trace_backlog),
+            "trace_drain_timeout_s": float(trace_drain_timeout_s),
             "metadata": [(S.METADATA_RUN, run)],
         }
         if writer == "process":
@@ -171,7 +229,9 @@ class McapRecorder(Recorder):
                 trace_samples=self.trace_samples,
             )
             self._sink.add_metadata(S.METADATA_RUN, run)
-            self._sink.flush()
+            if not self._sink.flush():
+                self._sink.abandon()
+                raise OSError(f"cannot write {self.path}: {self._sink.first_error}")
             target = self._run_thread
         self._thread = threading.Thread(target=target, name="vinjector-mcap-writer", daemon=True)
         self._thread.start()
@@ -196,20 +256,23 @@ class McapRecorder(Recorder):
             log.warning("McapRecorder(%s): dropping %s items (queue full, closed or writer failed); counted",
                         self.path, kind)
 
+    # The records handed in are the recorder's from then on (they are not copied: the
+    # device builds a new one per event).
+
     def frame(self, direction: str, msg: "can.Message") -> None:
         self._put((_FRAME, time.time_ns(), direction, msg))
 
     def command(self, record: dict[str, Any]) -> None:
-        self._put((_COMMAND, time.time_ns(), dict(record)))
+        self._put((_COMMAND, time.time_ns(), record))
 
     def result(self, record: dict[str, Any]) -> None:
-        self._put((_RESULT, time.time_ns(), dict(record)))
+        self._put((_RESULT, time.time_ns(), record))
 
     def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
         self._put((_SHOT, time.time_ns(), injector, start_time_ns, result))
 
     def status(self, record: dict[str, Any]) -> None:
-        self._put((_STATUS, time.time_ns(), dict(record)))
+        self._put((_STATUS, time.time_ns(), record))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._put((_METADATA, time.time_ns(), str(name), dict(data)))
@@ -243,17 +306,19 @@ class McapRecorder(Recorder):
         return done.wait(timeout)
 
     def stats(self) -> dict[str, Any]:
-        """Counters: items handed to the writer and dropped, by kind; queue depth."""
+        """Counters: items handed to the writer, confirmed written and dropped, by kind;
+        queue depth."""
         with self._drop_lock:
             dropped = dict(self._dropped)
         return {
             "sent": dict(self._sent),
-            "written": dict(self._child_result.get("written", {})),
+            "written": dict(self._child_result.get("written", self._written)),
             "dropped": dropped,
             "dropped_total": sum(dropped.values()),
             "queue_depth": self._queue.qsize(),
             "max_queue_depth": self._max_depth,
             "queue_size": self.queue_size,
+            "traces": self._child_result.get("traces"),
         }
 
     @property
@@ -261,24 +326,51 @@ class McapRecorder(Recorder):
         with self._drop_lock:
             return sum(self._dropped.values())
 
-    def close(self) -> None:
-        """Drain the queue, write statistics, summary and indexes, close the file."""
+    @property
+    def failures(self) -> LogFailures | None:
+        """After ``close()``: what could not be recorded, or None when everything was."""
+        return self._failures
+
+    def close(self) -> LogFailures | None:
+        """Drain the queue, write statistics, summary and indexes, close the file.
+        -> ``LogFailures`` when anything could not be recorded (also ``failures``)."""
         with self._close_lock:
             if self._closed:
-                return
+                return self._failures
             self._closed = True
             atexit.unregister(self.close)
             self._queue.put((_STOP,))
             self._thread.join()
-        if self.dropped:
-            log.warning("McapRecorder(%s): %d items dropped: %s", self.path, self.dropped,
-                        self.stats()["dropped"])
-        if self._error is not None:
-            raise OSError(f"writing {self.path} failed: {self._error}") from self._error
+            self._failures = self._account()
+        if self._failures:
+            log.warning("%s", self._failures.line())
+        return self._failures
+
+    def _account(self) -> LogFailures | None:
+        """Every item offered (sent to the writer or dropped) that is not confirmed in the
+        file, by kind; and the traces announced (``has_trace``) that are not there."""
+        with self._drop_lock:
+            offered = Counter(self._sent) + Counter(self._dropped)
+        written = Counter(self._child_result.get("written", self._written))
+        missing = {k: n - written.get(k, 0) for k, n in offered.items() if n > written.get(k, 0)}
+        traces = self._child_result.get("traces") or {}
+        lost_traces = traces.get("requested", 0) - written.get("trace", 0)
+        if lost_traces > 0:
+            missing["trace"] = lost_traces
+        if not missing:
+            return None
+        why = self._writer_error or self._child_result.get("first_error")
+        if why is None and self._error is not None:
+            why = f"the log writer stopped: {self._error}"
+        if why is None and self.dropped:
+            why = "the writer could not keep up (queue full)"
+        if why is None and set(missing) == {"trace"}:
+            why = "traces not recomputed in time, or their re-run disagreed with the shot"
+        return LogFailures(self.path, missing, why)
 
     def _final_stats(self) -> dict[str, Any]:
         stats = self.stats()
-        del stats["queue_depth"], stats["written"]
+        del stats["queue_depth"], stats["written"], stats["traces"]
         return stats
 
     # ---------------------------------------------------------------- normalizing
@@ -288,9 +380,12 @@ class McapRecorder(Recorder):
         if kind == _FRAME:
             return ("frame", t, item[2], S.frame_tuple(item[3], item[2] == "rx"))
         if kind == _SHOT:
+            recompute = self.trace_interval_s if self.computes_traces else None
+            compact = compact_shot(t, item[2], item[3], item[4], self._params, recompute)
+            if compact is not None:
+                return compact
             return shot_item(t, item[2], item[3], item[4], self._params,
-                             recompute_trace_s=self.trace_interval_s if self.computes_traces
-                             else None)
+                             recompute_trace_s=recompute)
         if kind in (_COMMAND, _RESULT, _STATUS):
             return (_KIND_NAMES[kind], t, item[2])  # made JSON-able by the writer
         if kind == _METADATA:
@@ -304,7 +399,9 @@ class McapRecorder(Recorder):
         self._error = exc
         log.error("McapRecorder(%s): writer failed: %r", self.path, exc)
         for item in pending:
-            self._count_drop(item[0] if isinstance(item[0], str) else _KIND_NAMES[item[0]])
+            kind = "shot" if item[0] == "shotc" else item[0]
+            self._sent[kind] -= 1   # counted as dropped instead
+            self._count_drop(kind)
         while True:
             item = self._queue.get()
             if item[0] == _STOP:
@@ -314,6 +411,12 @@ class McapRecorder(Recorder):
                 continue
             self._count_drop(_KIND_NAMES[item[0]])
 
+    def _note_failure(self, message: str) -> None:
+        if self._writer_error is None:
+            self._writer_error = message
+            log.error("McapRecorder(%s): cannot write the log: %s; every record from now "
+                      "on is counted as not written", self.path, message)
+
     # ---------------------------------------------------------------- thread writer
 
     def _run_thread(self) -> None:
@@ -321,6 +424,13 @@ class McapRecorder(Recorder):
         interval = self.flush_interval_s
         last_flush = time.monotonic()
         dirty = False
+
+        def flush() -> None:
+            sink.flush()
+            self._written = dict(sink.written)
+            if sink.failed:
+                self._note_failure(sink.first_error)
+
         try:
             while True:
                 timeout = max(0.0, last_flush + interval - time.monotonic()) if dirty else interval
@@ -332,26 +442,26 @@ class McapRecorder(Recorder):
                     if item[0] == _STOP:
                         break
                     if item[0] == _FLUSH:
-                        sink.flush()
+                        flush()
                         last_flush, dirty = time.monotonic(), False
                         item[1].set()
                         continue
-                    sink.handle(self._plain(item))
                     self._sent[_KIND_NAMES[item[0]]] += 1
+                    sink.handle(self._plain(item))
                     dirty = True
                 if dirty and time.monotonic() - last_flush >= interval:
-                    sink.flush()
+                    flush()
                     last_flush, dirty = time.monotonic(), False
             from vinjector.log.writer_process import write_stats
 
             write_stats(sink, self._final_stats())
-            self._child_result = {"written": dict(sink.written)}
             sink.finish()
+            flush()
+            self._child_result = {"written": dict(sink.written),
+                                  "first_error": sink.first_error}
         except BaseException as exc:  # noqa: BLE001 - reported at close
-            try:
-                sink.flush()
-            except Exception:  # noqa: BLE001
-                pass
+            sink.flush()
+            self._written = dict(sink.written)
             sink.abandon()
             self._drain_after_failure(exc)
 
@@ -378,6 +488,32 @@ class McapRecorder(Recorder):
         if line != "ready":
             self._proc.wait()
             raise OSError(f"cannot write {self.path}: {line[6:] if line.startswith('error') else 'log writer did not start'}")
+        # the writer's reports (written counts, failures, flush and finish replies) are
+        # read as they come: it must never wait on a full pipe
+        self._listener = threading.Thread(target=self._listen, name="vinjector-mcap-replies",
+                                          daemon=True)
+        self._listener.start()
+
+    def _listen(self) -> None:
+        for raw in self._proc.stdout:
+            line = raw.decode(errors="replace").rstrip("\n")
+            tag, _, rest = line.partition(" ")
+            if tag == "written":
+                self._written = json.loads(rest)
+            elif tag == "flushed":
+                waiter = self._flush_waiters.pop(int(rest), None)
+                if waiter is not None:
+                    waiter.set()
+            elif tag == "failed":
+                self._note_failure(rest)
+            elif tag == "done":
+                self._child_result = json.loads(rest)
+                self._done.set()
+            elif tag == "error":
+                self._note_failure(f"the log writer failed: {rest}")
+        for waiter in list(self._flush_waiters.values()):  # the writer is gone
+            waiter.set()
+        self._done.set()
 
     def _write_all(self, data: bytes) -> None:
         view = memoryview(data)
@@ -425,15 +561,16 @@ class McapRecorder(Recorder):
                     batch = []
                 if flush is not None:
                     token = id(flush[1])
+                    self._flush_waiters[token] = flush[1]
                     self._write_all(frame_bytes(("flush", token)))
-                    self._expect(f"flushed {token}")
-                    flush[1].set()
                 if stop is not None:
                     self._write_all(frame_bytes(("finish", self._final_stats())))
-                    line = self._expect("done ")
-                    self._child_result = json.loads(line[5:])
+                    self._done.wait()
                     self._proc.stdin.close()
                     self._proc.wait()
+                    self._listener.join()
+                    if not self._child_result:
+                        raise OSError("the log writer ended without finishing the file")
                     return
         except BaseException as exc:  # noqa: BLE001 - reported at close
             try:
@@ -445,12 +582,6 @@ class McapRecorder(Recorder):
                 self._proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 self._proc.kill()
-
-    def _expect(self, prefix: str) -> str:
-        line = self._proc.stdout.readline().decode().rstrip("\n")
-        if not line.startswith(prefix):
-            raise OSError(f"log writer: expected {prefix!r}, got {line or 'EOF'!r}")
-        return line
 
 
 def _vinjector_version() -> str:

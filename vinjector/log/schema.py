@@ -314,6 +314,11 @@ LOG_STATS_SCHEMA: dict[str, Any] = _obj(
         "dropped_total": _INT,
         "max_queue_depth": _INT,
         "queue_size": _INT,
+        "traces": _obj({name: _INT for name in ("requested", "written", "not_recomputed",
+                                                 "skipped", "missing")},
+                       description="traces the writer recomputed: requested (the shot says "
+                       "has_trace), written, not recomputed (re-run failed or disagreed), "
+                       "skipped (backlog full: has_trace false), missing (never came back)"),
     },
     "vinjector.LogStats",
     "The recorder's counters: items written and dropped, by kind.",

@@ -43,7 +43,33 @@ def dist_version(name: str) -> str:
         return "?"
 
 
+class _Spool:
+    """What the MCAP writer writes goes here first; ``McapSink.flush`` moves it to the real
+    output in one go. So a failed write (disk full) is known to cost exactly the records
+    added since the last successful flush -- and nothing is half-counted."""
+
+    def __init__(self) -> None:
+        self.buffer = bytearray()
+        self.offset = 0  # bytes handed to us so far (the MCAP writer's file offsets)
+
+    def write(self, data: bytes) -> int:
+        self.buffer += data
+        self.offset += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.offset
+
+    def flush(self) -> None:  # the sink decides when bytes go out
+        pass
+
+
 class McapSink:
+    """Plain items -> MCAP messages. Never raises on a write failure: from the first
+    ``OSError`` on (disk full, file gone) it counts, by kind, every item it could not write
+    (``not_written``, ``first_error``) and writes nothing more. ``written`` counts only items
+    that reached the output (at a successful ``flush``)."""
+
     def __init__(
         self,
         output: str | os.PathLike | IO[bytes],
@@ -57,25 +83,59 @@ class McapSink:
             raise ValueError(
                 f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}"
             )
+        self.path: str | None = None
         if isinstance(output, (str, os.PathLike)):
-            self._file: IO[bytes] = open(os.fspath(output), "wb")  # noqa: SIM115
+            self.path = os.fspath(output)
+            self._file: IO[bytes] = open(self.path, "wb", buffering=0)  # noqa: SIM115
             self._owns_file = True
         else:
             self._file = output
             self._owns_file = False
+        self._identity = _identity(self._file) if self.path else None
         self.trace_samples = trace_samples
         self._injector_params: dict[int, Any] = {}
         self.traces_not_recomputed = 0
+        #: ``trace_stage(injector, log_time, start_time_ns, shot, interval_s) -> bool``:
+        #: where a shot's trace is recomputed out of line (the writer process's trace
+        #: stage); False: not taken (backlog), the shot is written without trace.
+        self.trace_stage = None
+        self.chunk_size = int(chunk_size)
+        self._spool = _Spool()
+        # The MCAP writer's own chunking never comes first: this sink finishes chunks (in
+        # flush) so that each write-out covers whole items.
         self._writer = Writer(
-            self._file, chunk_size=int(chunk_size), compression=COMPRESSIONS[compression]
+            self._spool, chunk_size=2 * self.chunk_size + (1 << 20),
+            compression=COMPRESSIONS[compression]
         )
         self._writer.start(profile="", library=library or library_id())
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._sequence: Counter[int] = Counter()
-        self.written: Counter[str] = Counter()
+        self.written: Counter[str] = Counter()      # reached the output
+        self._pending: Counter[str] = Counter()     # added since the last write-out
+        self.not_written: Counter[str] = Counter()  # lost to a failed write-out
+        self.first_error: str | None = None
+        self._chunk_bytes = 0
         self.messages = 0
         self.finished = False
+
+    @property
+    def bytes_out(self) -> int:
+        """Bytes of the file so far (finished chunks, written out or about to be)."""
+        return self._spool.offset
+
+    @property
+    def failed(self) -> bool:
+        return self.first_error is not None
+
+    def fail(self, exc: BaseException | str) -> None:
+        """Stop writing: everything not yet written out, and all that follows, is counted
+        in ``not_written``."""
+        if self.first_error is None:
+            self.first_error = exc if isinstance(exc, str) else _describe(exc)
+        self.not_written.update(self._pending)
+        self._pending.clear()
+        self._spool.buffer.clear()
 
     # ------------------------------------------------------------------ primitives
 
@@ -103,6 +163,19 @@ class McapSink:
             channel_id=cid, log_time=log_time, data=payload, publish_time=log_time, sequence=seq
         )
         self.messages += 1
+        self._chunk_bytes += len(payload) + 31  # + the message record's own fields
+
+    def add_trace_messages(self, injector: int, messages: list[tuple[str, int, bytes]]) -> None:
+        """A trace recomputed out of line: ``(kind, log_time, JSON payload)`` messages,
+        kind ``"trace"`` or ``"trace_sample"``."""
+        if self.failed:
+            self.not_written["trace"] += 1
+            return
+        for kind, log_time, payload in messages:
+            schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
+            self.add_raw(S.injector_topic(injector, kind), schema, log_time, payload)
+        self._pending["trace"] += 1
+        self._maybe_flush()
 
     def add(self, topic: str, schema: dict[str, Any], log_time: int, obj: Any) -> None:
         self.add_raw(topic, schema, log_time, S.dumps(obj))
@@ -115,9 +188,47 @@ class McapSink:
             create_time=t, log_time=t, name=name, media_type=media_type, data=data
         )
 
-    def flush(self) -> None:
-        """Finish the chunk in progress and flush the file (crash safety)."""
-        self._writer.flush()
+    def flush(self) -> bool:
+        """Finish the chunk in progress and write everything out (crash safety). False
+        (and from then on nothing is written) when that failed or the file is gone."""
+        if self.failed:
+            return False
+        try:
+            self._writer.flush()
+            self._write_out()
+        except OSError as exc:
+            self.fail(exc)
+            return False
+        return True
+
+    def _maybe_flush(self) -> None:
+        if self._chunk_bytes >= self.chunk_size:
+            self.flush()
+
+    def _write_out(self) -> None:
+        buf = self._spool.buffer
+        if buf:
+            view = memoryview(buf)
+            try:
+                if self._owns_file:
+                    fd = self._file.fileno()
+                    while view:
+                        view = view[os.write(fd, view):]
+                else:
+                    self._file.write(view)
+                    self._file.flush()
+            finally:
+                view.release()
+            buf.clear()
+        self._chunk_bytes = 0
+        if self._identity is not None and _identity_at(self.path) != self._identity:
+            # the directory (or the file) was removed or replaced: what we write goes
+            # nowhere anyone can read
+            raise FileNotFoundError(
+                f"{self.path} no longer exists (the file or its directory was removed "
+                "while the log was written)")
+        self.written.update(self._pending)
+        self._pending.clear()
 
     def finish(self) -> None:
         """Write the summary and indexes; close the file if we opened it."""
@@ -125,12 +236,18 @@ class McapSink:
             return
         self.finished = True
         try:
-            self._writer.finish()
+            if not self.failed:
+                try:
+                    self._writer.finish()
+                    self._write_out()
+                except OSError as exc:
+                    self.fail(exc)
         finally:
             if self._owns_file:
-                self._file.close()
-            else:
-                self._file.flush()
+                try:
+                    self._file.close()
+                except OSError as exc:
+                    self.fail(exc)
 
     def abandon(self) -> None:
         """Close without a summary (after a failure)."""
@@ -141,9 +258,25 @@ class McapSink:
             except OSError:
                 pass
 
+    def failure_summary(self) -> dict[str, Any]:
+        return {"not_written": dict(self.not_written), "first_error": self.first_error}
+
     # ------------------------------------------------------------------ items
 
     def handle(self, item: tuple) -> None:
+        """Write one item (see the module doc); after a failure, count it as not written."""
+        kind = item[0]
+        if kind == "shotc":
+            kind = "shot"
+        if self.failed:
+            self.not_written[kind] += 1
+            return
+        self._handle(item)
+        self._pending[kind] += 1
+        if self._chunk_bytes >= self.chunk_size:
+            self.flush()
+
+    def _handle(self, item: tuple) -> None:
         kind, t = item[0], item[1]
         if kind == "frame":
             topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
@@ -160,6 +293,8 @@ class McapSink:
             self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
         elif kind == "shot":
             self._shot(*item[1:])
+        elif kind == "shotc":
+            self._shot(*expand_shot(item)[1:])
         elif kind == "metadata":
             self.add_metadata(item[2], item[3])
             self._note_parameters(item[2], item[3])
@@ -167,7 +302,6 @@ class McapSink:
             self.add_attachment(t, item[2], item[3], item[4])
         else:
             raise ValueError(f"unknown item kind {kind!r}")
-        self.written[kind] += 1
 
     def _note_parameters(self, name: str, data: dict[str, str]) -> None:
         """Keep each injector's parameter set (metadata ``injector.N.parameters``) for
@@ -226,7 +360,12 @@ class McapSink:
                 pass
         if isinstance(trace, tuple) and trace and trace[0] == RECOMPUTE:
             interval = trace[1]
-            trace = self._recompute(injector, shot, interval)
+            if self.trace_stage is not None:
+                # out of line: the shot goes out now, its trace when it is ready
+                queued = self.trace_stage(injector, log_time, start_time_ns, shot, interval)
+                trace = (RECOMPUTE, interval) if queued else None
+            else:
+                trace = self._recompute(injector, shot, interval)
             shot["has_trace"] = trace is not None
             if trace is not None:
                 # The logged inputs say how the logged trace was made: simulate_shot(**inputs)
@@ -239,53 +378,61 @@ class McapSink:
         shot["rail_pressure_bar"] = _scaled(S.jsonable(inputs.get("rail_pressure_pa")), 1e-5)
         shot = S.record(shot, S.SHOT_SCHEMA)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
-        if trace is None:
+        if trace is None or isinstance(trace, tuple):
             return
-        stored, nonfinite = _stored_trace(trace)
-        n = len(stored["time_s"])
-        message = {"injector": injector, "start_time_ns": start_time_ns, "sample_count": n}
-        if nonfinite:
-            message["nonfinite_samples"] = nonfinite
-        for name in S.TRACE_SIGNALS:
-            message[S.TRACE_FIELDS[name][0]] = stored[name]
-        self.add(S.injector_topic(injector, "trace"), S.TRACE_SCHEMA, log_time, message)
-        if self.trace_samples and n:
-            topic = S.injector_topic(injector, "trace_sample")
-            fields = [(S.TRACE_FIELDS[name][0], stored[name]) for name in S.TRACE_SIGNALS]
-            times = stored["time_s"]
-            for i in range(n):
-                sample = {"injector": injector, "start_time_ns": start_time_ns}
-                for f, values in fields:
-                    sample[f] = values[i]
-                self.add(topic, S.TRACE_SAMPLE_SCHEMA, log_time + (times[i] or 0), sample)
+        for kind, t, payload in trace_messages(injector, log_time, start_time_ns, trace,
+                                               self.trace_samples):
+            schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
+            self.add_raw(S.injector_topic(injector, kind), schema, t, payload)
 
 
 _SCALES = np.array([S.TRACE_FIELDS[name][1] for name in S.TRACE_SIGNALS])[:, None]
 
 
-def _stored_trace(trace: Any) -> tuple[dict[str, list], int]:
-    """SI trace (stacked array or dict of arrays) -> (stored integer lists by SI name,
-    number of non-finite values, stored as 0)."""
-    if not isinstance(trace, dict):
-        a = np.asarray(trace, dtype=float) * _SCALES  # one vectorised pass for all signals
-        finite = np.isfinite(a)
-        bad = int(a.size - np.count_nonzero(finite))
-        if bad:
-            a = np.where(finite, a, 0.0)
-        return dict(zip(S.TRACE_SIGNALS, np.rint(a).astype(np.int64).tolist())), bad
-    t = trace.get("time_s")
-    n = len(t) if t is not None else 0
-    out, bad = {}, 0
-    for name in S.TRACE_SIGNALS:
-        values = trace.get(name)
-        if values is None or len(values) != n:
-            out[name] = [0] * n
-            bad += n
-        else:
-            arr = np.asarray(values, dtype=float)
-            bad += int(arr.size - np.count_nonzero(np.isfinite(arr)))
-            out[name] = S.trace_to_stored(name, arr)
-    return out, bad
+def stored_trace(trace: Any) -> tuple[np.ndarray, int]:
+    """SI trace (stacked array as ``S.TRACE_SIGNALS`` or dict of arrays) -> (stored
+    integers, one row per signal; number of non-finite values, stored as 0). The same
+    arithmetic as ``S.trace_to_stored``, for all signals in one pass."""
+    if isinstance(trace, dict):
+        t = trace.get("time_s")
+        n = len(t) if t is not None else 0
+        rows = []
+        for name in S.TRACE_SIGNALS:
+            values = trace.get(name)
+            ok = values is not None and len(values) == n
+            rows.append(np.asarray(values, dtype=float) if ok else np.full(n, np.nan))
+        trace = np.stack(rows) if rows else np.empty((len(S.TRACE_SIGNALS), 0))
+    a = np.asarray(trace, dtype=float) * _SCALES
+    finite = np.isfinite(a)
+    bad = int(a.size - np.count_nonzero(finite))
+    if bad:
+        a = np.where(finite, a, 0.0)
+    return np.rint(a).astype(np.int64), bad
+
+
+def trace_messages(injector: int, log_time: int, start_time_ns: int, trace: Any,
+                   samples: bool = False) -> list[tuple[str, int, bytes]]:
+    """The ``/injector/N/trace`` message of a trace (and with ``samples`` its
+    ``trace_sample`` messages) as ``(kind, log_time, JSON payload)``."""
+    from vinjector.log.trace_codec import int_lists_json
+
+    ints, nonfinite = stored_trace(trace)
+    n = ints.shape[1]
+    head = f'{{"injector":{int(injector)},"start_time_ns":{int(start_time_ns)},"sample_count":{n}'
+    if nonfinite:
+        head += f',"nonfinite_samples":{nonfinite}'
+    parts = [head.encode()]
+    for name, text in zip(S.TRACE_STORED, int_lists_json(ints)):
+        parts.append(b',"' + name.encode() + b'":' + text)
+    parts.append(b"}")
+    out = [("trace", log_time, b"".join(parts))]
+    if samples and n:
+        rows = ints.T.tolist()
+        for row in rows:
+            sample = {"injector": int(injector), "start_time_ns": int(start_time_ns)}
+            sample.update(zip(S.TRACE_STORED, row))
+            out.append(("trace_sample", log_time + row[0], S.dumps(sample)))
+    return out
 
 
 # ---------------------------------------------------------------------- normalizing
@@ -321,17 +468,73 @@ RECOMPUTE = "recompute"
 def recompute_trace(shot: dict[str, Any], params: Any, interval_s: float) -> np.ndarray | None:
     """The trace of a logged shot, recomputed from its exact inputs (stacked as
     ``S.TRACE_SIGNALS``); None when the recomputed summary differs from the logged one."""
-    from vinjector.physics import simulate_shot
+    from vinjector.log.trace_stage import recompute
 
-    inputs = dict(shot.get("inputs") or {})
-    inputs["sample_interval_s"] = interval_s
-    again = simulate_shot(params=params, **inputs)
-    logged = shot.get("result") or {}
-    summary = again.to_dict()
-    if any(summary.get(k) != logged.get(k) for k in logged if k != "inputs"):
+    return recompute(params, shot.get("inputs") or {}, shot.get("result") or {}, interval_s)
+
+
+_SHOT_RESULT = None
+
+
+def _shot_result_type():
+    global _SHOT_RESULT
+    if _SHOT_RESULT is None:
+        from vinjector.physics.result import ShotResult
+
+        _SHOT_RESULT = ShotResult
+    return _SHOT_RESULT
+
+
+def compact_shot(
+    t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker,
+    recompute_trace_s: float | None = None,
+) -> tuple | None:
+    """A ``ShotResult`` as the compact ``"shotc"`` item: its summary fields as they are
+    (the writer rebuilds the result and its ``to_dict()``), without the restart points;
+    None for anything else (``shot_item`` then)."""
+    if type(result) is not _shot_result_type():
         return None
-    tr = again.trace
-    return np.stack([np.asarray(getattr(tr, name), dtype=float) for name in S.TRACE_SIGNALS])
+    p = getattr(result, "params", None)
+    pid, new_params = params.check(int(injector), p) if p is not None else (None, None)
+    trace_obj = result.trace
+    if trace_obj is not None:
+        trace = np.stack([getattr(trace_obj, name) for name in S.TRACE_SIGNALS])
+    elif recompute_trace_s:
+        trace = (RECOMPUTE, float(recompute_trace_s))
+    else:
+        trace = None
+    fields = (result.quantity_mg, result.start_of_injection_s, result.end_of_injection_s,
+              result.peak_rate_mg_per_ms, result.end_time_s, result.at_rest,
+              result.final_state, result.inputs, result.solver)
+    return ("shotc", t, int(injector), int(start_time_ns), fields, trace, pid, new_params)
+
+
+def expand_shot(item: tuple) -> tuple:
+    """A ``"shotc"`` item as the ``"shot"`` item ``shot_item`` makes of the same result."""
+    _, t, injector, start_time_ns, fields, trace, pid, new_params = item
+    result = _shot_result_type()(*fields)
+    shot = _shot_dict(injector, start_time_ns, result, pid,
+                      trace is not None)
+    return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+
+
+def _shot_dict(injector: int, start_time_ns: int, result: Any, pid: int | None,
+               has_trace: bool) -> dict[str, Any]:
+    # raw values (plain Python from to_dict()); the sink makes them JSON-able
+    return {
+        "injector": injector,
+        "start_time_ns": start_time_ns,
+        "result": result.to_dict(),
+        "inputs": getattr(result, "inputs", None) or {},
+        "parameters_id": pid,
+        "quantity_mg": _scaled(getattr(result, "quantity_mg", None), 1.0),
+        "hydraulic_delay_us": _scaled(getattr(result, "hydraulic_delay_s", None), 1e6),
+        "injection_duration_us": _scaled(getattr(result, "injection_duration_s", None), 1e6),
+        "energizing_time_us": None,  # filled in by the sink from the inputs
+        "rail_pressure_bar": None,
+        "injected": _bool_or_none(getattr(result, "injected", None)),
+        "has_trace": has_trace,
+    }
 
 
 def shot_item(
@@ -346,22 +549,9 @@ def shot_item(
     if p is None:
         p = getattr(result, "parameters", None)
     pid, new_params = params.check(injector, p)
-    # raw values (plain Python from to_dict()); the sink makes them JSON-able, off this thread
     trace_obj = getattr(result, "trace", None)
-    shot = {
-        "injector": injector,
-        "start_time_ns": start_time_ns,
-        "result": result.to_dict(),
-        "inputs": getattr(result, "inputs", None) or {},
-        "parameters_id": pid,
-        "quantity_mg": _scaled(getattr(result, "quantity_mg", None), 1.0),
-        "hydraulic_delay_us": _scaled(getattr(result, "hydraulic_delay_s", None), 1e6),
-        "injection_duration_us": _scaled(getattr(result, "injection_duration_s", None), 1e6),
-        "energizing_time_us": None,  # filled in by the sink from the inputs
-        "rail_pressure_bar": None,
-        "injected": _bool_or_none(getattr(result, "injected", None)),
-        "has_trace": trace_obj is not None or bool(recompute_trace_s),
-    }
+    shot = _shot_dict(injector, start_time_ns, result, pid,
+                      trace_obj is not None or bool(recompute_trace_s))
     trace = None
     if trace_obj is not None:
         trace = {name: getattr(trace_obj, name, None) for name in S.TRACE_SIGNALS}
@@ -371,6 +561,29 @@ def shot_item(
     elif recompute_trace_s:
         trace = (RECOMPUTE, float(recompute_trace_s))
     return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+
+
+def _identity(file: Any) -> tuple[int, int] | None:
+    try:
+        st = os.fstat(file.fileno())
+    except (OSError, AttributeError, ValueError):
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _identity_at(path: str) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
+
+
+def _describe(exc: BaseException) -> str:
+    """An OSError as one line: ``[Errno 28] No space left on device``."""
+    if isinstance(exc, OSError) and exc.strerror and not isinstance(exc, FileNotFoundError):
+        return f"[Errno {exc.errno}] {exc.strerror}"
+    return str(exc) or type(exc).__name__
 
 
 def record_time(rec: dict[str, Any], t: int) -> int:
@@ -386,6 +599,8 @@ def make_picklable(item: tuple) -> tuple:
     kind = item[0]
     if kind in ("command", "result", "status"):
         return (kind, item[1], S.jsonable(item[2]))
+    if kind == "shotc":
+        return make_picklable(expand_shot(item))
     if kind == "shot":
         return item[:4] + (S.jsonable(item[4]),) + item[5:]
     return item

@@ -6,13 +6,19 @@ stdin/stdout:
 - stdin: frames of ``<u32 little-endian length><pickle>``; the first is the config dict,
   then lists of items (see ``vinjector.log.sink``) and control tuples ``("flush", token)``
   and ``("finish", stats)``;
-- stdout: lines ``ready`` (or ``error <message>``), ``flushed <token>``, ``done <json>``.
+- stdout: lines ``ready`` (or ``error <message>``), ``written <json>`` (the items by kind
+  that reached the file, after every write-out), ``failed <message>`` (once: from now on
+  nothing is written, everything is counted), ``flushed <token>``, ``done <json>``.
 
-JSON encoding and compression run here, on another core and under another GIL, so the
-device's command-to-result path does not wait for them. The chunk in progress is finished
-and flushed every ``flush_interval_s``. If the recorder's process dies (stdin closes
-without ``finish``), the file is still finished properly, with summary and indexes.
-SIGINT and SIGTERM are ignored: the recorder decides when the log ends.
+Commands, results, frames, status and shot summaries are written as they come, and the
+chunk in progress is finished and written out every ``flush_interval_s`` whatever else is
+going on: traces the writer recomputes (``config["traces"]``) are computed by a process of
+their own (``vinjector.log.trace_stage``, under ``SCHED_IDLE``) and written when they come
+back, so they never hold the rest of the log back. If the recorder's process dies (stdin
+closes without ``finish``), the file is still finished properly, with the traces still
+due, summary and indexes. SIGINT and SIGTERM are ignored: the recorder decides when the
+log ends. A write that fails (disk full, file or directory removed) does not stop the
+process: it reads on and counts every item it could not write.
 """
 
 from __future__ import annotations
@@ -63,8 +69,9 @@ def write_stats(sink, stats: dict[str, Any]) -> None:
     from vinjector.log import schema as S
 
     stats = dict(stats)
-    stats["written"] = dict(sink.written)
-    msg = {k: stats[k] for k in ("written", "dropped", "dropped_total", "max_queue_depth", "queue_size") if k in stats}
+    stats["written"] = dict(sink.written + sink._pending)  # these stats go out with them
+    msg = {k: stats[k] for k in ("written", "dropped", "dropped_total", "max_queue_depth",
+                                 "queue_size", "traces") if k in stats}
     sink.add(S.TOPIC_LOG_STATS, S.LOG_STATS_SCHEMA, time.time_ns(), msg)
     sink.add_metadata(
         S.METADATA_STATS,
@@ -77,6 +84,60 @@ def main() -> int:
     code = _main()
     sys.stdout.flush()
     os._exit(code)  # no interpreter shutdown with the reader thread possibly still in read()
+
+
+class _Traces:
+    """The writer's side of the trace stage: what was asked, written, lost."""
+
+    def __init__(self, sink, config: dict[str, Any], frames: queue.SimpleQueue) -> None:
+        from vinjector.log.trace_stage import TraceStage
+
+        self.sink = sink
+        self.counts = {"requested": 0, "written": 0, "not_recomputed": 0, "skipped": 0,
+                       "missing": 0}
+        self._next_id = 0
+        self._params_sent: dict[int, Any] = {}
+        self.stage = TraceStage(
+            {"nice": config.get("trace_nice", 0), "idle_priority": config.get("idle_priority"),
+             "trace_samples": config.get("trace_samples")},
+            lambda results: frames.put(("traces", results)),
+            max_backlog=int(config.get("trace_backlog", 20_000)))
+        sink.trace_stage = self.submit
+
+    def submit(self, injector: int, log_time: int, start_time_ns: int, shot: dict[str, Any],
+               interval_s: float) -> bool:
+        params = self.sink._injector_params.get(injector)
+        if params is None:
+            self.counts["not_recomputed"] += 1
+            return False
+        stage = self.stage
+        if self._params_sent.get(injector) is not params:
+            stage.params(injector, params)
+            self._params_sent[injector] = params
+        self._next_id += 1
+        if not stage.submit(("job", self._next_id, injector, log_time, start_time_ns,
+                             shot.get("inputs") or {}, shot.get("result") or {}, interval_s)):
+            self.counts["skipped"] += 1   # the shot is written with has_trace false
+            return False
+        self.counts["requested"] += 1
+        return True
+
+    def results(self, results: list | None) -> None:
+        if results is None:  # the stage ended (or died): what it still owed is missing
+            self.counts["missing"] += self.stage.in_flight
+            self.stage.in_flight = 0
+            return
+        for _jid, injector, messages in results:
+            self.stage.in_flight -= 1
+            if messages is None:
+                self.counts["not_recomputed"] += 1
+            else:
+                self.sink.add_trace_messages(injector, messages)
+                self.counts["written"] += 1
+
+    @property
+    def done(self) -> bool:
+        return self.stage.in_flight == 0 or not self.stage.alive
 
 
 def _main() -> int:
@@ -94,13 +155,8 @@ def _main() -> int:
         return 1
     nice = int(config.get("nice", 0))
     if nice and hasattr(os, "nice"):
-        try:  # the device comes first when CPUs are short; the queue absorbs the lag
+        try:  # the device comes first when CPUs are short
             os.nice(nice)
-        except OSError:
-            pass
-    if config.get("idle_priority") and hasattr(os, "SCHED_IDLE"):
-        try:  # run only on a CPU nothing else wants: the device never waits for the log
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         except OSError:
             pass
     try:
@@ -114,14 +170,17 @@ def _main() -> int:
         )
         for name, data in config.get("metadata", []):
             sink.add_metadata(name, data)
-        sink.flush()
+        if not sink.flush():
+            raise OSError(sink.first_error)
     except Exception as exc:  # noqa: BLE001 - reported to the recorder
         say(f"error {type(exc).__name__}: {exc}")
         return 1
+    frames: queue.SimpleQueue = queue.SimpleQueue()
+    traces = _Traces(sink, config, frames) if config.get("traces") else None
     say("ready")
 
     interval = float(config["flush_interval_s"])
-    frames: queue.SimpleQueue = queue.SimpleQueue()
+    drain_s = float(config.get("trace_drain_timeout_s", 60.0))
 
     def reader() -> None:
         try:
@@ -133,6 +192,51 @@ def _main() -> int:
         except Exception as exc:  # noqa: BLE001
             print(f"vinjector log writer: bad input: {exc!r}", file=sys.stderr)
             frames.put(None)
+
+    reported: dict[str, int] = {}
+    failure_said = False
+
+    def flush() -> None:
+        nonlocal failure_said
+        sink.flush()
+        if sink.written != reported:
+            reported.clear()
+            reported.update(sink.written)
+            say("written " + json.dumps(reported))
+        if sink.failed and not failure_said:
+            failure_said = True
+            say("failed " + sink.first_error)
+
+    def end(stats: dict[str, Any]) -> None:
+        """Traces still due, then statistics, summary and indexes."""
+        if traces is not None:
+            traces.stage.hurry()   # the device has stopped: the stage may take a CPU now
+            traces.stage.close()
+            deadline = time.monotonic() + drain_s
+            last = time.monotonic()
+            while not traces.done and time.monotonic() < deadline:
+                try:
+                    obj = frames.get(timeout=interval)
+                except queue.Empty:
+                    obj = ()
+                if isinstance(obj, tuple) and obj and obj[0] == "traces":
+                    traces.results(obj[1])
+                if time.monotonic() - last >= interval:
+                    flush()
+                    last = time.monotonic()
+            if not traces.done:
+                traces.counts["missing"] += traces.stage.in_flight
+                traces.stage.kill()
+            stats = dict(stats, traces=dict(traces.counts))
+        write_stats(sink, stats)
+        sink.finish()
+        flush()
+
+    def summary() -> str:
+        return json.dumps({"written": dict(sink.written), "messages": sink.messages,
+                           "not_written": dict(sink.not_written),
+                           "first_error": sink.first_error,
+                           "traces": dict(traces.counts) if traces is not None else None})
 
     reader_thread = threading.Thread(target=reader, daemon=True)
     reader_thread.start()
@@ -146,19 +250,21 @@ def _main() -> int:
             except queue.Empty:
                 obj = ()
             if obj is None:  # the recorder's process went away: finish what we have
-                write_stats(sink, {"dropped": {}, "dropped_total": 0, "parent_lost": True})
-                sink.finish()
+                end({"dropped": {}, "dropped_total": 0, "parent_lost": True})
                 return 0
             if isinstance(obj, tuple) and obj:
-                if obj[0] == "flush":
-                    sink.flush()
+                tag = obj[0]
+                if tag == "traces":
+                    traces.results(obj[1])
+                    dirty = True
+                elif tag == "flush":
+                    flush()
                     last_flush, dirty = time.monotonic(), False
                     say(f"flushed {obj[1]}")
                     continue
-                if obj[0] == "finish":
-                    write_stats(sink, obj[1])
-                    sink.finish()
-                    say("done " + json.dumps({"written": dict(sink.written), "messages": sink.messages}))
+                elif tag == "finish":
+                    end(obj[1])
+                    say("done " + summary())
                     # the recorder closes our stdin now; exit only after the reader saw it
                     # (a daemon thread blocked in read() aborts interpreter shutdown)
                     reader_thread.join(10.0)
@@ -168,14 +274,11 @@ def _main() -> int:
                     sink.handle(item)
                 dirty = dirty or bool(obj)
             if dirty and time.monotonic() - last_flush >= interval:
-                sink.flush()
+                flush()
                 last_flush, dirty = time.monotonic(), False
     except BaseException as exc:  # noqa: BLE001
         print(f"vinjector log writer: failed: {exc!r}", file=sys.stderr)
-        try:
-            sink.flush()
-        except Exception:  # noqa: BLE001
-            pass
+        sink.flush()
         say(f"error {type(exc).__name__}: {exc}")
         return 1
 

@@ -1,0 +1,254 @@
+"""The trace stage of the log writer: traces recomputed in a process of their own.
+
+The writer process (``vinjector.log.writer_process``) writes commands, results, frames,
+status and shot summaries as they come and flushes them every ``flush_interval_s``; the
+traces, which cost most of its CPU, are recomputed here, under ``SCHED_IDLE`` (a CPU only
+when nothing else wants one), and written by the writer process as they come back. So a
+slow or starved trace stage delays traces only, never the rest of the log, and it never
+takes a CPU from the device.
+
+Run as ``python -m vinjector.log.trace_stage``; frames as in ``writer_process`` (``<u32
+length><pickle>``):
+
+- stdin: the config dict, then lists of ``("params", injector, InjectorParameters)`` and
+  ``("job", job_id, injector, log_time, start_time_ns, inputs, logged_summary,
+  interval_s)``; ``("hurry",)`` once the device has stopped (leave ``SCHED_IDLE`` if
+  permitted); end of input: finish what is queued and exit;
+- stdout: lists of ``(job_id, injector, messages)``, ``messages`` the trace's
+  ``(kind, log_time, JSON payload)`` (``sink.trace_messages``) or None when the trace could
+  not be recomputed (its summary differs from the logged one, or the re-run failed).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+_BATCH = 16  # results per frame back to the writer
+
+
+def recompute(params: Any, inputs: dict[str, Any], logged: dict[str, Any],
+              interval_s: float):
+    """The trace (stacked as ``schema.TRACE_SIGNALS``) of a logged shot re-run from its
+    exact inputs at ``interval_s``; None when the re-run's summary differs from the logged
+    one. ``simulate_shot`` itself: replay --verify re-runs the same call."""
+    import numpy as np
+
+    from vinjector.log import schema as S
+    from vinjector.physics import simulate_shot
+
+    again = simulate_shot(params=params, **dict(inputs, sample_interval_s=interval_s))
+    summary = again.to_dict()
+    if any(summary.get(k) != logged.get(k) for k in logged if k != "inputs"):
+        return None
+    tr = again.trace
+    return np.stack([getattr(tr, name) for name in S.TRACE_SIGNALS])
+
+
+def _set_priority(config: dict[str, Any]) -> None:
+    nice = int(config.get("nice", 0))
+    if nice and hasattr(os, "nice"):
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+    if config.get("idle_priority") and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def _leave_idle() -> None:
+    if hasattr(os, "SCHED_OTHER"):
+        try:  # permitted where RLIMIT_NICE allows (and for root)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def main() -> int:
+    import signal
+
+    from vinjector.log.sink import trace_messages
+    from vinjector.log.writer_process import frame_bytes, read_frame
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    stdin, out = sys.stdin.buffer, sys.stdout.buffer
+    config = read_frame(stdin)
+    if config is None:
+        return 1
+    _set_priority(config)
+    samples = bool(config.get("trace_samples"))
+    params: dict[int, Any] = {}
+    # read ahead in a thread: the writer never waits on a full pipe for us
+    inbox: collections.deque = collections.deque()
+    ready = threading.Condition()
+
+    def reader() -> None:
+        while True:
+            try:
+                obj = read_frame(stdin)
+            except Exception:  # noqa: BLE001 - a broken stream ends the input
+                obj = None
+            with ready:
+                inbox.append(obj)
+                ready.notify()
+            if obj is None:
+                return
+
+    threading.Thread(target=reader, daemon=True).start()
+    results: list[tuple] = []
+
+    def send() -> None:
+        out.write(frame_bytes(results))
+        out.flush()
+        results.clear()
+
+    while True:
+        with ready:
+            while not inbox:
+                ready.wait()
+            obj = inbox.popleft()
+        if obj is None:
+            if results:
+                send()
+            return 0
+        for item in obj:
+            tag = item[0]
+            if tag == "job":
+                _, jid, injector, log_time, start_ns, inputs, logged, interval = item
+                p = params.get(injector)
+                messages = None
+                if p is not None:
+                    try:
+                        trace = recompute(p, inputs, logged, interval)
+                        if trace is not None:
+                            messages = trace_messages(injector, log_time, start_ns, trace,
+                                                      samples)
+                    except Exception:  # noqa: BLE001 - a log without this trace beats none
+                        messages = None
+                results.append((jid, injector, messages))
+                if len(results) >= _BATCH:
+                    send()
+            elif tag == "params":
+                params[item[1]] = item[2]
+            elif tag == "hurry":
+                _leave_idle()
+        if results and not inbox:
+            send()
+
+
+class TraceStage:
+    """The writer process's handle on the trace stage: ``submit`` never blocks; results
+    come back through ``on_results(list)`` on a thread of its own."""
+
+    def __init__(self, config: dict[str, Any], on_results: Callable[[list | None], None],
+                 max_backlog: int) -> None:
+        env = dict(os.environ)
+        pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "vinjector.log.trace_stage"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, bufsize=0, close_fds=True)
+        self.max_backlog = int(max_backlog)
+        self.in_flight = 0       # jobs submitted, result not yet back
+        self.alive = True
+        self._outbox: collections.deque = collections.deque()
+        self._cv = threading.Condition()
+        self._closing = False
+        self._on_results = on_results
+        from vinjector.log.writer_process import frame_bytes
+
+        self._frame_bytes = frame_bytes
+        self._outbox.append(config)
+        self._feeder = threading.Thread(target=self._feed, daemon=True)
+        self._feeder.start()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def params(self, injector: int, params: Any) -> None:
+        self._push(("params", injector, params))
+
+    def submit(self, job: tuple) -> bool:
+        """Queue a ``("job", ...)`` tuple; False when the backlog is full or the stage died."""
+        if not self.alive or self.in_flight >= self.max_backlog:
+            return False
+        self.in_flight += 1
+        self._push(job)
+        return True
+
+    def hurry(self) -> None:
+        self._push(("hurry",))
+
+    def close(self) -> None:
+        """No more jobs: the stage finishes those queued, then its output ends."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+
+    def wait(self, timeout: float) -> bool:
+        self._reader.join(timeout)
+        return not self._reader.is_alive()
+
+    def kill(self) -> None:
+        try:
+            self._proc.kill()
+        except OSError:
+            pass
+
+    def _push(self, obj: Any) -> None:
+        with self._cv:
+            self._outbox.append(obj)
+            self._cv.notify()
+
+    def _feed(self) -> None:
+        first = True
+        stdin = self._proc.stdin
+        try:
+            while True:
+                with self._cv:
+                    while not self._outbox and not self._closing:
+                        self._cv.wait()
+                    items = list(self._outbox)
+                    self._outbox.clear()
+                    closing = self._closing
+                if first:
+                    stdin.write(self._frame_bytes(items.pop(0)))
+                    first = False
+                if items:
+                    stdin.write(self._frame_bytes(items))
+                if closing and not self._outbox:
+                    stdin.close()
+                    return
+        except (OSError, ValueError):
+            self.alive = False
+
+    def _read(self) -> None:
+        from vinjector.log.writer_process import read_frame
+
+        stdout = self._proc.stdout
+        while True:
+            try:
+                obj = read_frame(stdout)
+            except Exception:  # noqa: BLE001
+                obj = None
+            if obj is None:
+                self.alive = False
+                self._on_results(None)
+                try:
+                    self._proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    self.kill()
+                return
+            self._on_results(obj)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
