@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 
 from vinjector.cli._common import add_params_argument, params_from_args, print_json
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
@@ -37,6 +38,7 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers} must be at least 1")
     params = params_from_args(args)
+    log_failed = False
     with tqdm(total=len(ets) * len(rails), unit="shot", desc="map",
               disable=None) as bar:
         cmap = characteristic_map(params, ets, rails, workers=args.workers,
@@ -52,6 +54,9 @@ def run(args) -> int:
             # One shot per millisecond of log time, in map order (rail, then energizing time).
             for k, result in enumerate(cmap.results):
                 rec.shot(1, start_ns + k * 1_000_000, result)
+        if rec.failures:
+            print(rec.failures.line(), file=sys.stderr)
+            log_failed = True
     with open(args.out, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["rail_pressure_bar", "energizing_time_us", "quantity_mg",
@@ -73,4 +78,4 @@ def run(args) -> int:
     else:
         print(f"{len(rails)} rail pressures x {len(ets)} energizing times written to {args.out}"
               + (f", plot {args.plot}" if args.plot else ""))
-    return 0
+    return 1 if log_failed else 0

@@ -102,6 +102,7 @@ def run_cmd(args) -> int:
         print("scenario files have mistakes; nothing was run", file=sys.stderr)
         return 2
     reports = []
+    log_failed = False
     for scenario in scenarios:
         recorder = None
         if args.log:
@@ -114,8 +115,9 @@ def run_cmd(args) -> int:
                                   progress=(sys.stderr.isatty() if args.progress is None
                                             else args.progress))
         finally:
-            if recorder is not None:
-                recorder.close()
+            if recorder is not None and recorder.close():
+                print(recorder.failures.line(), file=sys.stderr)
+                log_failed = True
         reports.append(report)
         print(format_table(report, only_failures=args.failures_only))
         print()
@@ -124,4 +126,4 @@ def run_cmd(args) -> int:
         write_junit(reports, args.junit)
     passed = sum(r.passed for r in reports)
     print(f"{passed}/{len(reports)} scenarios passed")
-    return 0 if passed == len(reports) else 1
+    return 0 if passed == len(reports) and not log_failed else 1

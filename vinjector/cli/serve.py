@@ -153,9 +153,12 @@ def run(args) -> int:
               f"{st.frames_ignored} frames ignored, worst latency "
               f"{st.worst_latency_s * 1e3:.2f} ms", file=sys.stderr, flush=True)
     finally:
-        recorder.close()
+        failures = recorder.close()   # a log that lost records says so (and exits 1)
         for s, handler in previous.items():
             signal.signal(s, handler)
+    if failures:
+        print(failures.line(), file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
@@ -167,7 +170,10 @@ def _run_demo(args) -> int:
         report = run_demo(recorder=recorder, **{k: v for k, v in _device_kwargs(
             args, recorder).items() if k != "recorder"})
     finally:
-        recorder.close()
+        failures = recorder.close()
+    if failures:
+        print(failures.line(), file=sys.stderr, flush=True)
+        return 1
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import sys
 
 from vinjector.cli._common import (add_params_argument, duration_arg, params_from_args,
                                    pressure_arg, print_json, table)
@@ -44,6 +45,7 @@ def run(args) -> int:
     if duration is None and args.plot:
         duration = max(15e-3, args.et + 10e-3)
     want_trace = bool(args.plot or args.csv or args.log)
+    rec = None
     result = simulate_shot(args.et, args.rail, params, solver=args.solver,
                            supply_voltage_v=args.supply, fuel_temperature_c=args.fuel_temp,
                            sample_interval_s=args.sample if want_trace else None,
@@ -56,6 +58,8 @@ def run(args) -> int:
         with McapRecorder(args.log, writer="thread") as rec:
             rec.injector_parameters(1, params)
             rec.shot(1, time.time_ns(), result)
+        if rec.failures:
+            print(rec.failures.line(), file=sys.stderr)
     if args.csv:
         columns = result.trace.columns()
         with open(args.csv, "w", newline="") as fh:
@@ -71,7 +75,7 @@ def run(args) -> int:
                        f"({result.quantity_mg:.1f} mg)")
     if args.json:
         print_json(result.to_dict())
-        return 0
+        return 1 if rec is not None and rec.failures else 0
     us = lambda s: None if s is None else s * 1e6  # noqa: E731
     rows = [
         ("energizing time", args.et * 1e6, "us"),
@@ -90,4 +94,4 @@ def run(args) -> int:
     for path in (args.plot, args.csv, args.log):
         if path:
             print(f"wrote {path}")
-    return 0
+    return 1 if rec is not None and rec.failures else 0
