@@ -342,9 +342,8 @@ class McapRecorder(Recorder):
             self._queue.put((_STOP,))
             self._thread.join()
             self._failures = self._account()
-        if self._failures:
-            log.warning("%s", self._failures.line())
-        return self._failures
+        return self._failures   # the commands print its line (the writer's first failure
+                                # was logged when it happened)
 
     def _account(self) -> LogFailures | None:
         """Every item offered (sent to the writer or dropped) that is not confirmed in the

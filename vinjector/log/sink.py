@@ -209,14 +209,24 @@ class McapSink:
         buf = self._spool.buffer
         if buf:
             view = memoryview(buf)
+            good = self._out_offset()
             try:
                 if self._owns_file:
                     fd = self._file.fileno()
                     while view:
                         view = view[os.write(fd, view):]
                 else:
-                    self._file.write(view)
+                    while view:
+                        n = self._file.write(view)
+                        if n is None:  # a buffered file takes it all
+                            break
+                        view = view[n:]
                     self._file.flush()
+            except OSError:
+                # a write-out cut short (disk full) is taken back: the file ends after the
+                # last complete one, so exactly the items of this one are not in it
+                self._truncate(good)
+                raise
             finally:
                 view.release()
             buf.clear()
@@ -229,6 +239,21 @@ class McapSink:
                 "while the log was written)")
         self.written.update(self._pending)
         self._pending.clear()
+
+    def _out_offset(self) -> int | None:
+        try:
+            return self._file.tell() if self._file.seekable() else None
+        except (OSError, ValueError, AttributeError):
+            return None
+
+    def _truncate(self, offset: int | None) -> None:
+        if offset is None:
+            return
+        try:
+            self._file.truncate(offset)
+            self._file.seek(offset)
+        except (OSError, ValueError, AttributeError):
+            pass
 
     def finish(self) -> None:
         """Write the summary and indexes; close the file if we opened it."""

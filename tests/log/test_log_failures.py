@@ -1,0 +1,159 @@
+"""Issue 14: a full disk or a log directory removed mid-run. The recorder keeps taking
+records, counts every one it could not write, and says so (``close()`` -> ``LogFailures``;
+the commands: one line on stderr, exit status 1)."""
+
+from __future__ import annotations
+
+import errno
+import io
+import os
+import shutil
+import subprocess
+import time
+from collections import Counter
+
+import pytest
+from log_fakes import FakeResult, fake_trace
+
+from vinjector.log import schema as S
+from vinjector.log.mcap_recorder import McapRecorder
+from vinjector.log.reader import LogFile
+from vinjector.log.sink import McapSink
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """A real 2 MB filesystem (tmpfs; needs root, as on the development VM and in CI)."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
+                          capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()} "
+                    "(test_sink_counts_what_a_full_device_refused covers the logic)")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def _in_file(path) -> Counter:
+    """Messages readable in the file, by item kind."""
+    got: Counter = Counter()
+    for m in LogFile(path).messages():
+        parsed = S.parse_injector_topic(m.topic)
+        if parsed:
+            got[parsed[1]] += 1
+        elif m.topic in (S.TOPIC_RX, S.TOPIC_TX):
+            got["frame"] += 1
+        elif m.topic == S.TOPIC_STATUS:
+            got["status"] += 1
+    return got
+
+
+def _feed(rec, n: int, start: int = 0) -> Counter:
+    import can
+
+    offered: Counter = Counter()
+    msg = can.Message(arbitration_id=0x100, data=bytes(8), timestamp=time.time())
+    for i in range(start, start + n):
+        rec.frame("rx", msg)
+        rec.command({"cylinder": 1 + i % 4, "counter": i, "status": "ACCEPTED"})
+        rec.shot(1 + i % 4, time.time_ns(), FakeResult(trace=fake_trace(200, seed=i % 7)))
+        rec.result({"cylinder": 1 + i % 4, "cmd_counter": i, "status": "OK"})
+        offered.update(frame=1, command=1, shot=1, result=1)
+    return offered
+
+
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_full_disk_every_record_counted(small_fs, writer):
+    path = small_fs / "run.mcap"
+    rec = McapRecorder(path, writer=writer)
+    offered = _feed(rec, 8000)   # a few kB a command with its trace: 2 MB fill up
+    failures = rec.close()
+    assert failures is not None
+    assert "No space left on device" in failures.first_error
+    got = _in_file(path)
+    assert got["command"] > 100, got   # what fitted is readable
+    for kind in ("frame", "command", "shot", "result"):
+        # every record is either in the file or counted: nothing unaccounted
+        assert got[kind] + failures.not_written.get(kind, 0) == offered[kind], kind
+    line = failures.line()
+    assert line.startswith(f"vinjector: log {path}: ") and "\n" not in line
+    assert f"{failures.not_written['command']:,} command" in line
+
+
+def test_log_directory_removed(tmp_path):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    rec = McapRecorder(folder / "run.mcap")
+    offered = _feed(rec, 200)
+    assert rec.flush()
+    shutil.rmtree(folder)
+    offered += _feed(rec, 200, start=200)
+    failures = rec.close()
+    assert failures is not None and "no longer exists" in failures.first_error
+    # what went out after the removal is counted; nothing is claimed written that was not
+    assert failures.not_written["command"] >= 200
+    assert sum(offered.values()) >= failures.total
+
+
+class _SmallDevice(io.RawIOBase):
+    """A file object that takes ``room`` bytes, then fails as a full disk does."""
+
+    def __init__(self, room: int) -> None:
+        self.data = bytearray()
+        self.room = room
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return len(self.data)
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return len(self.data)
+
+    def truncate(self, size=None) -> int:
+        del self.data[size:]
+        return size
+
+    def write(self, b) -> int:
+        left = self.room - len(self.data)
+        if left <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.data += bytes(b)[:left]
+        return min(len(b), left)
+
+
+def test_sink_counts_what_a_full_device_refused(tmp_path):
+    dev = _SmallDevice(40_000)
+    sink = McapSink(dev, chunk_size=4096)
+    offered: Counter = Counter()
+    for i in range(3000):
+        sink.handle(("command", time.time_ns(), {"cylinder": 1, "counter": i}))
+        offered["command"] += 1
+        if i % 50 == 0:
+            sink.flush()
+    sink.finish()
+    assert sink.failed and "No space left" in sink.first_error
+    (tmp_path / "cut.mcap").write_bytes(dev.data)
+    got = _in_file(tmp_path / "cut.mcap")
+    assert 0 < got["command"] < 3000
+    assert got["command"] == sink.written["command"]
+    assert got["command"] + sink.not_written["command"] == offered["command"]
+
+
+def test_serve_reports_a_full_disk(small_fs, capsys):
+    """``serve`` keeps answering, then says what its log lost, in one line, exit 1."""
+    from vinjector.cli import main
+
+    st = os.statvfs(small_fs)
+    # room for the start of the log (~half of the demo's 50 kB), not for all of it
+    (small_fs / "filler").write_bytes(bytes(st.f_bavail * st.f_frsize - 24 * 1024))
+    code = main(["serve", "--demo", "--timing", "immediate", "--log", str(small_fs / "run.mcap")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1
+    assert err[-1].startswith("vinjector: log ") and "records not written" in err[-1]
+    assert "No space left on device" in err[-1]
