@@ -49,6 +49,15 @@ def _without_traces(pool):
     return [simulate_shot(params=None, **dict(r.inputs, sample_interval_s=None)) for r in pool]
 
 
+def _children_cpu_s() -> float:
+    """CPU seconds of the child processes that have ended (the writer, and through it its
+    trace stage)."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _pct(a) -> str:
     a = np.asarray(a) * 1e6
     return f"p50 {np.percentile(a, 50):7.1f}  p99 {np.percentile(a, 99):7.1f}  max {a.max():8.1f} us"
@@ -116,11 +125,35 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
     print(f"  file {size / 1e6:.1f} MB = {size / n / 1e3:.2f} kB per shot "
           f"({size / fed / 1e6:.2f} MB/s at this rate)")
 
-    # peak throughput: enqueue everything at once, time until the file is closed
-    m = int(min(n, 5000))
+    bench_peak(writer, directory, int(min(n, 5000)), pool)
+
+
+def bench_peak(writer: str, directory: str, m: int = 5000, pool=None) -> None:
+    """Peak throughput: enqueue everything at once, time until the file is closed; and
+    the writer's CPU per command (process writer)."""
+    from vinjector import default_parameters
+    from vinjector.log.mcap_recorder import McapRecorder
+    from vinjector.log.reader import LogFile
+
+    pool = pool or _pool()
+    pc = time.perf_counter
+    rx = can.Message(arbitration_id=0x100, data=bytes(8), timestamp=time.time())
+    tx = can.Message(arbitration_id=0x180, data=bytes(8), timestamp=time.time())
+    cmd = {"cylinder": 1, "pulse_type": "MAIN", "energizing_time_us": 800, "status": "ACCEPTED", "reason": ""}
+    res = {"cylinder": 1, "status": "OK", "quantity_mg": 12.34, "latency_us": 250.0}
     bare = _without_traces(pool)
     for label, shots in (("traces handed in", pool), ("traces recomputed by the writer", bare)):
         path2 = os.path.join(directory, "peak.mcap")
+        if writer == "process":
+            # the writer's (and its trace stage's) start-up and shut-down, to take off
+            cpu0 = _children_cpu_s()
+            rec = McapRecorder(path2, writer=writer)
+            for inj in range(1, 5):
+                rec.injector_parameters(inj, default_parameters())
+            rec.shot(1, time.time_ns(), shots[0])
+            rec.close()
+            fixed = _children_cpu_s() - cpu0
+        cpu0 = _children_cpu_s()
         rec = McapRecorder(path2, writer=writer)
         for inj in range(1, 5):
             rec.injector_parameters(inj, default_parameters())
@@ -140,6 +173,14 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
         print(f"  peak write throughput, {label}: {m / elapsed:.0f} commands/s "
               f"({m * 6 / elapsed:.0f} items/s, {size2 / elapsed / 1e6:.1f} MB/s to disk; "
               f"{traces}/{m} traces in the file)")
+        if writer == "process":
+            per = (_children_cpu_s() - cpu0 - fixed) / m
+            split = rec.stats().get("cpu_s")
+            how = ""
+            if split:
+                how = (f" (writer process {(split['writer']) / m * 1e6:.0f} us, trace stage "
+                       f"{split['trace_stage'] / m * 1e6:.0f} us, start-up included)")
+            print(f"    writer CPU per command: {per * 1e6:.0f} us{how}")
 
 
 def bench_process_cost(writer: str, directory: str, n: int = 2000, rounds: int = 3) -> None:
@@ -243,11 +284,17 @@ def main() -> int:
     parser.add_argument("--device", action="store_true",
                         help="also run the device: without a log (baseline), then with one")
     parser.add_argument("--device-only", action="store_true", help="skip the recorder part")
+    parser.add_argument("--peak-only", action="store_true",
+                        help="only the writer's peak throughput and CPU per command")
     parser.add_argument("--keep", metavar="DIR", help="write the files here and keep them")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         directory = args.keep or tmp
         os.makedirs(directory, exist_ok=True)
+        if args.peak_only:
+            print(f"== writer peak ({args.writer} writer)")
+            bench_peak(args.writer, directory)
+            return 0
         if not args.device_only:
             bench_recorder(args.seconds, args.rate, args.writer, directory)
             bench_process_cost(args.writer, directory)

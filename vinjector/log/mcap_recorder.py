@@ -319,6 +319,7 @@ class McapRecorder(Recorder):
             "max_queue_depth": self._max_depth,
             "queue_size": self.queue_size,
             "traces": self._child_result.get("traces"),
+            "cpu_s": self._child_result.get("cpu_s"),   # writer and trace stage, at close
         }
 
     @property
@@ -369,7 +370,7 @@ class McapRecorder(Recorder):
 
     def _final_stats(self) -> dict[str, Any]:
         stats = self.stats()
-        del stats["queue_depth"], stats["written"], stats["traces"]
+        del stats["queue_depth"], stats["written"], stats["traces"], stats["cpu_s"]
         return stats
 
     # ---------------------------------------------------------------- normalizing

@@ -402,43 +402,82 @@ def drop_none(value: Any) -> Any:
 
 def _plain(value: Any) -> Any:
     """``drop_none(jsonable(value))`` in one pass."""
-    if value is None or isinstance(value, (bool, str)):
+    t = type(value)
+    if t is str or t is int or t is bool or value is None:
+        return value
+    if t is float:
+        return value if value - value == 0.0 else None   # NaN and inf: None
+    if t is dict:
+        out = {}
+        for k, v in value.items():
+            v = _plain(v)
+            if v is not None:
+                out[k if type(k) is str else str(k)] = v
+        return out
+    if t is list or t is tuple:
+        return [_plain(v) for v in value]
+    if isinstance(value, (bool, str)):
         return value
     if isinstance(value, int):
         return int(value)
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        out = {}
-        for k, v in value.items():
-            v = _plain(v)
-            if v is not None:
-                out[str(k)] = v
-        return out
+        return _plain(dict(value))
     if isinstance(value, (list, tuple, set, frozenset)):
         return [_plain(v) for v in value]
     return drop_none(jsonable(value))
 
 
+_FIELD_TYPES: dict[int, tuple[dict, frozenset, dict]] = {}
+
+
+def _field_types(schema: dict[str, Any] | None) -> tuple[frozenset, dict]:
+    """(fields declared string, {field declared object: its schema}) of a schema."""
+    if not schema:
+        return frozenset(), {}
+    cached = _FIELD_TYPES.get(id(schema))
+    if cached is not None and cached[0] is schema:
+        return cached[1], cached[2]
+    props = schema.get("properties") or {}
+    strings = frozenset(k for k, sub in props.items() if sub.get("type") == "string")
+    objects = {k: sub for k, sub in props.items() if sub.get("type") == "object"}
+    _FIELD_TYPES[id(schema)] = (schema, strings, objects)
+    return strings, objects
+
+
 def record(value: Any, schema: dict[str, Any] | None = None) -> Any:
     """``conform(drop_none(jsonable(value)), schema)`` in one pass: what the writer does to
     every record (three walks over each nested shot summary cost more than its JSON)."""
-    if not isinstance(value, dict):
-        return _plain(value)
-    props = (schema.get("properties") or {}) if schema else {}
+    if type(value) is not dict:
+        if not isinstance(value, dict):
+            return _plain(value)
+        value = dict(value)
+    strings, objects = _field_types(schema)
     out = {}
     for key, v in value.items():
-        sub = props.get(key)
-        t = sub.get("type") if sub is not None else None
-        if t == "object" and isinstance(v, dict):
-            v = record(v, sub)
+        t = type(v)
+        if t is str or t is bool:
+            pass
+        elif t is int:
+            if key in strings:
+                v = str(v)
+        elif t is float:
+            if v - v != 0.0:
+                continue
+            if key in strings:
+                v = str(v)
+        elif v is None:
+            continue
+        elif t is dict and key in objects:
+            v = record(v, objects[key])
         else:
             v = _plain(v)
             if v is None:
                 continue
-            if t == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
+            if key in strings and isinstance(v, (int, float)) and not isinstance(v, bool):
                 v = str(v)
-        out[str(key)] = v
+        out[key if type(key) is str else str(key)] = v
     return out
 
 

@@ -140,6 +140,12 @@ class _Traces:
         return self.stage.in_flight == 0 or not self.stage.alive
 
 
+def _cpu_s() -> dict[str, float]:
+    """CPU seconds of this process and of the trace stage (once it has ended)."""
+    t = os.times()
+    return {"writer": t.user + t.system, "trace_stage": t.children_user + t.children_system}
+
+
 def _main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -227,6 +233,7 @@ def _main() -> int:
             if not traces.done:
                 traces.counts["missing"] += traces.stage.in_flight
                 traces.stage.kill()
+            traces.stage.wait(5.0)   # reaped: its CPU time counts as ours (os.times)
             stats = dict(stats, traces=dict(traces.counts))
         write_stats(sink, stats)
         sink.finish()
@@ -236,7 +243,8 @@ def _main() -> int:
         return json.dumps({"written": dict(sink.written), "messages": sink.messages,
                            "not_written": dict(sink.not_written),
                            "first_error": sink.first_error,
-                           "traces": dict(traces.counts) if traces is not None else None})
+                           "traces": dict(traces.counts) if traces is not None else None,
+                           "cpu_s": _cpu_s()})
 
     reader_thread = threading.Thread(target=reader, daemon=True)
     reader_thread.start()
