@@ -189,6 +189,7 @@ class McapRecorder(Recorder):
         self._failures: LogFailures | None = None
         self._flush_waiters: dict[int, threading.Event] = {}
         self._done = threading.Event()   # the writer said "done", or its output ended
+        self._drain_timeout_s = float(trace_drain_timeout_s)
         self._params = ParamsTracker()
         self._child_result: dict[str, Any] = {}
 
@@ -495,25 +496,35 @@ class McapRecorder(Recorder):
         self._listener.start()
 
     def _listen(self) -> None:
-        for raw in self._proc.stdout:
-            line = raw.decode(errors="replace").rstrip("\n")
-            tag, _, rest = line.partition(" ")
-            if tag == "written":
-                self._written = json.loads(rest)
-            elif tag == "flushed":
-                waiter = self._flush_waiters.pop(int(rest), None)
-                if waiter is not None:
-                    waiter.set()
-            elif tag == "failed":
-                self._note_failure(rest)
-            elif tag == "done":
-                self._child_result = json.loads(rest)
-                self._done.set()
-            elif tag == "error":
-                self._note_failure(f"the log writer failed: {rest}")
-        for waiter in list(self._flush_waiters.values()):  # the writer is gone
-            waiter.set()
-        self._done.set()
+        try:
+            for raw in self._proc.stdout:
+                try:
+                    self._on_reply(raw.decode(errors="replace").rstrip("\n"))
+                except Exception:  # noqa: BLE001 - a bad reply must not stop the listening
+                    log.exception("McapRecorder(%s): bad reply from the writer: %r",
+                                  self.path, raw)
+        except (OSError, ValueError):
+            pass
+        finally:
+            for waiter in list(self._flush_waiters.values()):  # the writer is gone
+                waiter.set()
+            self._done.set()
+
+    def _on_reply(self, line: str) -> None:
+        tag, _, rest = line.partition(" ")
+        if tag == "written":
+            self._written = json.loads(rest)
+        elif tag == "flushed":
+            waiter = self._flush_waiters.pop(int(rest), None)
+            if waiter is not None:
+                waiter.set()
+        elif tag == "failed":
+            self._note_failure(rest)
+        elif tag == "done":
+            self._child_result = json.loads(rest)
+            self._done.set()
+        elif tag == "error":
+            self._note_failure(f"the log writer failed: {rest}")
 
     def _write_all(self, data: bytes) -> None:
         view = memoryview(data)
@@ -565,7 +576,9 @@ class McapRecorder(Recorder):
                     self._write_all(frame_bytes(("flush", token)))
                 if stop is not None:
                     self._write_all(frame_bytes(("finish", self._final_stats())))
-                    self._done.wait()
+                    # the writer waits up to trace_drain_timeout_s for traces still due
+                    if not self._done.wait(self._drain_timeout_s + 60.0):
+                        self._proc.kill()
                     self._proc.stdin.close()
                     self._proc.wait()
                     self._listener.join()

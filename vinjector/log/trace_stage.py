@@ -64,6 +64,15 @@ def _set_priority(config: dict[str, Any]) -> None:
             pass
 
 
+def _warm_up() -> None:
+    """Load the model's compiled code and the trace encoder (a shot and its message)."""
+    from vinjector.log.sink import trace_messages
+    from vinjector.physics import simulate_shot
+
+    shot = simulate_shot(500e-6, 800e5, sample_interval_s=10e-6)
+    trace_messages(1, 0, 0, recompute(None, shot.inputs, shot.to_dict(), 10e-6))
+
+
 def _leave_idle() -> None:
     if hasattr(os, "SCHED_OTHER"):
         try:  # permitted where RLIMIT_NICE allows (and for root)
@@ -84,7 +93,8 @@ def main() -> int:
     config = read_frame(stdin)
     if config is None:
         return 1
-    _set_priority(config)
+    _warm_up()   # at the writer's priority: under SCHED_IDLE on a busy machine this could
+    _set_priority(config)   # take many seconds, and the first traces with it
     samples = bool(config.get("trace_samples"))
     params: dict[int, Any] = {}
     # read ahead in a thread: the writer never waits on a full pipe for us
