@@ -1,8 +1,10 @@
 """The device's reporting interface to a log.
 
 The device calls these methods on its command-to-result path, so an implementation must do
-no more than hand the data to a background writer. `Recorder` itself records nothing: it is
-what the device uses when no log is asked for.
+no more than hand the data to a background writer. A record (dict) handed in belongs to
+the recorder from then on: the caller makes a new one per event and does not change it
+after the call (``McapRecorder`` does not copy it). `Recorder` itself records nothing: it
+is what the device uses when no log is asked for.
 """
 
 from __future__ import annotations
@@ -39,8 +41,9 @@ class Recorder:
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
         """A file kept with the log (the DBC)."""
 
-    def close(self) -> None:
-        """Flush and finish the log."""
+    def close(self) -> Any:
+        """Flush and finish the log. -> what could not be recorded (``McapRecorder``:
+        a ``LogFailures``), or None."""
 
     def __enter__(self) -> "Recorder":
         return self
