@@ -176,9 +176,12 @@ def run(args) -> int:
                   "(--exclusive)", file=sys.stderr, flush=True)
             return 2
     finally:
-        recorder.close()
+        failures = recorder.close()   # a log that lost records says so (and exits 1)
         for s, handler in previous.items():
             signal.signal(s, handler)
+    if failures:
+        print(failures.line(), file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
@@ -190,7 +193,10 @@ def _run_demo(args) -> int:
         report = run_demo(recorder=recorder, **{k: v for k, v in _device_kwargs(
             args, recorder).items() if k != "recorder"})
     finally:
-        recorder.close()
+        failures = recorder.close()
+    if failures:
+        print(failures.line(), file=sys.stderr, flush=True)
+        return 1
     if args.json:
         print(json.dumps(report, indent=2))
     else:
