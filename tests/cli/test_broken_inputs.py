@@ -492,6 +492,52 @@ for name, (argv, expect) in ARGUMENTS.items():
          sub=name in ("shot-et-redos", "map-range-1e300", "shot-trace-1e7-samples"))
 
 
+# --- study files (vinjector sweep) and map CSVs (calibrate --map, validate --map)
+STUDY = """[study]
+name = "t"
+injector = "paper"
+injectors = 4
+seed = 1
+[operating_points]
+energizing_time = ["1ms"]
+rail_pressure = ["800bar"]
+[scatter]
+nozzle_hole_diameter_m = { distribution = "normal", sigma = "1%" }
+"""
+STUDIES = {
+    "unknown-parameter": (STUDY.replace("nozzle_hole_diameter_m =", "nozzle_hole_diam ="),
+                          "study.toml:10: unknown parameter 'nozzle_hole_diam'"),
+    "leaves-range": (STUDY.replace('sigma = "1%"', 'sigma = "90%"'), "leaving the parameter's"),
+    "negative-count": (STUDY.replace("injectors = 4", "injectors = -4"), "study.toml:4:"),
+    "unknown-preset": (STUDY.replace('"paper"', '"nope"'), "unknown injector preset 'nope'"),
+    "bad-unit": (STUDY.replace('["1ms"]', '["1parsec"]'), "unknown unit 'parsec'"),
+    "not-toml": ("x = [", "not valid TOML"),
+    "nested": (nested(5000), "deeper than the 16 levels"),
+    "big": ("# " + "x" * 2_000_000 + "\n", "more than the 1000000 allowed"),
+}
+for name, (text, expect) in STUDIES.items():
+    case(f"study-{name}", "sweep study.toml --out out.parquet", {"study.toml": text},
+         expect=expect)
+case("study-missing", "sweep nope.toml --out out.parquet", expect="cannot read")
+case("study-injectors-negative", "sweep study.toml --out out.parquet --injectors -1",
+     {"study.toml": STUDY}, expect="--injectors -1")
+MAP_HEADER = "rail_pressure_bar,energizing_time_us,quantity_mg\n"
+MAPS = {
+    "not-a-number": (MAP_HEADER + "800,abc,1\n", "map.csv:2: energizing_time_us = 'abc'"),
+    "missing-column": ("rail_pressure_bar,quantity_mg\n800,1\n", "missing column"),
+    "empty": ("", "empty"),
+    "nan": (MAP_HEADER + "800,300,nan\n", "map.csv:2: quantity_mg = nan"),
+    "out-of-range": (MAP_HEADER + "9000,300,1\n", "map.csv:2: rail_pressure_bar = 9000"),
+    "negative": (MAP_HEADER + "800,-3,1\n", "map.csv:2: energizing_time_us = -3"),
+    "binary": (bytes(range(256)) * 4, "map.csv"),
+}
+for name, (text, expect) in MAPS.items():
+    case(f"map-csv-{name}-calibrate", "calibrate --map map.csv --out fitted.toml",
+         {"map.csv": text}, expect=expect)
+    case(f"map-csv-{name}-validate", "validate --map map.csv", {"map.csv": text},
+         expect=expect)
+
+
 # ------------------------------------------------------------------ the test
 
 

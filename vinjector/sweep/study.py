@@ -40,7 +40,7 @@ from scipy.special import ndtr, ndtri
 
 from vinjector.errors import UsageError
 from vinjector.scenario.lines import LineMap
-from vinjector.scenario.parse import Mistake, _suggest
+from vinjector.scenario.parse import MAX_FILE_BYTES, MAX_NESTING, Mistake, _depth, _suggest
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -322,8 +322,15 @@ class _Parser:
     # -- the tables ---------------------------------------------------------------------
 
     def parse(self) -> Study | None:
+        if len(self.text) > MAX_FILE_BYTES:
+            self.mistakes.append(Mistake(self.source, None, f"the file has {len(self.text)} "
+                                         f"characters, more than the {MAX_FILE_BYTES} allowed"))
+            return None
         try:
             doc = tomllib.loads(self.text)
+            too_deep = _depth(doc, MAX_NESTING) > MAX_NESTING
+        except RecursionError:  # tomllib recurses once per level of nesting
+            too_deep = True
         except tomllib.TOMLDecodeError as exc:
             line = getattr(exc, "lineno", None)
             if line is None:
@@ -332,6 +339,10 @@ class _Parser:
                 m = re.search(r"line (\d+)", str(exc))
                 line = int(m.group(1)) if m else None
             self.mistakes.append(Mistake(self.source, line, f"not valid TOML: {exc}"))
+            return None
+        if too_deep:
+            self.mistakes.append(Mistake(self.source, None, f"arrays and tables nest deeper "
+                                         f"than the {MAX_NESTING} levels allowed"))
             return None
         self.lines = LineMap(self.text)
         self.keys(doc, (), ("study", "operating_points", "scatter"), "a study file")
@@ -624,7 +635,12 @@ def load_study(path) -> Study:
     """The study at ``path``; raises ``StudyError`` (a ``ValueError``) listing every mistake."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise StudyError([Mistake(str(path), None, f"the file has {size} bytes, more "
+                                      f"than the {MAX_FILE_BYTES} allowed")])
+        with path.open(encoding="utf-8") as fh:
+            text = fh.read(MAX_FILE_BYTES + 1)   # it may have grown since
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError([Mistake(str(path), None, f"cannot read: {exc}")]) from None
     return parse_study_text(text, str(path), path.parent)
