@@ -92,7 +92,9 @@ def test_device_and_ecu_in_two_processes_over_udp_multicast(udp_device):
         time.sleep(0.05)
         for cyl, et in ((1, 800), (2, 1500), (3, 3000)):
             result = ecu.inject(cyl, "MAIN", et, timeout=5)
-            ref = vinjector.simulate_shot(et * 1e-6, 900e5)
+            # serve without --injector: the passenger-car preset, not simulate_shot's paper
+            ref = vinjector.simulate_shot(et * 1e-6, 900e5,
+                                          vinjector.InjectorParameters.preset("passenger-car"))
             assert result.status == Status.OK
             assert result.quantity_mg == pytest.approx(round(ref.quantity_mg, 2), abs=0.006)
             assert result.hydraulic_delay_us == round(ref.hydraulic_delay_s * 1e6)

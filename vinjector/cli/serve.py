@@ -18,7 +18,6 @@ import time
 import uuid
 from typing import Any
 
-from vinjector.cli._common import add_params_argument, params_from_args
 from vinjector.errors import UsageError
 from vinjector.units import parse_duration_s, parse_fraction
 
@@ -55,7 +54,12 @@ def add_subparser(subparsers) -> None:
                    help="extra python-can bus argument, repeatable (e.g. port=43113, fd=True)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged vinjector.dbc)")
     p.add_argument("--injectors", type=int, default=4, help="number of cylinders 1..8 (default 4)")
-    add_params_argument(p)
+    # As every command with --params, but the device's default preset, not the physics'.
+    p.add_argument("--injector", metavar="NAME",
+                   help="injector preset of every cylinder (vinjector injectors lists them; "
+                        "default: passenger-car, the pulses ECUs send)")
+    p.add_argument("--params", metavar="FILE.toml",
+                   help="parameter TOML over the preset (default: the preset as it is)")
     p.add_argument("--tolerance", type=parse_fraction, default=0.0,
                    help="seeded scatter of the manufacturing parameters per injector, e.g. 2%%")
     p.add_argument("--seed", type=int, default=0, help="seed of the tolerance scatter (default 0)")
@@ -118,7 +122,8 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
     # With --log the recorder has the interval and recomputes the traces in its writer
     # process; the device then simulates without them.
     trace = None if args.log else _trace_interval_s(args)
-    return dict(dbc=args.dbc, injectors=args.injectors, params=params_from_args(args),
+    return dict(dbc=args.dbc, injectors=args.injectors, injector=args.injector,
+                params=args.params,
                 tolerance=args.tolerance, seed=args.seed, timing=args.timing,
                 recorder=recorder, trace_interval_s=trace or None,
                 queue_limit=args.queue_limit, queue_wait_s=args.queue_wait,
@@ -132,6 +137,9 @@ def run(args) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.json and not args.demo:
         raise UsageError("--json goes with --demo")
+    from vinjector.device.injectors import base_parameters
+
+    base_parameters(args.params, args.injector)   # a bad name or file: exit 2 before any log
     if args.demo:
         return _run_demo(args)
     from vinjector.device import Device

@@ -1,10 +1,15 @@
 """The built-in ECU demo behind ``vinjector serve --demo``.
 
 A device and an ``EcuClient`` on a private in-process ``virtual`` bus: the ECU sends its
-engine state cyclically and, at two operating points, a pilot + main pulse pair to each
+engine state cyclically and, at two operating points, the pulses of one firing to each
 cylinder in firing order 1-3-4-2, then one command that breaks the contract on purpose.
 Every command's answer is collected into a report (``run_demo``) that ``format_table``
 prints.
+
+The pulses are those an ECU sends a passenger-car injector (the device's default preset):
+at idle a pilot of about 1 mg and a main of about 10 mg at 400 bar; at part load a main of
+about 25 mg and a close-coupled post (after-injection, which burns soot down) of about
+2 mg at 1200 bar. Four pulses per cylinder in all.
 """
 
 from __future__ import annotations
@@ -13,12 +18,24 @@ import time
 import uuid
 from typing import Any
 
-# (rail pressure bar, engine speed rpm, pilot ET us, main ET us, main start delay us)
+# (name, rail pressure bar, engine speed rpm, pulses); a pulse is (type, energizing time
+# us, dwell us: the gap from the previous pulse's end of energizing to its start).
 OPERATING_POINTS = (
-    (500.0, 800.0, 660, 900, 1500),
-    (1200.0, 2000.0, 495, 1200, 1300),
+    ("idle", 400.0, 800.0, (("PILOT1", 280, 0), ("MAIN", 600, 800))),
+    ("part load", 1200.0, 2000.0, (("MAIN", 800, 0), ("POST1", 240, 600))),
 )
 FIRING_ORDER = (1, 3, 4, 2)
+
+
+def start_delays_us(pulses) -> list[tuple[str, int, int]]:
+    """``(type, energizing time, dwell)`` -> ``(type, energizing time, StartDelay)``: each
+    pulse starts ``dwell`` after the previous one's energizing ended."""
+    out, end = [], None
+    for pulse, et, dwell in pulses:
+        start = dwell if end is None else end + dwell
+        out.append((pulse, et, start))
+        end = start + et
+    return out
 
 
 def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
@@ -35,7 +52,7 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
             EcuClient(interface="virtual", channel=channel) as ecu:
         startup_s = time.perf_counter() - t_start
         first = True
-        for rail, rpm, pilot_us, main_us, delay_us in OPERATING_POINTS:
+        for point, rail, rpm, pulses in OPERATING_POINTS:
             if first:
                 ecu.start_engine_state(rail, rpm)
                 first = False
@@ -44,18 +61,20 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
             time.sleep(0.03)          # a few engine-state cycles at the new point
             for cyl in FIRING_ORDER[:injectors] if injectors >= 4 else range(1, injectors + 1):
                 sent = []
-                for pulse, et, sd in (("PILOT1", pilot_us, 0), ("MAIN", main_us, delay_us)):
+                for pulse, et, sd in start_delays_us(pulses):
                     sent.append((pulse, et, sd, ecu.send_command(cyl, pulse, et, sd)))
                 for pulse, et, sd, handle in sent:
                     result = ecu.await_result(handle, timeout=2.0)
-                    rows.append(_row(rail, rpm, cyl, pulse, et, sd, result, "OK"))
+                    rows.append(_row(point, rail, rpm, cyl, pulse, et, sd, result, "OK"))
         # One command outside the contract: energizing time 25 ms (allowed 0..20 ms).
         handle = ecu.send_command(1, "MAIN", 25000, 0, check=False)
         result = ecu.await_result(handle, timeout=2.0)
-        rows.append(_row(OPERATING_POINTS[-1][0], OPERATING_POINTS[-1][1], 1, "MAIN", 25000, 0,
-                         result, "OUT_OF_RANGE"))
+        _, rail, rpm, _ = OPERATING_POINTS[-1]
+        rows.append(_row("outside the contract", rail, rpm, 1, "MAIN", 25000, 0, result,
+                         "OUT_OF_RANGE"))
         status = ecu.await_status(timeout=1.0)
         stats = device.stats()
+        injector = device.describe_injectors()
         e2e_errors = list(ecu.e2e_errors)
     ok = all(r["status"] == r["expected"] for r in rows) and not e2e_errors
     return {
@@ -67,14 +86,16 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
         "e2e_errors": e2e_errors,
         "timing": timing,
         "injectors": injectors,
+        "injector": injector,
         "startup_s": round(startup_s, 3),
         "elapsed_s": round(time.perf_counter() - t_start, 3),
         "ok": ok,
     }
 
 
-def _row(rail, rpm, cyl, pulse, et, sd, result, expected) -> dict[str, Any]:
+def _row(point, rail, rpm, cyl, pulse, et, sd, result, expected) -> dict[str, Any]:
     return {
+        "operating_point": point,
         "rail_pressure_bar": rail, "engine_speed_rpm": rpm, "cylinder": cyl, "pulse": pulse,
         "energizing_time_us": et, "start_delay_us": sd, "status": result.status.name,
         "expected": expected, "quantity_mg": result.quantity_mg,
@@ -85,29 +106,42 @@ def _row(rail, rpm, cyl, pulse, et, sd, result, expected) -> dict[str, Any]:
 
 
 def format_table(report: dict[str, Any]) -> str:
-    """The report as a fixed-width text table with a summary."""
-    head = ("rail bar", "rpm", "cyl", "pulse", "ET us", "delay us", "status",
-            "quantity mg", "hyd.delay us", "duration us", "answer ms")
-    lines = []
-    for r in report["rows"]:
-        lines.append((f"{r['rail_pressure_bar']:.0f}", f"{r['engine_speed_rpm']:.0f}",
-                      str(r["cylinder"]), r["pulse"], str(r["energizing_time_us"]),
-                      str(r["start_delay_us"]), r["status"], f"{r['quantity_mg']:.2f}",
-                      "-" if r["hydraulic_delay_us"] is None else str(r["hydraulic_delay_us"]),
-                      "-" if r["injection_duration_us"] is None
-                      else str(r["injection_duration_us"]),
-                      "-" if r["answer_ms"] is None else f"{r['answer_ms']:.2f}"))
-    widths = [max(len(h), *(len(row[i]) for row in lines)) for i, h in enumerate(head)]
-    right = {0, 1, 2, 4, 5, 7, 8, 9, 10}
+    """The report as a fixed-width text table, one block per operating point, with a
+    summary."""
+    head = ("cyl", "pulse", "ET us", "start us", "status", "quantity mg", "hyd.delay us",
+            "duration us", "answer ms")
+    right = {0, 2, 3, 5, 6, 7, 8}
 
-    def fmt(cells) -> str:
-        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
-                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+    def cells(r) -> tuple[str, ...]:
+        return (str(r["cylinder"]), r["pulse"], str(r["energizing_time_us"]),
+                str(r["start_delay_us"]), r["status"], f"{r['quantity_mg']:.2f}",
+                "-" if r["hydraulic_delay_us"] is None else str(r["hydraulic_delay_us"]),
+                "-" if r["injection_duration_us"] is None else str(r["injection_duration_us"]),
+                "-" if r["answer_ms"] is None else f"{r['answer_ms']:.2f}")
 
-    out = [f"vinjector demo: {report['injectors']} injectors, timing {report['timing']}, "
-           "ECU and device on an in-process virtual CAN bus", "",
-           fmt(head), fmt(["-" * w for w in widths])]
-    out += [fmt(row) for row in lines]
+    rows = report["rows"]
+    widths = [max(len(h), *(len(cells(r)[i]) for r in rows)) for i, h in enumerate(head)]
+
+    def fmt(c) -> str:
+        return "  ".join(x.rjust(w) if i in right else x.ljust(w)
+                         for i, (x, w) in enumerate(zip(c, widths))).rstrip()
+
+    out = [f"vinjector demo: {report['injectors']} injectors ({report.get('injector', '')}), "
+           f"timing {report['timing']}, ECU and device on an in-process virtual CAN bus",
+           "(start us = StartDelay: from the command's reception to start of energizing)"]
+    point = None
+    for r in rows:
+        key = (r.get("operating_point"), r["rail_pressure_bar"], r["engine_speed_rpm"])
+        if key != point:
+            point = key
+            pulses = " + ".join(dict.fromkeys(x["pulse"] for x in rows
+                                              if x.get("operating_point") == key[0]
+                                              and x["expected"] == "OK"))
+            title = f"{key[0]}: " if key[0] else ""
+            out += ["", f"{title}{key[1]:.0f} bar, {key[2]:.0f} rpm"
+                    + (f", {pulses}" if pulses else ""), fmt(head),
+                    fmt(["-" * w for w in widths])]
+        out.append(fmt(cells(r)))
     st = report["status"]
     out += ["",
             f"{report['commands_sent']} commands sent, {report['results_received']} answered "

@@ -60,7 +60,13 @@ from vinjector.device.bus import (
     open_bus,
     supports_kernel_filters,
 )
-from vinjector.device.injectors import fault_is_reported, injector_fault, injector_parameters
+from vinjector.device.injectors import (
+    fault_is_reported,
+    injector_fault,
+    injector_name,
+    injector_origins,
+    injector_parameters,
+)
 from vinjector.device.simulation import BACKENDS, make_backends
 from vinjector.log.recorder import Recorder
 from vinjector.wire import (
@@ -236,8 +242,12 @@ class Device:
       ``"vinjector"``).
     - ``dbc``: path of the DBC (default: the packaged ``vinjector.dbc``).
     - ``injectors``: number of cylinders 1..8 (default 4).
-    - ``params``: None (calibrated default), a TOML path, an ``InjectorParameters``, or a
-      list with one of these per injector.
+    - ``injector``: the injector preset (``vinjector injectors`` lists them; default None =
+      ``injectors.DEVICE_DEFAULT_INJECTOR``, ``"passenger-car"``: the device answers the
+      pulses ECUs send; ``simulate_shot`` keeps the validated ``"paper"``).
+    - ``params``: None (the preset as it is), a TOML path (read over the preset, or over
+      its own ``preset = "NAME"``), an ``InjectorParameters`` (used as it is), or a list
+      with one of these per injector.
     - ``tolerance``: fraction (0.02 = 2 %) for a seeded scatter of the manufacturing
       parameters (``injectors.SCATTER_PARAMETERS``); ``seed`` makes it reproducible.
     - ``timing``: ``"realtime"`` sends a result at reception + StartDelay + end of injection;
@@ -246,7 +256,8 @@ class Device:
       ``frame`` for every frame received and sent, ``command`` for every command frame,
       ``result`` for every result pair sent, ``shot`` for every simulation, ``status`` for
       every status pair, and at start ``metadata("vinjector.device", ...)``,
-      ``metadata("injector.N.parameters", ...)`` per injector and ``attachment`` of the
+      ``metadata("injector.N.preset", ...)`` (the preset and parameter file the set comes
+      from) and ``metadata("injector.N.parameters", ...)`` per injector and ``attachment`` of the
       DBC. The device does not close it.
     - ``trace_interval_s``: sample interval of the shot traces handed to
       ``recorder.shot`` (None: ``recorder.trace_interval_s`` if it has one, else no trace;
@@ -279,7 +290,8 @@ class Device:
       on in ``vinjector serve``.
 
     Use as a context manager, or ``start()`` / ``stop()``. ``stats()`` returns the counters;
-    ``parameters`` the per-injector ``InjectorParameters``; ``second_device`` is a
+    ``parameters`` the per-injector ``InjectorParameters``, ``injector`` the preset name,
+    ``parameter_origins`` per injector ``{"preset", "params_file"}``; ``second_device`` is a
     ``threading.Event`` set when a frame on one of the device's own IDs came in that it
     did not send (another device answers on this bus: a warning is logged, DeviceState is
     SECOND_DEVICE for ``SECOND_DEVICE_HOLD_S`` after the last such frame, a status pair and
@@ -301,7 +313,8 @@ class Device:
 
     def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
                  channel: Any = None, bus_kwargs: dict[str, Any] | None = None,
-                 dbc: str | os.PathLike | None = None, injectors: int = 4, params: Any = None,
+                 dbc: str | os.PathLike | None = None, injectors: int = 4,
+                 injector: str | None = None, params: Any = None,
                  tolerance: float = 0.0, seed: int = 0, timing: str = "realtime",
                  recorder: Recorder | None = None, trace_interval_s: float | None = None,
                  queue_limit: int = 128, max_in_flight: int = 4096, solver: str = "fast",
@@ -327,7 +340,10 @@ class Device:
         self.dbc_path = os.fspath(dbc) if dbc is not None else None
         self.timing = timing
         self.injector_count = int(injectors)
-        self.parameters = injector_parameters(self.injector_count, params, tolerance, seed)
+        self.injector = injector_name(injector)
+        self.parameters = injector_parameters(self.injector_count, params, tolerance, seed,
+                                              self.injector)
+        self.parameter_origins = injector_origins(self.injector_count, params, self.injector)
         self.tolerance = float(tolerance)
         self.seed = int(seed)
         self.solver = solver
@@ -516,7 +532,22 @@ class Device:
     def describe(self) -> str:
         cfg = self.bus_config
         return (f"{self.injector_count} injectors on {cfg.get('interface')} "
-                f"channel {cfg.get('channel')!r}, timing {self.timing}")
+                f"channel {cfg.get('channel')!r}, timing {self.timing}, injector "
+                f"{self.describe_injectors()}")
+
+    def describe_injectors(self) -> str:
+        """The preset (and parameter file) the injectors' sets come from, e.g.
+        ``passenger-car`` or ``paper + my.toml``."""
+        names = []
+        for origin in self.parameter_origins:
+            text = origin["preset"] or "custom parameters"
+            if origin["params_file"]:
+                text += f" + {origin['params_file']}"
+            if text not in names:
+                names.append(text)
+        if self.tolerance:
+            names[-1] += f" ({self.tolerance * 100:g} % scatter)"
+        return ", ".join(names)
 
     def describe_losses(self) -> str:
         """One line of what the device knows it lost or could not read (for the stop
@@ -584,6 +615,7 @@ class Device:
             "bus_config": repr(cfg),
             "timing": self.timing,
             "injectors": str(self.injector_count),
+            "injector": self.describe_injectors(),
             "tolerance": repr(self.tolerance),
             "seed": str(self.seed),
             "solver": self.solver,
@@ -591,6 +623,11 @@ class Device:
             "dbc": self.dbc_path or "vinjector.dbc (packaged)",
         })
         for number, params in enumerate(self.parameters, start=1):
+            # Beside the full set (what replay --verify re-runs): the preset it starts from.
+            origin = self.parameter_origins[number - 1]
+            rec.metadata(f"injector.{number}.preset", {
+                "preset": origin["preset"], "params_file": origin["params_file"],
+                "tolerance": repr(self.tolerance), "seed": str(self.seed)})
             rec.metadata(f"injector.{number}.parameters",
                          {k: repr(v) for k, v in params.to_dict().items()})
         path = self.dbc_path

@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import os
+import sys
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from vinjector.wire import FaultType
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 if TYPE_CHECKING:  # pragma: no cover
     from vinjector.physics import InjectorFault, InjectorParameters
@@ -27,18 +33,61 @@ SCATTER_PARAMETERS = (
 )
 
 
-def base_parameters(params: Any = None) -> "InjectorParameters":
-    """``params`` as an ``InjectorParameters``: None = the calibrated default, a path = a
-    TOML file (``[parameters]`` over the default), or an ``InjectorParameters``."""
-    from vinjector.physics import InjectorParameters, default_parameters
+# The device's injector when none is named: an ECU tester sends pilots of 0.5-3 mg and mains
+# of 5-80 mg at 250-2000 bar, which only the modern presets answer physically (the paper's
+# bench injector opens only from 555 us and has no pilot region). The physics API
+# (``simulate_shot``, ``default_parameters()``) stays on ``paper``, the validated set.
+DEVICE_DEFAULT_INJECTOR = "passenger-car"
 
-    if params is None:
-        return default_parameters()
+
+def injector_name(injector: str | None = None) -> str:
+    """The preset name the device uses for ``injector`` (None = ``DEVICE_DEFAULT_INJECTOR``);
+    an unknown name raises ``ValueError`` naming the presets."""
+    from vinjector.physics.presets import preset
+
+    name = DEVICE_DEFAULT_INJECTOR if injector is None else injector
+    if not isinstance(name, str):
+        raise ValueError(f"injector = {name!r} is not a preset name")
+    preset(name)                  # raises the error naming the presets
+    return name
+
+
+def base_parameters(params: Any = None, injector: str | None = None) -> "InjectorParameters":
+    """``params`` as an ``InjectorParameters``: None = the preset ``injector`` (None =
+    ``DEVICE_DEFAULT_INJECTOR``), a path = a TOML file (``[parameters]`` over that preset,
+    or over its own ``preset = "NAME"``), or an ``InjectorParameters`` (used as it is)."""
+    from vinjector.physics import InjectorParameters
+
     if isinstance(params, InjectorParameters):
         return params
+    base = InjectorParameters.preset(injector_name(injector))
+    if params is None:
+        return base
     if isinstance(params, (str, os.PathLike)):
-        return InjectorParameters.from_toml(params, base=default_parameters())
+        return InjectorParameters.from_toml(params, base=base)
     raise ValueError(f"params = {params!r} is not None, a TOML path or an InjectorParameters")
+
+
+def parameter_origin(params: Any = None, injector: str | None = None) -> dict[str, str]:
+    """Where a base parameter set comes from, for the log's metadata: ``preset`` (the preset
+    the set starts from; for an ``InjectorParameters`` the preset it equals, else "") and
+    ``params_file`` (the TOML read over it, else "")."""
+    from vinjector.physics import InjectorParameters
+    from vinjector.physics.presets import preset, preset_names
+
+    if isinstance(params, InjectorParameters):
+        same = [n for n in preset_names() if preset(n) == params]
+        return {"preset": same[0] if same else "", "params_file": ""}
+    name = injector_name(injector)
+    if params is None:
+        return {"preset": name, "params_file": ""}
+    path = os.fspath(params)
+    try:
+        with open(path, "rb") as fh:
+            own = tomllib.loads(fh.read().decode("utf-8")).get("preset")
+    except (OSError, ValueError):         # base_parameters has already refused a bad file
+        own = None
+    return {"preset": own if isinstance(own, str) else name, "params_file": path}
 
 
 def scattered(base: "InjectorParameters", cylinder: int, tolerance: float,
@@ -57,21 +106,40 @@ def scattered(base: "InjectorParameters", cylinder: int, tolerance: float,
 
 
 def injector_parameters(count: int, params: Any = None, tolerance: float = 0.0,
-                        seed: int = 0) -> list["InjectorParameters"]:
-    """The parameter sets of injectors 1..count. ``params`` may also be a sequence of
-    ``count`` entries (one per injector, each as ``base_parameters`` takes)."""
+                        seed: int = 0, injector: str | None = None
+                        ) -> list["InjectorParameters"]:
+    """The parameter sets of injectors 1..count, from the preset ``injector`` (None =
+    ``DEVICE_DEFAULT_INJECTOR``) and ``params`` as ``base_parameters`` takes them.
+    ``params`` may also be a sequence of ``count`` entries (one per injector)."""
+    return [scattered(b, i + 1, tolerance, seed)
+            for i, b in enumerate(_bases(count, params, tolerance, injector))]
+
+
+def injector_origins(count: int, params: Any = None,
+                     injector: str | None = None) -> list[dict[str, str]]:
+    """``parameter_origin`` of each of injectors 1..count (as ``injector_parameters``)."""
+    return [parameter_origin(p, injector) for p in _per_injector(count, params)]
+
+
+def _per_injector(count: int, params: Any) -> list[Any]:
+    if isinstance(params, Sequence) and not isinstance(params, (str, bytes)):
+        if len(params) != count:
+            raise ValueError(f"{len(params)} parameter sets given for {count} injectors")
+        return list(params)
+    return [params] * count
+
+
+def _bases(count: int, params: Any, tolerance: float,
+           injector: str | None) -> list["InjectorParameters"]:
     if not 1 <= int(count) <= MAX_INJECTORS:
         raise ValueError(f"injectors = {count} is outside the allowed range 1..{MAX_INJECTORS}")
     if not 0.0 <= float(tolerance) <= 0.2:
         raise ValueError(f"tolerance = {tolerance:g} is outside the allowed range 0..0.2 "
                          "(0..20 %)")
-    if isinstance(params, Sequence) and not isinstance(params, (str, bytes)):
-        if len(params) != count:
-            raise ValueError(f"{len(params)} parameter sets given for {count} injectors")
-        bases = [base_parameters(p) for p in params]
-    else:
-        bases = [base_parameters(params)] * count
-    return [scattered(b, i + 1, tolerance, seed) for i, b in enumerate(bases)]
+    entries = _per_injector(count, params)
+    if all(p is entries[0] for p in entries):
+        return [base_parameters(entries[0], injector)] * count   # one file read, not count
+    return [base_parameters(p, injector) for p in entries]
 
 
 # FaultType -> the InjectorFault fields it sets.

@@ -11,6 +11,8 @@ def device_kwargs(spec: DeviceSpec) -> dict[str, Any]:
     """Keyword arguments of ``vinjector.device.Device`` for ``spec`` (only those given, so
     the device's own defaults apply to the rest)."""
     kwargs: dict[str, Any] = {"injectors": spec.injectors}
+    if spec.injector is not None:
+        kwargs["injector"] = spec.injector
     if spec.timing is not None:
         kwargs["timing"] = spec.timing
     if spec.params is not None:

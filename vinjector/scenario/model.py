@@ -289,6 +289,7 @@ class CountFramesStep(Step):
 class DeviceSpec:
     mode: str = "in-process"  # or "external"
     injectors: int = 4
+    injector: str | None = None  # a preset name; None: the device's default (passenger-car)
     timing: str | None = None  # None: the device's default (realtime)
     params: Path | None = None
     tolerance: float | None = None

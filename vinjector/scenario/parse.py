@@ -637,8 +637,8 @@ class _Parser:
         if not isinstance(table, dict):
             self.mistake(path, "`device` must be a table", "`[device]`")
             return spec
-        self.check_keys(table, path, ("mode", "injectors", "timing", "params", "tolerance",
-                                      "seed"), "[device]")
+        self.check_keys(table, path, ("mode", "injectors", "injector", "timing", "params",
+                                      "tolerance", "seed"), "[device]")
         try:
             spec.mode = self.get(table, path, "mode", str, "in-process")
             if spec.mode not in ("in-process", "external"):
@@ -660,6 +660,19 @@ class _Parser:
         except _Skip:
             pass
         try:
+            spec.injector = self.get(table, path, "injector", str, None)
+            if spec.injector is not None:
+                from vinjector.physics.presets import preset_names
+
+                names = preset_names()
+                if spec.injector not in names:
+                    self.mistake(path + ("injector",),
+                                 f"unknown injector preset {spec.injector!r}; the presets are: "
+                                 f"{', '.join(names)}", _suggest(spec.injector, names))
+                    spec.injector = None
+        except _Skip:
+            pass
+        try:
             params = self.get(table, path, "params", str, None)
             if params is not None:
                 p = Path(params)
@@ -669,7 +682,7 @@ class _Parser:
                     self.mistake(path + ("params",), f"parameter file {params!r} not found",
                                  "a path relative to the scenario file")
                 else:
-                    self.check_params(p, path + ("params",))
+                    self.check_params(p, path + ("params",), spec.injector)
                 spec.params = p
         except _Skip:
             pass
@@ -689,19 +702,19 @@ class _Parser:
         except _Skip:
             pass
         if spec.mode == "external":
-            for key in ("injectors", "timing", "params", "tolerance", "seed"):
+            for key in ("injectors", "injector", "timing", "params", "tolerance", "seed"):
                 if key in table:
                     self.mistake(path + (key,), f"`{key}` has no effect on an external device",
                                  "remove it, or use mode = \"in-process\"")
         return spec
 
-    def check_params(self, p: Path, path) -> None:
-        """Load the parameter file as the device will, so that ``check`` finds what ``run``
-        would stop at."""
+    def check_params(self, p: Path, path, injector: str | None = None) -> None:
+        """Load the parameter file as the device will (over ``injector``), so that ``check``
+        finds what ``run`` would stop at."""
         from vinjector.device.injectors import base_parameters
 
         try:
-            base_parameters(p)
+            base_parameters(p, injector)
         except (ValueError, OSError) as exc:
             self.mistake(path, f"parameter file: {' '.join(str(exc).split())}",
                          "a parameter TOML, see docs/parameters.md")

@@ -3,14 +3,16 @@
 Fixtures:
 
 - ``vinjector_device``: a started ``vinjector.device.Device``; by default on python-can's
-  in-process ``virtual`` bus on a channel of its own (one per test), timing ``immediate``.
-  Configure it per test with the marker ``@pytest.mark.vinjector(injectors=6,
+  in-process ``virtual`` bus on a channel of its own (one per test), timing ``immediate``,
+  the ``passenger-car`` injector preset (the device's default). Configure it per test with
+  the marker ``@pytest.mark.vinjector(injector="heavy-duty", injectors=6,
   timing="realtime", tolerance=0.02, ...)`` (any ``Device`` keyword) or by overriding the
-  fixture ``vinjector_device_options`` (a dict of ``Device`` keywords).
+  fixture ``vinjector_device_options`` (a dict of ``Device`` keywords); the marker wins.
 - ``ecu``: a started ``vinjector.testing.EcuClient`` on the same bus as the device.
 - ``vinjector_bus_config``: the ``interface``/``channel``/``bus_kwargs`` both use.
 
-Options: ``--vinjector-interface`` / ``--vinjector-channel`` put device and ECU on a real
+Options: ``--vinjector-injector NAME`` sets the injector preset of every test's device
+(a marker's or ``vinjector_device_options``' ``injector`` still wins); ``--vinjector-interface`` / ``--vinjector-channel`` put device and ECU on a real
 bus (``socketcan`` / ``vcan0``); ``--vinjector-external`` starts no device (one is already
 on that bus: ``vinjector_device`` is then None).
 """
@@ -30,6 +32,9 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                          "in-process)")
     group.addoption("--vinjector-channel", default=None,
                     help="python-can channel for the vinjector fixtures (e.g. vcan0)")
+    group.addoption("--vinjector-injector", default=None, metavar="NAME",
+                    help="injector preset of the vinjector_device fixture (default: "
+                         "passenger-car; `vinjector injectors` lists them)")
     group.addoption("--vinjector-external", action="store_true", default=False,
                     help="do not start a device: talk to one already on the bus")
 
@@ -37,7 +42,15 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "vinjector(**options): keyword arguments for the vinjector_device fixture's "
-        "Device (injectors, timing, tolerance, seed, params, queue_limit, ...)")
+        "Device (injector, injectors, timing, tolerance, seed, params, queue_limit, ...)")
+    injector = config.getoption("--vinjector-injector", default=None)
+    if injector is not None:
+        from vinjector.physics.presets import preset_names
+
+        if injector not in preset_names():
+            raise pytest.UsageError(
+                f"--vinjector-injector {injector}: unknown injector preset; the presets "
+                f"are: {', '.join(preset_names())}")
 
 
 @pytest.fixture
@@ -67,7 +80,11 @@ def vinjector_device(request: pytest.FixtureRequest, vinjector_bus_config: dict[
         return
     from vinjector.device import Device
 
-    options = dict(vinjector_device_options)
+    options = {}
+    injector = request.config.getoption("--vinjector-injector")
+    if injector is not None:
+        options["injector"] = injector
+    options.update(vinjector_device_options)
     marker = request.node.get_closest_marker("vinjector")
     if marker is not None:
         options.update(marker.kwargs)
