@@ -55,8 +55,8 @@ def test_pilot_main_continues_from_the_injector_state():
     with Device(interface="virtual", channel="pilot-main", timing="immediate",
                 recorder=rec) as dev, EcuClient(interface="virtual", channel="pilot-main") as ecu:
         ecu.send_engine_state(1200)
-        pilot = ecu.send_command(1, "PILOT1", 495, 0)
-        main = ecu.send_command(1, "MAIN", 700, 800)      # starts while the pilot still moves
+        pilot = ecu.send_command(1, "PILOT1", 250, 0)     # about 3 mg
+        main = ecu.send_command(1, "MAIN", 700, 350)      # starts while the pilot still moves
         r_pilot, r_main = ecu.await_result(pilot), ecu.await_result(main)
         assert r_pilot.status == r_main.status == Status.OK
         time.sleep(0.05)
@@ -410,14 +410,15 @@ def test_an_unexpected_error_in_the_simulation_path_still_answers_and_the_device
 
 
 def test_a_peak_and_hold_parameter_file_drives_the_device(tmp_path):
-    """Pilot-sized pulses with a peak-and-hold driver set in a --params file."""
+    """Pilot-sized pulses with a peak-and-hold driver set in a params file over the paper
+    preset (the file is read over the injector the device is given)."""
     from vinjector import InjectorParameters, default_parameters, simulate_shot
 
     path = tmp_path / "ph.toml"
     path.write_text("[parameters]\ndrive_peak_current_a = 19.0\n")
     params = InjectorParameters.from_toml(path, base=default_parameters())
     with Device(interface="virtual", channel="ph-device", timing="immediate",
-                params=str(path), injectors=1) as dev, \
+                injector="paper", params=str(path), injectors=1) as dev, \
             EcuClient(interface="virtual", channel="ph-device") as ecu:
         ecu.send_engine_state(800)
         result = ecu.inject(1, "PILOT1", 200)

@@ -15,6 +15,7 @@ GOOD = """\
     name = "good"
     [device]
     injectors = 1
+    injector = "paper"
     timing = "immediate"
     [[steps]]
     kind = "engine_state"

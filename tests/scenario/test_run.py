@@ -17,6 +17,7 @@ PASSING = """\
 
     [device]
     injectors = 2
+    injector = "paper"          # the numbers below are the paper's Table 1
     timing = "immediate"
 
     [[steps]]
@@ -96,6 +97,7 @@ FAILING = """\
 
     [device]
     injectors = 1
+    injector = "paper"
     timing = "immediate"
 
     [[steps]]
