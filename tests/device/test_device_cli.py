@@ -74,3 +74,39 @@ def test_python_can_configuration_is_the_default(tmp_path):
                           capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "on virtual channel 'vinjector'" in proc.stderr
+
+
+def test_serve_runs_the_passenger_car_unless_told_otherwise(tmp_path, capsys):
+    assert main(["serve", "--interface", "virtual", "--channel", "cli-inj",
+                 "--duration", "100ms"]) == 0
+    assert "injector passenger-car;" in capsys.readouterr().err
+    over = tmp_path / "over.toml"
+    over.write_text("[parameters]\nnozzle_hole_count = 8\n")
+    assert main(["serve", "--interface", "virtual", "--channel", "cli-inj",
+                 "--duration", "100ms", "--params", str(over)]) == 0
+    assert f"injector passenger-car + {over};" in capsys.readouterr().err
+    assert main(["serve", "--interface", "virtual", "--channel", "cli-inj",
+                 "--duration", "100ms", "--injector", "heavy-duty"]) == 0
+    assert "injector heavy-duty;" in capsys.readouterr().err
+
+
+def test_serve_refuses_an_unknown_preset_before_it_opens_a_log(tmp_path, capsys):
+    log = tmp_path / "run.mcap"
+    assert main(["serve", "--injector", "diesel", "--log", str(log), "--duration", "1s"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "unknown injector preset 'diesel'; the presets are: paper, heavy-duty" in err
+    assert not log.exists()
+    assert main(["serve", "--demo", "--injector", "diesel"]) == 2
+
+
+def test_demo_pulses_are_pilot_main_and_post_of_ecu_size(capsys):
+    assert main(["serve", "--demo", "--json", "--timing", "immediate"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["injector"] == "passenger-car"
+    ok = [r for r in report["rows"] if r["status"] == "OK"]
+    assert {r["pulse"] for r in ok} == {"PILOT1", "MAIN", "POST1"}
+    for r in ok:
+        low, high = (5.0, 80.0) if r["pulse"] == "MAIN" else (0.5, 3.0)
+        assert low <= r["quantity_mg"] <= high, r
+        assert 150 <= r["hydraulic_delay_us"] <= 450, r

@@ -306,6 +306,23 @@ MISTAKES = {
         [scenario]
         name = "empty"
         """, None, ["no steps"]),
+    "unknown injector preset": ("""\
+        [device]
+        injectors = 2
+        injector = "pasenger-car"
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        """, 3, ["unknown injector preset 'pasenger-car'; the presets are: paper, heavy-duty, "
+                 "passenger-car", "did you mean 'passenger-car'?"]),
+    "injector of an external device": ("""\
+        [device]
+        mode = "external"
+        injector = "paper"
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        """, 3, ["`injector` has no effect on an external device"]),
     "invalid TOML": ("""\
         [[steps]]
         kind = "wait
@@ -428,3 +445,20 @@ def test_file_size_is_refused_before_reading(tmp_path, db):
         fh.truncate(MAX_FILE_BYTES + 1)  # sparse: nothing is written or read
     (mistake,) = check_file(path, db=db)
     assert f"more than the {MAX_FILE_BYTES} allowed" in mistake.message
+
+
+def test_the_device_injector_reaches_the_device_keywords(db):
+    from vinjector.scenario.device import device_kwargs
+
+    scenario, mistakes = parse("""\
+        [device]
+        injector = "heavy-duty"
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        """, db)
+    assert mistakes == []
+    assert scenario.device.injector == "heavy-duty"
+    assert device_kwargs(scenario.device)["injector"] == "heavy-duty"
+    scenario, _ = parse("[[steps]]\nkind = 'wait'\nduration = '1ms'\n", db)
+    assert "injector" not in device_kwargs(scenario.device)     # the device's default

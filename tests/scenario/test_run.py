@@ -97,7 +97,6 @@ FAILING = """\
 
     [device]
     injectors = 1
-    injector = "paper"
     timing = "immediate"
 
     [[steps]]
@@ -155,7 +154,7 @@ def test_failing_scenario_exits_1_and_says_why(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "failing: FAILED" in out
     rows = [line for line in out.splitlines() if line.rstrip().endswith("FAIL")]
-    # 4 ms is ~114 mg, not 50; cylinder 2 of a one-injector device is OUT_OF_RANGE.
+    # 4 ms is ~76 mg on the passenger-car, not 50; cylinder 2 of a one-injector device is OUT_OF_RANGE.
     assert any("Quantity" in r and "50 mg ± 2 %" in r for r in rows)
     assert any("cylinder 2" in r and "Status" in r and "OUT_OF_RANGE" in r for r in rows)
     root = ET.parse(junit).getroot()
@@ -437,3 +436,31 @@ def test_the_ecu_helper_keeps_the_last_results_and_counts_them_all():
         assert list(ecu.results) == got[-3:]
     with pytest.raises(ValueError, match="keep_results = 0"):
         EcuClient(interface="virtual", channel="keep-results", keep_results=0)
+
+
+def test_the_device_runs_the_injector_the_file_names():
+    import vinjector
+    from vinjector import InjectorParameters
+
+    q = {name: round(vinjector.simulate_shot(1e-3, 800e5, InjectorParameters.preset(name))
+                     .quantity_mg, 2) for name in ("heavy-duty", "passenger-car")}
+    for name, line in (("heavy-duty", 'injector = "heavy-duty"'), ("passenger-car", "")):
+        text = textwrap.dedent(f"""\
+            [device]
+            injectors = 1
+            timing = "immediate"
+            {line}
+            [[steps]]
+            kind = "engine_state"
+            RailPressure = "800bar"
+            [[steps]]
+            kind = "inject"
+            Cylinder = 1
+            PulseType = "MAIN"
+            EnergizingTime = "1ms"
+            expect = {{ Status = "OK", Quantity = {{ approx = {q[name]}, abs = 0.006 }} }}
+            """)
+        scenario, mistakes = parse_text(text, "inj.toml")
+        assert mistakes == []
+        report = run_scenario(scenario)
+        assert report.passed, format_table(report, only_failures=True)

@@ -74,3 +74,44 @@ def test_external_device(pytester):
                                     "-p", "no:cacheprovider")
         assert dev.stats().shots_simulated == 1
     result.assert_outcomes(passed=1)
+
+
+def test_the_device_runs_the_passenger_car_by_default(vinjector_device):
+    from vinjector import InjectorParameters
+
+    assert vinjector_device.injector == "passenger-car"
+    assert vinjector_device.parameters[0] == InjectorParameters.preset("passenger-car")
+
+
+@pytest.mark.vinjector(injector="heavy-duty", injectors=2)
+def test_the_marker_chooses_the_injector(vinjector_device, ecu):
+    import vinjector
+    from vinjector import InjectorParameters
+
+    assert vinjector_device.injector == "heavy-duty"
+    ecu.send_engine_state(1200)
+    result = ecu.inject(1, "MAIN", 1500)
+    ref = vinjector.simulate_shot(1500e-6, 1200e5, InjectorParameters.preset("heavy-duty"))
+    assert result.quantity_mg == pytest.approx(round(ref.quantity_mg, 2), abs=0.006)
+
+
+INJECTOR_TESTS = """
+import pytest
+
+def test_default(vinjector_device):
+    assert vinjector_device.injector == "paper"
+
+@pytest.mark.vinjector(injector="heavy-duty")
+def test_marker_wins(vinjector_device):
+    assert vinjector_device.injector == "heavy-duty"
+"""
+
+
+def test_the_injector_option_sets_the_default(pytester):
+    pytester.makepyfile(INJECTOR_TESTS)
+    result = pytester.runpytest("--vinjector-injector", "paper", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)
+    result = pytester.runpytest("--vinjector-injector", "diesel", "-p", "no:cacheprovider")
+    assert result.ret != 0
+    result.stderr.fnmatch_lines(["*--vinjector-injector diesel: unknown injector preset; "
+                                 "the presets are: paper, heavy-duty, passenger-car*"])
