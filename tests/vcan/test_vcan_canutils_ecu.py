@@ -72,7 +72,8 @@ def test_cansend_commands_candump_results(vinjector_device, db, tmp_path):
     for counter, (cylinder, pulse, energizing_us) in enumerate(SHOTS):
         a = answers[counter]
         shot = simulate_shot(energizing_time_s=energizing_us * 1e-6,
-                             rail_pressure_pa=RAIL_BAR * 1e5)
+                             rail_pressure_pa=RAIL_BAR * 1e5,
+                             params=vinjector_device.parameters[cylinder - 1])
         assert a["Status"] == 0, a                                   # OK
         assert a["Cylinder"] == cylinder and a["PulseType"] == pulse_raw[pulse]
         assert a["Quantity"] == pytest.approx(round(shot.quantity_mg, 2), abs=1e-6)

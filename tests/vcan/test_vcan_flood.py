@@ -71,7 +71,7 @@ def test_flood_and_logger_do_not_disturb_the_device(vinjector_device, ecu, rx_co
             for cylinder in (1, 2, 3, 4):
                 energizing_us = 400 + 200 * cylinder + 50 * round_
                 result = ecu.inject(cylinder, "MAIN", energizing_us, timeout=ANSWER_TIMEOUT_S)
-                results.append((energizing_us, result))
+                results.append((cylinder, energizing_us, result))
             time.sleep(0.05)        # every injector at rest again before the next round
         status = ecu.await_status(timeout=STATUS_TIMEOUT_S,
                                   predicate=lambda s: s.shots_simulated >= len(results))
@@ -82,9 +82,10 @@ def test_flood_and_logger_do_not_disturb_the_device(vinjector_device, ecu, rx_co
             p.wait(10)
         logged = logger.stop()
 
-    for energizing_us, result in results:
+    for cylinder, energizing_us, result in results:
         shot = simulate_shot(energizing_time_s=energizing_us * 1e-6,
-                             rail_pressure_pa=RAIL_BAR * 1e5)
+                             rail_pressure_pa=RAIL_BAR * 1e5,
+                             params=vinjector_device.parameters[cylinder - 1])
         assert result.status == Status.OK
         assert result.quantity_mg == pytest.approx(round(shot.quantity_mg, 2), abs=1e-6)
     assert ecu.e2e_errors == []

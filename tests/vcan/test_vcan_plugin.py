@@ -20,14 +20,16 @@ RAIL_BAR = 800.0
 SHOTS = [(1, "PILOT1", 250), (2, "MAIN", 800), (3, "MAIN", 1500), (4, "POST1", 400)]
 
 
-def expected(energizing_us: float, rail_bar: float):
+def expected(energizing_us: float, rail_bar: float, params):
     from vinjector import simulate_shot
 
-    return simulate_shot(energizing_time_s=energizing_us * 1e-6, rail_pressure_pa=rail_bar * 1e5)
+    # The device's own parameter set (its preset: passenger-car unless told otherwise).
+    return simulate_shot(energizing_time_s=energizing_us * 1e-6, rail_pressure_pa=rail_bar * 1e5,
+                         params=params)
 
 
-def check_against_physics(result, energizing_us: float, rail_bar: float) -> None:
-    shot = expected(energizing_us, rail_bar)
+def check_against_physics(result, energizing_us: float, rail_bar: float, params) -> None:
+    shot = expected(energizing_us, rail_bar, params)
     assert result.status == Status.OK, result
     assert result.quantity_mg == pytest.approx(min(655.34, round(shot.quantity_mg, 2)), abs=1e-6)
     if shot.injected:
@@ -49,7 +51,8 @@ def test_results_match_simulate_shot(vinjector_device, ecu):
     for cylinder, pulse, energizing_us in SHOTS:
         result = ecu.inject(cylinder, pulse, energizing_us, timeout=ANSWER_TIMEOUT_S)
         assert result.cylinder == cylinder and result.pulse_type == pulse
-        check_against_physics(result, energizing_us, RAIL_BAR)
+        check_against_physics(result, energizing_us, RAIL_BAR,
+                              vinjector_device.parameters[cylinder - 1])
     assert ecu.e2e_errors == []
     assert ecu.unmatched == []
     status = ecu.await_status(timeout=STATUS_TIMEOUT_S,
@@ -71,4 +74,5 @@ def test_rejections_are_answered(vinjector_device, ecu):
     bad = ecu.send_raw(ecu.codec.frame_id(INJECTION_CMD), bytes(data))
     result = ecu.await_result(bad, timeout=ANSWER_TIMEOUT_S)
     assert result.status == Status.BAD_CRC
-    check_against_physics(ecu.inject(2, "MAIN", 500, timeout=ANSWER_TIMEOUT_S), 500, RAIL_BAR)
+    check_against_physics(ecu.inject(2, "MAIN", 500, timeout=ANSWER_TIMEOUT_S), 500, RAIL_BAR,
+                          vinjector_device.parameters[1])
