@@ -167,3 +167,18 @@ def test_peak_and_hold_continues_from_restart_points(name, first_et_s, gap_s, se
     rerun = simulate_shot(second_et_s, rail_pa, inj.params, initial_state=rerun_state)
     second = inj.fire(gap_s, second_et_s, rail_pa)
     assert second.quantity_mg == pytest.approx(rerun.quantity_mg, rel=1e-4, abs=1e-4)
+
+
+def test_a_main_that_starts_while_the_pilot_still_injects_reports_its_injection():
+    # The needle is still open when the main starts: injection is under way from the main's
+    # start (hydraulic delay 0), and it ends when the needle closes after the main.
+    from vinjector import Injector, InjectorParameters
+
+    for solver in ("fast", "reference"):
+        injector = Injector(InjectorParameters.preset("passenger-car"), solver=solver)
+        pilot = injector.fire(0.0, 230e-6, 1600e5)
+        assert pilot.end_of_injection_s > 280e-6          # still injecting at the main's start
+        main = injector.fire(280e-6, 1e-3, 1600e5)
+        assert main.injected and main.quantity_mg > 20
+        assert main.start_of_injection_s == 0.0 and main.hydraulic_delay_s == 0.0
+        assert main.end_of_injection_s > 1e-3

@@ -98,8 +98,8 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
         row = 1
 
     change = model.resolve_resting(s, modes, c)
-    if change > 0:
-        soi = 0.0
+    if change > 0 or modes[model.M_NEEDLE] != model.SEAT:
+        soi = 0.0       # the needle leaves its seat at once, or is still open from before
     model.settle_drive(s, modes, c)
     flight_max = s[model.I_Y]
     model.rhs(t, s, modes, c, K[0])

@@ -46,8 +46,8 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
     steps = 0
     events_count = 0
     at_rest = False
-    if model.resolve_resting(s, modes, c) > 0:
-        soi = 0.0
+    if model.resolve_resting(s, modes, c) > 0 or modes[model.M_NEEDLE] != model.SEAT:
+        soi = 0.0       # the needle leaves its seat at once, or is still open from before
     model.settle_drive(s, modes, c)
     flight_max = s[model.I_Y]
     first_step = None
