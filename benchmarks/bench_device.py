@@ -317,7 +317,7 @@ class LeanEcu:
     def __init__(self, port: int) -> None:
         import can
 
-        from vinjector.device.bus import FrameIO
+        from vinjector.bus import FrameIO
         from vinjector.wire import Codec
 
         self.codec = Codec()

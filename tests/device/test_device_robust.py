@@ -14,7 +14,7 @@ from vinj_device_helpers import ListRecorder
 
 from vinjector.cli import main
 from vinjector.device import Device
-from vinjector.device import bus as busmod
+from vinjector import bus as busmod
 from vinjector.testing import EcuClient
 from vinjector.wire import Codec, DeviceState, Status
 
@@ -305,9 +305,9 @@ def test_frame_tuples_round_trip_to_messages():
 
 
 def test_a_dbc_without_vinj_status3_serves_without_it(tmp_path):
-    from vinjector.wire.codec import _default_dbc_path
+    from vinjector.wire import default_dbc_path
 
-    text = open(_default_dbc_path()).read()
+    text = open(default_dbc_path()).read()
     text = text[:text.index("BO_ 402 VINJ_Status3")] + text[text.index("BO_ 768"):]
     text = "\n".join(line for line in text.splitlines() if " 402 " not in line)
     path = tmp_path / "old.dbc"

@@ -253,7 +253,7 @@ def test_a_failing_recorder_costs_no_answer():
 def test_kernel_filters_where_the_interface_has_them(monkeypatch):
     import can
 
-    from vinjector.device import bus as busmod
+    from vinjector import bus as busmod
 
     applied = []
 

@@ -9,7 +9,7 @@ import pytest
 def device_log(tmp_path_factory):
     """A log of the built-in ECU demo (device + ECU on the virtual bus, immediate timing,
     traces at 10 us): 16 shots on 4 injectors and one OUT_OF_RANGE command."""
-    from vinjector.device.demo import run_demo
+    from vinjector.testing.demo import run_demo
     from vinjector.log.mcap_recorder import McapRecorder
 
     path = tmp_path_factory.mktemp("devlog") / "demo.mcap"

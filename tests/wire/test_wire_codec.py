@@ -20,6 +20,7 @@ from vinjector.wire import (
     SignalError,
     Status,
     TimingMode,
+    default_dbc_path,
     load_database,
 )
 from vinjector.wire.e2e import e2e_crc
@@ -269,7 +270,7 @@ def test_result_packer_matches_encode_raw(cyl, pulse, echo, status, quantity, hd
 
 
 def test_a_dbc_without_vinj_status3_still_loads(tmp_path):
-    text = open(load_database.__globals__["_default_dbc_path"]()).read()
+    text = open(default_dbc_path()).read()
     start = text.index("BO_ 402 VINJ_Status3")
     end = text.index("BO_ 768")
     text = text[:start] + text[end:]

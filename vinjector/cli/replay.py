@@ -109,7 +109,7 @@ def _verify(args) -> int:
 def _to_bus(args) -> int:
     import time
 
-    from vinjector.device.bus import open_bus
+    from vinjector.bus import open_bus
     from vinjector.log.replay import play, recorded_frames
 
     if not (0 < args.speed < math.inf):

@@ -183,7 +183,7 @@ def run(args) -> int:
 
 
 def _run_demo(args) -> int:
-    from vinjector.device.demo import format_table, run_demo
+    from vinjector.testing.demo import format_table, run_demo
 
     recorder = _make_recorder(args)
     try:

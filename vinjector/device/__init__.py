@@ -1,22 +1,33 @@
-"""The virtual injector device: ``Device`` on a python-can bus (see ``docs/device.md``)."""
+"""The virtual injector device: ``Device`` on a python-can bus (see ``docs/device.md``).
 
-from vinjector.device.bus import bus_config, open_bus, supports_kernel_filters
-from vinjector.device.device import TIMINGS, Device, DeviceStats, EngineState
-from vinjector.device.injectors import (
-    SCATTER_PARAMETERS,
-    injector_fault,
-    injector_parameters,
-)
+The device's public contract is what this package exports (and ``vinjector.device.recorder``,
+the interface the device reports to a log through); the other modules are its internals.
+Names load on first use, so that a log writer importing ``Recorder`` does not pay for the
+device's imports (python-can, cantools).
+"""
 
-__all__ = [
-    "SCATTER_PARAMETERS",
-    "TIMINGS",
-    "Device",
-    "DeviceStats",
-    "EngineState",
-    "bus_config",
-    "injector_fault",
-    "injector_parameters",
-    "open_bus",
-    "supports_kernel_filters",
-]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "SCATTER_PARAMETERS": "vinjector.device.injectors",
+    "TIMINGS": "vinjector.device.device",
+    "Device": "vinjector.device.device",
+    "DeviceStats": "vinjector.device.device",
+    "EngineState": "vinjector.device.device",
+    "Recorder": "vinjector.device.recorder",
+    "bus_config": "vinjector.bus",
+    "injector_fault": "vinjector.device.injectors",
+    "injector_parameters": "vinjector.device.injectors",
+    "open_bus": "vinjector.bus",
+    "supports_kernel_filters": "vinjector.bus",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'vinjector.device' has no attribute {name!r}")

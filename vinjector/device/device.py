@@ -49,7 +49,7 @@ from typing import Any
 
 import can
 
-from vinjector.device.bus import (
+from vinjector.bus import (
     ERROR,
     EXTENDED,
     FD,
@@ -62,7 +62,7 @@ from vinjector.device.bus import (
 )
 from vinjector.device.injectors import fault_is_reported, injector_fault, injector_parameters
 from vinjector.device.simulation import BACKENDS, make_backends
-from vinjector.log.recorder import Recorder
+from vinjector.device.recorder import Recorder
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
     ENGINE_STATE,
@@ -595,9 +595,9 @@ class Device:
                          {k: repr(v) for k, v in params.to_dict().items()})
         path = self.dbc_path
         if path is None:
-            from vinjector.wire.codec import _default_dbc_path
+            from vinjector.wire import default_dbc_path
 
-            path = _default_dbc_path()
+            path = default_dbc_path()
         try:
             with open(path, "rb") as fh:
                 rec.attachment(os.path.basename(path), fh.read(), "text/x-dbc")

@@ -6,7 +6,7 @@ files) and ``Recorder`` (the no-op base the device uses without a log). See docs
 
 from __future__ import annotations
 
-from vinjector.log.recorder import Recorder
+from vinjector.device.recorder import Recorder
 
 __all__ = ["Recorder", "McapRecorder", "LogFile"]
 

@@ -1,53 +1,6 @@
-"""The device's reporting interface to a log.
+"""``Recorder`` is the device's output interface and lives with it, in
+``vinjector.device.recorder``; this name stays for the log's writers and existing code."""
 
-The device calls these methods on its command-to-result path, so an implementation must do
-no more than hand the data to a background writer. `Recorder` itself records nothing: it is
-what the device uses when no log is asked for.
-"""
+from vinjector.device.recorder import Recorder
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:  # pragma: no cover
-    import can
-
-    from vinjector.physics.result import ShotResult
-
-
-class Recorder:
-    """Base class: every method is a no-op."""
-
-    def frame(self, direction: str, msg: "can.Message") -> None:
-        """A raw frame received (``"rx"``) or sent (``"tx"``)."""
-
-    def command(self, record: dict[str, Any]) -> None:
-        """A decoded command (accepted or rejected, with the reason)."""
-
-    def result(self, record: dict[str, Any]) -> None:
-        """A decoded ``VINJ_InjectionResult`` as sent."""
-
-    def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
-        """The full result, with traces, of one simulated shot."""
-
-    def status(self, record: dict[str, Any]) -> None:
-        """A decoded ``VINJ_Status`` as sent."""
-
-    def event(self, record: dict[str, Any]) -> None:
-        """Something the device noticed about the bus (``kind``: ``second_device``,
-        ``rx_errors``, ``frames_lost``; ``text``; ``time_ns``; counts)."""
-
-    def metadata(self, name: str, data: dict[str, str]) -> None:
-        """A named metadata record (version, parameters, command line...)."""
-
-    def attachment(self, name: str, data: bytes, media_type: str) -> None:
-        """A file kept with the log (the DBC)."""
-
-    def close(self) -> None:
-        """Flush and finish the log."""
-
-    def __enter__(self) -> "Recorder":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+__all__ = ["Recorder"]

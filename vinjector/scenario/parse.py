@@ -8,17 +8,14 @@ and signal names (against the DBC), unknown choice names, values outside the DBC
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
-import tomllib
-from dataclasses import dataclass
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
 from vinjector.errors import UsageError
 from vinjector.scenario import dbc as names
-from vinjector.scenario.lines import LineMap
 from vinjector.scenario.model import (
     CountFramesStep,
     Defaults,
@@ -39,7 +36,14 @@ from vinjector.scenario.model import (
     SweepStep,
     WaitStep,
 )
+from vinjector.tomlcheck import LineMap, Mistake
+from vinjector.tomlcheck import suggest as _suggest
 from vinjector.units import NUMBER, parse_duration_s, parse_pressure_pa
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 # Limits on what a file may ask for (docs/scenarios.md, "Limits"): generous for real tests,
 # refused with a mistake that names the limit rather than a run that never ends or a check
@@ -71,23 +75,6 @@ _COMMON_STEP_KEYS = ("kind", "label", "only_on")
 _REPLY_KEYS = ("deadline", "reply")
 
 
-@dataclass
-class Mistake:
-    """One thing wrong in a scenario file."""
-
-    path: str
-    line: int | None
-    message: str
-    hint: str = ""
-
-    def __str__(self) -> str:
-        where = f"{self.path}:{self.line}" if self.line else self.path
-        text = f"{where}: {self.message}"
-        if self.hint:
-            text += f" (hint: {self.hint})"
-        return text
-
-
 class ScenarioError(UsageError):
     """A scenario file has mistakes; ``mistakes`` lists each with its line."""
 
@@ -98,16 +85,6 @@ class ScenarioError(UsageError):
 
 class _Skip(Exception):
     """Raised inside a step once a mistake makes the rest of it meaningless."""
-
-
-def _suggest(word: str, options) -> str:
-    options = list(options)
-    close = difflib.get_close_matches(str(word), options, n=1, cutoff=0.6)
-    if close:
-        return f"did you mean {close[0]!r}?"
-    if len(options) <= 12:
-        return "expected one of: " + ", ".join(options)
-    return ""
 
 
 def _seconds(s: float) -> str:

@@ -583,7 +583,7 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
         kwargs = {"interface": "virtual",
                   "channel": channel or f"vinjector-scenario-{os.getpid()}-{next(_channel_ids)}"}
     if bus_factory is None:
-        from vinjector.device.bus import open_bus as bus_factory  # python-can's config
+        from vinjector.bus import open_bus as bus_factory  # python-can's config
     report = ScenarioReport(scenario.name, str(scenario.path or ""))
     bar = _Progress(scenario, progress)
     with contextlib.ExitStack() as stack:

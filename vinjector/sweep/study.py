@@ -1,8 +1,8 @@
 """A study: which injector, which operating points, what scatters and how, how many, which seed.
 
 A study file is TOML (data only: nothing in it runs), checked completely before any work
-starts, every mistake with its line, as scenario files are (the line numbers come from the
-scenario package's ``LineMap``). The format is in docs/sweep.md; in short::
+starts, every mistake with its line, as scenario files are (``vinjector.tomlcheck``). The
+format is in docs/sweep.md; in short::
 
     [study]
     name = "fleet-scatter"
@@ -39,8 +39,8 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from vinjector.errors import UsageError
-from vinjector.scenario.lines import LineMap
-from vinjector.scenario.parse import Mistake, _suggest
+from vinjector.tomlcheck import LineMap, Mistake
+from vinjector.tomlcheck import suggest as _suggest
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -485,7 +485,7 @@ class _Parser:
                 return
 
     def scatter(self, table: dict, base, method: str) -> tuple[Scatter, ...]:
-        from vinjector.device.injectors import SCATTER_PARAMETERS
+        from vinjector.device import SCATTER_PARAMETERS
         from vinjector.physics.parameters import parameter_info
         from vinjector.units import parse_fraction
 

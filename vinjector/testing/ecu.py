@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 import can
 
-from vinjector.device.bus import bus_config, open_bus
+from vinjector.bus import bus_config, open_bus
 from vinjector.wire import (
     ENGINE_STATE,
     FAULT_CONTROL,

@@ -31,6 +31,7 @@ from vinjector.wire.codec import (
     Status,
     TimingMode,
     WireError,
+    default_dbc_path,
     load_database,
 )
 from vinjector.wire.e2e import (
@@ -75,6 +76,7 @@ __all__ = [
     "crc8_sae_j1850",
     "crc_start",
     "e2e_crc",
+    "default_dbc_path",
     "load_database",
     "next_counter",
 ]

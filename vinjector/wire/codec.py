@@ -132,7 +132,8 @@ def _raw_ok(sig: "SignalSpec", raw: int) -> bool:
     return sig.raw_min <= raw <= sig.raw_max or raw in sig.choices
 
 
-def _default_dbc_path() -> str:
+def default_dbc_path() -> str:
+    """The path of the packaged wire contract, ``vinjector.dbc``."""
     return str(resources.files("vinjector.wire").joinpath("vinjector.dbc"))
 
 
@@ -145,7 +146,7 @@ def load_database(path: str | os.PathLike | None = None) -> cantools.database.ca
     """The cantools database of the wire contract: the packaged ``vinjector.dbc`` when
     ``path`` is None, else the DBC file at ``path``. Treat the result as read-only (it is
     cached per file)."""
-    path = os.fspath(path) if path is not None else _default_dbc_path()
+    path = os.fspath(path) if path is not None else default_dbc_path()
     try:
         mtime = os.stat(path).st_mtime_ns
     except FileNotFoundError:
