@@ -31,6 +31,17 @@ def test_the_tree_keeps_its_layers():
     assert " broken" in proc.stdout and "0 broken" in proc.stdout, proc.stdout
 
 
+def _contract_names() -> dict[str, str]:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    return {c["id"]: c["name"] for c in config["contracts"]}
+
+
+CONTRACTS = _contract_names()
+
 PLANTED = {
     # physics is below the device: it must not know about it
     "physics-imports-device": ("vinjector/physics/_planted.py",
@@ -42,6 +53,9 @@ PLANTED = {
     "log-imports-device-internals": ("vinjector/log/_planted.py",
                                      "from vinjector.device.device import Device\n",
                                      "device-contract"),
+    # a solver imports the contract; the contract does not import a solver
+    "solver-cycle": ("vinjector/physics/solvers/base.py",
+                     "from vinjector.physics.solvers import fast\n", "acyclic"),
 }
 
 
@@ -58,7 +72,7 @@ def package_copy(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("case", sorted(PLANTED))
 def test_a_wrong_way_import_breaks_the_contract(package_copy: Path, case: str):
-    path, source, _ = PLANTED[case]
+    path, source, contract = PLANTED[case]
     planted = package_copy / path
     env = dict(os.environ, PYTHONPATH=str(package_copy))
     if case == "solver-cycle":
@@ -80,8 +94,12 @@ def test_a_wrong_way_import_breaks_the_contract(package_copy: Path, case: str):
             planted.write_text(original)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 1, out
-    assert "1 broken" in out, out
-    assert f"{module} -> " in out, out
+    assert f"{CONTRACTS[contract]} BROKEN" in out, out
+    if case == "solver-cycle":  # acyclic_siblings names the siblings of the cycle
+        assert "No cycles are allowed in vinjector.physics.solvers" in out, out
+        assert ".base -> .fast" in out or ".fast -> .base" in out, out
+    else:
+        assert f"{module} -> " in out, out
 
 
 def test_the_copy_alone_keeps_its_layers(package_copy: Path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -9,9 +10,6 @@ from typing import Any
 import numpy as np
 
 from vinjector.physics import model
-from vinjector.physics.solvers.base import TRACE_COLUMNS
-
-MODE_NAMES = {model.SEAT: "seat", model.FREE: "free", model.TOP: "top"}
 
 
 @dataclass(frozen=True)
@@ -140,6 +138,11 @@ class ShotTrace:
 
     def __len__(self) -> int:
         return len(self.time_s)
+
+
+#: The columns of a sampled trace, in the order the solvers write them: ShotTrace's fields,
+#: the one place they are defined (the solvers' arrays, the log's trace records).
+TRACE_COLUMNS = tuple(f.name for f in dataclasses.fields(ShotTrace))
 
 
 def _none_if_nan(x: float) -> float | None:

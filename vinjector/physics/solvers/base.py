@@ -36,13 +36,18 @@ import numpy as np
 
 from vinjector.physics import model
 from vinjector.physics._jit import jit
+from vinjector.physics.result import TRACE_COLUMNS
 
-# Columns of a sampled trace.
-TRACE_COLUMNS = ("time_s", "voltage_v", "current_a", "armature_lift_m",
-                 "chamber_pressure_pa", "needle_lift_m", "injection_rate_kg_per_s",
-                 "quantity_kg")
-T_TIME, T_VOLTAGE, T_CURRENT, T_X, T_PW, T_Y, T_RATE, T_MASS = range(8)
-N_TRACE = 8
+# Column indices of a sampled trace (the columns are ShotTrace's fields).
+T_TIME = TRACE_COLUMNS.index("time_s")
+T_VOLTAGE = TRACE_COLUMNS.index("voltage_v")
+T_CURRENT = TRACE_COLUMNS.index("current_a")
+T_X = TRACE_COLUMNS.index("armature_lift_m")
+T_PW = TRACE_COLUMNS.index("chamber_pressure_pa")
+T_Y = TRACE_COLUMNS.index("needle_lift_m")
+T_RATE = TRACE_COLUMNS.index("injection_rate_kg_per_s")
+T_MASS = TRACE_COLUMNS.index("quantity_kg")
+N_TRACE = len(TRACE_COLUMNS)
 
 
 @dataclass
@@ -64,9 +69,6 @@ class SolverOutput:
     restart_points: np.ndarray | None = None
 
 
-SOLVERS = ("fast", "reference")
-
-
 @jit
 def write_trace_row(trace, row, t, s, c, modes, pulse_over):
     """One sample of the trace at time ``t`` from state ``s`` in drive phase ``modes``;
@@ -86,16 +88,6 @@ def write_trace_row(trace, row, t, s, c, modes, pulse_over):
     trace[row, T_Y] = s[model.I_Y]
     trace[row, T_RATE] = model.injection_rate_kg_per_s(s, c)
     trace[row, T_MASS] = s[model.I_MASS]
-
-
-def get_solver(name: str):
-    if name == "fast":
-        from vinjector.physics.solvers.fast import solve
-    elif name == "reference":
-        from vinjector.physics.solvers.reference import solve
-    else:
-        raise ValueError(f"solver {name!r} is not one of {', '.join(SOLVERS)}")
-    return solve
 
 
 def fill_at_rest(trace: np.ndarray, start: int, t_rest: float, s_rest: np.ndarray,

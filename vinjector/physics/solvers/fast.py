@@ -38,7 +38,7 @@ N_SUMMARY = 10
 
 # Restart points: (t, state, modes) rows written along the way, at most this far apart in
 # simulated time and after every event, so that a later pulse of the same injector can
-# continue from the nearest one instead of re-running the whole shot (base.RESTART_*).
+# continue from the nearest one instead of re-running the whole shot.
 RESTART_INTERVAL_S = 25e-6
 MAX_RESTARTS = 2048
 
