@@ -1,4 +1,5 @@
-"""Figures: the six panels of the paper's Figs. 3-8, and the injector characteristic."""
+"""Figures: the six panels of the paper's Figs. 3-8 (the characteristic's figure is
+``vinjector.sweep.plots.save_map_plot``)."""
 
 from __future__ import annotations
 
@@ -45,20 +46,5 @@ def save_shot_plot(result: ShotResult, path: str, title: str = "") -> None:
     if result.trace is None:
         raise ValueError("the shot has no trace; simulate it with sample_interval_s")
     fig = shot_figure([("", result.trace)], title)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def save_map_plot(cmap, path: str) -> None:
-    fig, ax = plt.subplots(figsize=(8, 5.5))
-    for k, rail in enumerate(cmap.rail_pressure_pa):
-        ax.plot(cmap.energizing_time_s * 1e3, cmap.quantity_mg[k], marker=".", ms=3,
-                label=f"{rail / 1e5:.0f} bar")
-    ax.set_xlabel("Energizing time (ms)")
-    ax.set_ylabel("Injected quantity (mg)")
-    ax.set_title("Injector characteristic")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

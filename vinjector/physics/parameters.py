@@ -27,7 +27,6 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-import numpy as np
 
 
 def _p(value: float, source: str, description: str, low: float, high: float) -> Any:
@@ -343,10 +342,6 @@ class InjectorParameters:
         all_sources.update(sources or {})
         doc["sources"] = all_sources
         Path(path).write_text(tomli_w.dumps(doc))
-
-    # --- numeric form for the compiled model -------------------------------------
-    def to_array(self) -> np.ndarray:
-        return np.array([getattr(self, name) for name in parameter_names()], dtype=np.float64)
 
 
 def parameter_names() -> list[str]:

@@ -20,6 +20,7 @@ from typing import Any
 import can
 
 from vinjector.scenario import dbc as names
+from vinjector.wire.e2e import COUNTER_MAX, next_counter, previous_counter
 
 _DEFAULT_CHOICES = ("NOT_AVAILABLE", "DEFAULT", "NO_OVERRIDE", "NONE")
 
@@ -251,11 +252,6 @@ class Link:
     def engine_running(self) -> bool:
         return self.ecu._engine_thread is not None
 
-    def _peek_counter(self, name: str) -> int:
-        # EcuClient has no public way to read its next alive counter; spoilt frames must use
-        # it without consuming it. (Asked for: EcuClient.next_counter(message).)
-        return self.ecu._counters[name].peek()
-
     def send_spoilt(self, step, reply: bool, tag: str, lost_after: float) -> Pending | None:
         """Send a ``raw`` step's frame; a Pending when a reply is expected."""
         spec = self.wire.codec.spec(step.message) if step.message else None
@@ -268,16 +264,17 @@ class Link:
         length = step.dlc if step.dlc is not None else spec.length
         spoilt = (step.crc != "good" or length != spec.length or step.remote or step.fd
                   or step.error_frame or step.extended)
-        nxt = self._peek_counter(name)
+        # Spoilt frames use the client's next counter without consuming it.
+        nxt = self.ecu.next_counter(name)
         if step.counter == "next":
             counter = nxt
         elif step.counter == "repeat":
-            counter = (nxt - 1) % 15
+            counter = previous_counter(nxt)
         elif step.counter == "jump":
-            counter = (nxt + 1) % 15
+            counter = next_counter(nxt)
         else:
             counter = int(step.counter)
-        if not spoilt and 0 <= counter <= 14:
+        if not spoilt and 0 <= counter <= COUNTER_MAX:
             # A well-formed frame: the client's sequence continues from its counter.
             if name == names.COMMAND and reply:
                 s = self.wire.complete(name, step.signals)

@@ -44,6 +44,7 @@ from vinjector.wire.e2e import (
     crc_start,
     e2e_crc,
     next_counter,
+    previous_counter,
 )
 
 __all__ = [
@@ -79,4 +80,5 @@ __all__ = [
     "default_dbc_path",
     "load_database",
     "next_counter",
+    "previous_counter",
 ]

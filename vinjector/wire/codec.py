@@ -286,10 +286,6 @@ class MessageSpec:
         word = int.from_bytes(data, "little")
         return {name: (word >> shift) & mask for name, shift, mask in self.layout}
 
-    @property
-    def counter_spec(self) -> SignalSpec:
-        return self.signals["Counter"]
-
     # ---- fast paths (the device's receive-to-answer path) ----------------------------
     def checked_unpacker(self, names: tuple[str, ...]):
         """A function ``data -> tuple | None``: the raw values of signals ``names`` (and the

@@ -94,6 +94,11 @@ def next_counter(counter: int) -> int:
     return 0 if counter >= COUNTER_MAX else counter + 1
 
 
+def previous_counter(counter: int) -> int:
+    """The counter before ``counter``: -1, wrapping 0 -> 14."""
+    return COUNTER_MAX if counter <= 0 else counter - 1
+
+
 def counter_delta(previous: int, current: int) -> int:
     """Steps from ``previous`` to ``current`` on the 0..14 wheel (0 = repeated)."""
     return (current - previous) % (COUNTER_MAX + 1)
