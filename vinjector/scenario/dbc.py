@@ -2,32 +2,16 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+# The names are the wire contract's (``vinjector.wire``), under the names scenarios use.
+from vinjector.wire import ENGINE_STATE, FAULT_CONTROL, INJECTION_CMD, RESULT, STATUS
+from vinjector.wire import load_database  # strict; names the file in one line if not a DBC
+from vinjector.wire.codec import E2E_SIGNALS  # filled by the sender; a scenario never sets them
 
-import cantools
+COMMAND = INJECTION_CMD
+FAULT = FAULT_CONTROL
 
-ENGINE_STATE = "ECU_EngineState"
-COMMAND = "ECU_InjectionCmd"
-FAULT = "TEST_FaultControl"
-STATUS = "VINJ_Status"
-RESULT = "VINJ_InjectionResult"
-# Signals the sender fills (AUTOSAR E2E profile-1 style); a scenario never sets them.
-E2E_SIGNALS = ("Counter", "CRC")
-
-_REPO_DBC = Path(__file__).resolve().parents[2] / "dbc" / "vinjector.dbc"
-
-
-def load_database(path: str | Path | None = None) -> cantools.database.can.Database:
-    """The project's DBC (``vinjector.wire.load_database()``), or the file at ``path``."""
-    try:
-        from vinjector.wire import load_database as wire_load
-    except ImportError:
-        wire_load = None
-    if wire_load is not None:
-        return wire_load(path)  # names the file in one line when it is not a DBC
-    if path is not None:
-        return cantools.database.load_file(str(path))
-    return cantools.database.load_file(str(_REPO_DBC))
+__all__ = ["COMMAND", "E2E_SIGNALS", "ENGINE_STATE", "FAULT", "RESULT", "STATUS",
+           "load_database", "result_messages", "result_signals"]
 
 
 def result_messages(db) -> list:
