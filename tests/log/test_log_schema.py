@@ -37,3 +37,12 @@ def test_record_equals_jsonable_drop_none_conform():
     for value, schema in samples:
         assert S.record(value, schema) == _three_passes(value, schema)
     assert S.record([1.0, math.inf, {"a": None}], None) == [1.0, None, {}]
+
+
+def test_trace_signals_are_the_physics_trace_columns():
+    # The schema keeps its own tuple so that reading a log does not load the physics
+    # (numba); this keeps the two from drifting apart.
+    from vinjector.log.schema import TRACE_SIGNALS
+    from vinjector.physics.result import TRACE_COLUMNS
+
+    assert tuple(TRACE_SIGNALS) == tuple(TRACE_COLUMNS)

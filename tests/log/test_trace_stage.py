@@ -9,7 +9,8 @@ import numpy as np
 
 from vinjector import default_parameters, simulate_shot
 from vinjector.log import schema as S
-from vinjector.log.sink import ParamsTracker, compact_shot, expand_shot, shot_item, trace_messages
+from vinjector.log.sink import ParamsTracker, compact_shot, expand_shot, shot_item
+from vinjector.log.trace_codec import trace_messages
 from vinjector.log.trace_codec import int_list_json, int_lists_json
 from vinjector.log.trace_stage import recompute
 

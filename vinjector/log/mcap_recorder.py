@@ -49,7 +49,6 @@ from vinjector.log import schema as S
 from vinjector.log.recorder import Recorder
 from vinjector.log.sink import (
     COMPRESSIONS,
-    RECOMPUTE,
     McapSink,
     ParamsTracker,
     compact_shot,
@@ -469,7 +468,7 @@ class McapRecorder(Recorder):
     # ---------------------------------------------------------------- process writer
 
     def _start_process(self, config: dict[str, Any]) -> None:
-        from vinjector.log.writer_process import frame_bytes
+        from vinjector.log.framing import frame_bytes
 
         env = dict(os.environ)
         # the child must import this same vinjector, wherever it came from
@@ -533,7 +532,7 @@ class McapRecorder(Recorder):
             view = view[n:]
 
     def _feed_process(self) -> None:
-        from vinjector.log.writer_process import frame_bytes
+        from vinjector.log.framing import frame_bytes
 
         q = self._queue
         batch: list[tuple] = []

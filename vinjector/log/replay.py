@@ -14,6 +14,7 @@ from typing import Any
 
 import can
 
+from vinjector.tomlcheck import nesting_depth
 from vinjector.errors import UsageError
 from vinjector.log import schema as S
 from vinjector.log.reader import LogFile, LogRecordError, bad_record, require_dict
@@ -22,20 +23,6 @@ from vinjector.log.reader import LogFile, LogRecordError, bad_record, require_di
 MAX_RECORD_DEPTH = 16
 
 
-def _depth(value: Any, limit: int) -> int:
-    """Nesting depth of a decoded JSON value, counting no further than ``limit + 1``."""
-    depth, level = 0, [value]
-    while level and depth <= limit:
-        nxt = []
-        for v in level:
-            if isinstance(v, dict):
-                nxt.extend(v.values())
-            elif isinstance(v, list):
-                nxt.extend(x for x in v if isinstance(x, (dict, list)))
-        if nxt:
-            depth += 1
-        level = nxt
-    return depth
 
 # ----------------------------------------------------------------------------- verify
 
@@ -271,7 +258,7 @@ def _shot_or_trace(path: str, m, kind: str, traces: bool) -> dict[str, Any]:
             if not isinstance(d.get(key), dict):
                 raise bad_record(path, m, f"{key} must be a JSON object, got "
                                  f"{json.dumps(d.get(key))[:40]}")
-            if _depth(d[key], MAX_RECORD_DEPTH) > MAX_RECORD_DEPTH:
+            if nesting_depth(d[key], MAX_RECORD_DEPTH) > MAX_RECORD_DEPTH:
                 raise bad_record(path, m, f"{key} nests deeper than {MAX_RECORD_DEPTH} levels")
     elif traces:
         for field_ in S.TRACE_STORED:

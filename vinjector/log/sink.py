@@ -23,6 +23,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from vinjector.log import schema as S
+from vinjector.log.trace_codec import trace_messages
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
 _YEAR_NS = 365 * 24 * 3600 * 10**9
@@ -409,55 +410,6 @@ class McapSink:
                                                self.trace_samples):
             schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
             self.add_raw(S.injector_topic(injector, kind), schema, t, payload)
-
-
-_SCALES = np.array([S.TRACE_FIELDS[name][1] for name in S.TRACE_SIGNALS])[:, None]
-
-
-def stored_trace(trace: Any) -> tuple[np.ndarray, int]:
-    """SI trace (stacked array as ``S.TRACE_SIGNALS`` or dict of arrays) -> (stored
-    integers, one row per signal; number of non-finite values, stored as 0). The same
-    arithmetic as ``S.trace_to_stored``, for all signals in one pass."""
-    if isinstance(trace, dict):
-        t = trace.get("time_s")
-        n = len(t) if t is not None else 0
-        rows = []
-        for name in S.TRACE_SIGNALS:
-            values = trace.get(name)
-            ok = values is not None and len(values) == n
-            rows.append(np.asarray(values, dtype=float) if ok else np.full(n, np.nan))
-        trace = np.stack(rows) if rows else np.empty((len(S.TRACE_SIGNALS), 0))
-    a = np.asarray(trace, dtype=float) * _SCALES
-    finite = np.isfinite(a)
-    bad = int(a.size - np.count_nonzero(finite))
-    if bad:
-        a = np.where(finite, a, 0.0)
-    return np.rint(a).astype(np.int64), bad
-
-
-def trace_messages(injector: int, log_time: int, start_time_ns: int, trace: Any,
-                   samples: bool = False) -> list[tuple[str, int, bytes]]:
-    """The ``/injector/N/trace`` message of a trace (and with ``samples`` its
-    ``trace_sample`` messages) as ``(kind, log_time, JSON payload)``."""
-    from vinjector.log.trace_codec import int_lists_json
-
-    ints, nonfinite = stored_trace(trace)
-    n = ints.shape[1]
-    head = f'{{"injector":{int(injector)},"start_time_ns":{int(start_time_ns)},"sample_count":{n}'
-    if nonfinite:
-        head += f',"nonfinite_samples":{nonfinite}'
-    parts = [head.encode()]
-    for name, text in zip(S.TRACE_STORED, int_lists_json(ints)):
-        parts.append(b',"' + name.encode() + b'":' + text)
-    parts.append(b"}")
-    out = [("trace", log_time, b"".join(parts))]
-    if samples and n:
-        rows = ints.T.tolist()
-        for row in rows:
-            sample = {"injector": int(injector), "start_time_ns": int(start_time_ns)}
-            sample.update(zip(S.TRACE_STORED, row))
-            out.append(("trace_sample", log_time + row[0], S.dumps(sample)))
-    return out
 
 
 # ---------------------------------------------------------------------- normalizing

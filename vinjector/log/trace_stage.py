@@ -15,7 +15,7 @@ length><pickle>``):
   interval_s)``; ``("hurry",)`` once the device has stopped (leave ``SCHED_IDLE`` if
   permitted); end of input: finish what is queued and exit;
 - stdout: lists of ``(job_id, injector, messages)``, ``messages`` the trace's
-  ``(kind, log_time, JSON payload)`` (``sink.trace_messages``) or None when the trace could
+  ``(kind, log_time, JSON payload)`` (``trace_codec.trace_messages``) or None when the trace could
   not be recomputed (its summary differs from the logged one, or the re-run failed).
 """
 
@@ -26,7 +26,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from typing import Any, Callable
 
 _BATCH = 16  # results per frame back to the writer
@@ -66,7 +65,7 @@ def _set_priority(config: dict[str, Any]) -> None:
 
 def _warm_up() -> None:
     """Load the model's compiled code and the trace encoder (a shot and its message)."""
-    from vinjector.log.sink import trace_messages
+    from vinjector.log.trace_codec import trace_messages
     from vinjector.physics import simulate_shot
 
     shot = simulate_shot(500e-6, 800e5, sample_interval_s=10e-6)
@@ -84,8 +83,8 @@ def _leave_idle() -> None:
 def main() -> int:
     import signal
 
-    from vinjector.log.sink import trace_messages
-    from vinjector.log.writer_process import frame_bytes, read_frame
+    from vinjector.log.trace_codec import trace_messages
+    from vinjector.log.framing import frame_bytes, read_frame
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -174,7 +173,7 @@ class TraceStage:
         self._cv = threading.Condition()
         self._closing = False
         self._on_results = on_results
-        from vinjector.log.writer_process import frame_bytes
+        from vinjector.log.framing import frame_bytes
 
         self._frame_bytes = frame_bytes
         self._outbox.append(config)
@@ -241,7 +240,7 @@ class TraceStage:
             self.alive = False
 
     def _read(self) -> None:
-        from vinjector.log.writer_process import read_frame
+        from vinjector.log.framing import read_frame
 
         stdout = self._proc.stdout
         while True:

@@ -25,44 +25,14 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import queue
 import signal
-import struct
 import sys
 import threading
 import time
-from typing import Any, BinaryIO
+from typing import Any
 
-_HEADER = struct.Struct("<I")
-
-
-def read_frame(stream: BinaryIO) -> Any | None:
-    head = _read_exact(stream, 4)
-    if head is None:
-        return None
-    (length,) = _HEADER.unpack(head)
-    body = _read_exact(stream, length)
-    if body is None:
-        return None
-    return pickle.loads(body)
-
-
-def _read_exact(stream: BinaryIO, n: int) -> bytes | None:
-    chunks = []
-    while n:
-        data = stream.read(n)
-        if not data:
-            return None
-        chunks.append(data)
-        n -= len(data)
-    return b"".join(chunks)
-
-
-def frame_bytes(obj: Any) -> bytes:
-    body = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    return _HEADER.pack(len(body)) + body
-
+from vinjector.log.framing import read_frame
 
 def write_stats(sink, stats: dict[str, Any]) -> None:
     """The ``/log/stats`` message and ``vinjector.log.stats`` metadata (at close)."""

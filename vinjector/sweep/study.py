@@ -1,8 +1,8 @@
 """A study: which injector, which operating points, what scatters and how, how many, which seed.
 
 A study file is TOML (data only: nothing in it runs), checked completely before any work
-starts, every mistake with its line, as scenario files are (the line numbers come from the
-scenario package's ``LineMap``). The format is in docs/sweep.md; in short::
+starts, every mistake with its line, as scenario files are (``vinjector.tomlcheck``). The
+format is in docs/sweep.md; in short::
 
     [study]
     name = "fleet-scatter"
@@ -39,8 +39,11 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from vinjector.errors import UsageError
-from vinjector.scenario.lines import LineMap
-from vinjector.scenario.parse import MAX_FILE_BYTES, MAX_NESTING, Mistake, _depth, _suggest
+from vinjector.tomlcheck import LineMap, Mistake, nesting_depth
+from vinjector.tomlcheck import suggest as _suggest
+
+MAX_FILE_BYTES = 1_000_000        # as a scenario file; the shipped studies are 1-2 kB
+MAX_NESTING = 16                  # arrays and tables inside each other
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -328,7 +331,7 @@ class _Parser:
             return None
         try:
             doc = tomllib.loads(self.text)
-            too_deep = _depth(doc, MAX_NESTING) > MAX_NESTING
+            too_deep = nesting_depth(doc, MAX_NESTING) > MAX_NESTING
         except RecursionError:  # tomllib recurses once per level of nesting
             too_deep = True
         except tomllib.TOMLDecodeError as exc:
@@ -496,7 +499,7 @@ class _Parser:
                 return
 
     def scatter(self, table: dict, base, method: str) -> tuple[Scatter, ...]:
-        from vinjector.device.injectors import SCATTER_PARAMETERS
+        from vinjector.device import SCATTER_PARAMETERS
         from vinjector.physics.parameters import parameter_info
         from vinjector.units import parse_fraction
 
