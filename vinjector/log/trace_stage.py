@@ -83,8 +83,8 @@ def _leave_idle() -> None:
 def main() -> int:
     import signal
 
-    from vinjector.log.trace_codec import trace_messages
     from vinjector.log.framing import frame_bytes, read_frame
+    from vinjector.log.trace_codec import trace_messages
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)

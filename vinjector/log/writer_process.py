@@ -126,6 +126,11 @@ def _main() -> int:
         out.write(line + "\n")
         out.flush()
 
+    # The physics before any thread starts: the reader thread unpickles shot results
+    # (vinjector.physics.result) while the writer may import vinjector.physics; two threads
+    # importing one package's modules at once can see it half initialised (ImportError).
+    import vinjector.physics  # noqa: F401
+
     config = read_frame(stdin)
     if config is None:
         return 1
