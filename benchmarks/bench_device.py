@@ -69,7 +69,7 @@ import uuid
 
 import numpy as np
 
-from vinjector.device import Device
+from vinjector.device import DEVICE_DEFAULT_INJECTOR, Device
 from vinjector.testing import EcuClient
 from vinjector.wire import Status
 
@@ -141,6 +141,10 @@ def thread_cpu_s() -> dict[str, float]:
     return out
 
 
+#: Device keywords every benchmark device gets (set from the command line in main).
+DEVICE: dict = {"injector": DEVICE_DEFAULT_INJECTOR}
+
+
 def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_us: int = 800,
              rail_bar: float = 800.0, recorder=None, grace_s: float = 2.0,
              trace_interval_s: float | None = None, workers: int = 1,
@@ -150,7 +154,7 @@ def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_u
     channel = f"bench-{uuid.uuid4().hex[:8]}"
     probe = FreezeProbe()
     with Device(interface="virtual", channel=channel, timing="immediate", injectors=injectors,
-                recorder=recorder, trace_interval_s=trace_interval_s,
+                recorder=recorder, trace_interval_s=trace_interval_s, **DEVICE,
                 workers=workers, simulation=simulation, freeze_gc=True) as dev, \
             EcuClient(interface="virtual", channel=channel) as ecu:
         ecu.start_engine_state(rail_bar)
@@ -234,7 +238,9 @@ def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
     """CPU us per ``Injector.fire`` in the device's pattern (round robin at ``rate``)."""
     from vinjector.physics import Injector
 
-    fleet = [Injector() for _ in range(injectors)]
+    from vinjector.physics import InjectorParameters
+
+    fleet = [Injector(InjectorParameters.preset(DEVICE["injector"])) for _ in range(injectors)]
     fleet[0].fire(0.0, energizing_time_us * 1e-6, rail_bar * 1e5)       # compiled, warm
     fleet[0].reset()
     t0 = time.process_time()
@@ -270,7 +276,7 @@ def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 80
 
     codec = Codec()
     dev = Device(interface="virtual", channel=f"bench-pure-{uuid.uuid4().hex[:8]}",
-                 timing="immediate", injectors=injectors)
+                 timing="immediate", injectors=injectors, **DEVICE)
     dev.start()
     try:
         dev._rx_stop.set()
@@ -755,6 +761,10 @@ def main(argv=None) -> int:
     ap.add_argument("--full-speed", action="store_true",
                     help="with --mode udp: send rate x duration commands as fast as possible "
                          "(a fuzz at the bus's speed) and count what was answered and lost")
+    ap.add_argument("--injector", default=None,
+                    help="the device's injector preset (default: the device's, passenger-car)")
+    ap.add_argument("--no-overlap", action="store_true",
+                    help="in-process: the receiving thread simulates every command itself")
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--injectors", type=int, default=4)
@@ -781,6 +791,13 @@ def main(argv=None) -> int:
                          "recorder (default: the log's writer process recomputes them)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.injector is not None:
+        DEVICE["injector"] = args.injector
+    if args.no_overlap:
+        DEVICE["overlap"] = False
+    if args.mode == "udp":
+        args.serve_option += [f"--injector={DEVICE['injector']}"] + (
+            ["--no-overlap"] if args.no_overlap else [])
 
     if args.cpus is not None:
         try:
@@ -805,7 +822,8 @@ def main(argv=None) -> int:
         trace = interval if args.traces_in_device else None
     affinity = sorted(os.sched_getaffinity(0))
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
-          f"injectors, simulation {args.simulation} x {args.workers}, MAIN "
+          f"{DEVICE['injector']} injectors, simulation {args.simulation} x {args.workers}"
+          f"{', no overlap' if args.no_overlap else ''}, MAIN "
           f"{args.energizing_time_us} us at 800 bar, cylinders round robin, pacing "
           f"{args.pacing}" + (f", MCAP log {args.log}" if args.log else ""), flush=True)
     print(f"machine: {os.cpu_count()} CPUs (this process on {','.join(map(str, affinity))}), "
