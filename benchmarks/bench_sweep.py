@@ -70,10 +70,10 @@ def plain_loop(s) -> tuple[float, float]:
 
 def interleaved(s, chunk: int = 40) -> tuple[float, float]:
     """CPU s of the engine's batch function and of the plain loop over the same shots,
-    alternating every ``chunk`` injectors (batches of ``chunk`` injectors x one rail
-    pressure), so other load on the machine hits both alike."""
+    alternating every ``chunk`` injectors (a task of ``chunk`` injectors at every rail
+    pressure, as the engine groups them), so other load on the machine hits both alike."""
     from vinjector import simulate_shot
-    from vinjector.sweep.engine import Batch, Plan, parameter_values, run_batch
+    from vinjector.sweep.engine import Batch, Plan, parameter_values, run_batch, run_batches
 
     plan = Plan.of(s)
     names = [x.name for x in s.scatter]
@@ -83,8 +83,7 @@ def interleaved(s, chunk: int = 40) -> tuple[float, float]:
     for i0 in range(0, s.injectors, chunk):
         i1 = min(i0 + chunk, s.injectors)
         t = time.process_time()
-        for r in range(len(s.rails_pa)):
-            run_batch(plan, Batch(r, i0, i1, 0, n_prog))
+        run_batches(plan, [Batch(r, i0, i1, 0, n_prog) for r in range(len(s.rails_pa))])
         engine += time.process_time() - t
         t = time.process_time()
         values = parameter_values(plan, i0, i1, None)

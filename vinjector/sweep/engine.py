@@ -138,9 +138,25 @@ def run_batch(plan: Plan, batch: Batch, units: np.ndarray | None = None,
               keep_results: bool = False) -> dict[str, Any]:
     """Simulate one batch; returns its columns (numpy arrays) in (parameter set, program)
     order. Runs on a worker."""
+    return run_batches(plan, [batch], units, keep_results)[0]
+
+
+def run_batches(plan: Plan, batches: list[Batch], units: np.ndarray | None = None,
+                keep_results: bool = False) -> list[dict[str, Any]]:
+    """``run_batch`` for batches that differ only in their rail pressure (one task): each
+    parameter set is drawn and built once for all of them. Runs on a worker."""
+    first = batches[0]
+    values = parameter_values(plan, first.set_start, first.set_stop, units)
+    names = [s.name for s in plan.scatter]
+    params_sets = [plan.base.replace(**dict(zip(names, row.tolist()))) if names else plan.base
+                   for row in values]
+    return [_run_rail(plan, b, values, params_sets, keep_results) for b in batches]
+
+
+def _run_rail(plan: Plan, batch: Batch, values: np.ndarray, params_sets: list,
+              keep_results: bool) -> dict[str, Any]:
     from vinjector.physics.shot import Injector, simulate_shot
 
-    values = parameter_values(plan, batch.set_start, batch.set_stop, units)
     programs = plan.programs[batch.program_start:batch.program_stop]
     rail = plan.rails_pa[batch.rail_index]
     names = [s.name for s in plan.scatter]
@@ -149,8 +165,7 @@ def run_batch(plan: Plan, batch: Batch, units: np.ndarray | None = None,
     per_pulse = {name: [math.nan] * (n_sets * n_prog) for name in pulse_columns(plan)}
     row = 0
     for k in range(n_sets):
-        params = plan.base.replace(**dict(zip(names, values[k].tolist()))) if names \
-            else plan.base
+        params = params_sets[k]
         for program in programs:
             if plan.kind == "grid":
                 r = simulate_shot(program.pulses[0].energizing_time_s, rail, params)
@@ -236,10 +251,24 @@ def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> 
                 for p0 in range(0, len(study.programs), step):
                     batches.append(Batch(r, i, i + 1, p0, min(p0 + step, len(study.programs))))
         else:
-            step = max(1, target // per_set)
+            # A task runs a range of parameter sets at every rail pressure (group_tasks), so
+            # that each set is built once: size the range for all of them.
+            step = max(1, target // (per_set * len(study.rails_pa)))
+            tasks = -(-sets // step)
+            tasks = -(-tasks // workers) * workers        # as many for every worker
+            step = max(1, -(-sets // tasks))
             for i0 in range(0, sets, step):
                 batches.append(Batch(r, i0, min(i0 + step, sets), 0, len(study.programs)))
     return batches
+
+
+def group_tasks(batches: list[Batch]) -> list[list[Batch]]:
+    """Batches that differ only in their rail pressure, as one task each."""
+    groups: dict[tuple[int, int, int, int], list[Batch]] = {}
+    for b in batches:
+        groups.setdefault((b.set_start, b.set_stop, b.program_start, b.program_stop),
+                          []).append(b)
+    return list(groups.values())
 
 
 class Sink(Protocol):
@@ -333,11 +362,13 @@ def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
     # be recomputed, a task's own arguments can.
     token = uuid.uuid4().hex[:12]
     futures = {}
-    for b in batches:
+    for group in group_tasks(batches):
+        b = group[0]
         rows = None if units is None else units[b.set_start:b.set_stop]
-        f = client.submit(run_batch, plan, b, rows, keep_results,
-                          key=f"vinjector-sweep-{token}-{b.key}", pure=False)
-        futures[f.key] = (f, b)
+        key = "-".join(g.key for g in group)
+        f = client.submit(run_batches, plan, group, rows, keep_results,
+                          key=f"vinjector-sweep-{token}-{key}", pure=False)
+        futures[f.key] = (f, group)
     pulses = {k: len(p.pulses) for k, p in enumerate(study.programs)}
     shots = 0
     # Results are fetched here, in this thread, one finished batch at a time: a failure to
@@ -345,18 +376,19 @@ def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
     ac = as_completed([f for f, _ in futures.values()])
     try:
         for future in ac:
-            columns = future.result()
-            _, batch = futures.pop(future.key)
-            sink.write(batch, columns)
-            n = (batch.set_stop - batch.set_start) * sum(
-                pulses[k] for k in range(batch.program_start, batch.program_stop))
-            shots += n
+            parts = future.result()
+            _, group = futures.pop(future.key)
+            for batch, columns in zip(group, parts):
+                sink.write(batch, columns)
+                n = (batch.set_stop - batch.set_start) * sum(
+                    pulses[k] for k in range(batch.program_start, batch.program_stop))
+                shots += n
+                if progress is not None:
+                    progress(n)
+                if on_batch is not None:
+                    on_batch(batch)
             future.release()
-            del columns
-            if progress is not None:
-                progress(n)
-            if on_batch is not None:
-                on_batch(batch)
+            del parts, columns
     finally:
         for f, _ in futures.values():       # interrupted: do not leave work on the cluster
             f.cancel()
