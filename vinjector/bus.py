@@ -57,9 +57,7 @@ def supports_kernel_filters(bus: can.BusABC) -> bool:
 # with the kernel's count of dropped datagrams/frames (SO_RXQ_OVFL); any other interface
 # through python-can's ``recv``.
 
-import collections
 import errno as _errno
-import threading
 import logging as _logging
 import select as _select
 import socket as _socket
@@ -205,7 +203,69 @@ class FrameIO:
         return msg
 
 
-class UdpMulticastIO(FrameIO):
+class _SocketIO(FrameIO):
+    """What the two socket readers share: a receive socket with SO_RXQ_OVFL and a large
+    buffer, batched non-blocking ``recvmsg``, the timestamp and drop count from the
+    ancillary data. A subclass sets ``self.sock`` and ``self._size`` and turns one read
+    into a frame (``_frame``)."""
+
+    def _setup_socket(self, sock: _socket.socket) -> None:
+        self.sock = sock
+        sock.setsockopt(_socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        _grow_receive_buffer(sock)
+        self._anc = _socket.CMSG_SPACE(_TIMESPEC.size) + _socket.CMSG_SPACE(_U32.size)
+
+    def _count_drops(self, total: int) -> None:
+        # The kernel puts the socket's drops since it was opened on each datagram queued
+        # after a drop (a 32-bit counter).
+        if getattr(self, "kernel_filter", False):
+            total -= self._own_sent & 0xFFFFFFFF
+        if total > self.dropped:
+            self.dropped = total
+
+    def _ancillary(self, ancdata) -> float:
+        """The read's kernel timestamp (0.0 when absent); counts the drops it reports."""
+        ts = 0.0
+        for level, kind, value in ancdata:
+            if level == _socket.SOL_SOCKET:
+                if kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                    sec, ns = _TIMESPEC.unpack_from(value)
+                    ts = sec + ns * 1e-9
+                elif kind == SO_RXQ_OVFL and len(value) >= 4:
+                    self._count_drops(_U32.unpack_from(value)[0])
+        return ts
+
+    def _frame(self, raw: bytes, ancdata, addr) -> tuple | None:
+        raise NotImplementedError
+
+    def recv_batch(self, timeout: float, limit: int, out: list) -> None:
+        sock = self.sock
+        if timeout > 0.0:
+            try:
+                ready, _, _ = _select.select((sock,), (), (), timeout)
+            except (OSError, ValueError) as exc:
+                self._error("select", f"cannot wait for the socket: {exc}")
+                return
+            if not ready:
+                return
+        recvmsg, size, anc, frame_of_read = sock.recvmsg, self._size, self._anc, self._frame
+        for _ in range(limit):
+            try:
+                raw, ancdata, _flags, addr = recvmsg(size, anc, _socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                if exc.errno in (_errno.EAGAIN, _errno.EWOULDBLOCK):
+                    return
+                self._error("recv", f"cannot read the socket: {exc}")
+                return
+            frame = frame_of_read(raw, ancdata, addr)
+            if frame is not None:
+                self._failing = 0
+                out.append(frame)
+
+
+class UdpMulticastIO(_SocketIO):
     """python-can's udp_multicast read from its socket: datagrams in batches, undecodable
     ones counted (python-can raises for each, the old device slept 10 ms per error), the
     kernel's drop count from SO_RXQ_OVFL, frames sent as one ``sendto`` without a
@@ -222,17 +282,15 @@ class UdpMulticastIO(FrameIO):
 
         super().__init__(bus)
         mc = bus._multicast
-        self.sock: _socket.socket = mc._socket
-        self.sock.setsockopt(_socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        self._setup_socket(mc._socket)
         self.sock.settimeout(None)     # blocking mode: MSG_DONTWAIT reads without a poll
-        _grow_receive_buffer(self.sock)
+        self._size = 4096
         self._inode = os.fstat(self.sock.fileno()).st_ino
         self._proc = "/proc/net/udp6" if self.sock.family == _socket.AF_INET6 else "/proc/net/udp"
         self._dest = mc._send_destination
         self._unpack = msgpack.unpackb
         self._pack = msgpack.packb
         self._fd = getattr(bus, "_can_protocol", None) is not can.CanProtocol.CAN_20
-        self._anc = _socket.CMSG_SPACE(_TIMESPEC.size) + _socket.CMSG_SPACE(_U32.size)
         # Every member of the group, the sender too, gets each datagram. We send from a
         # socket of our own (its own port) and have the kernel drop what comes from that
         # port before it reaches the receive queue (a socket filter): our echoes then cost
@@ -283,53 +341,12 @@ class UdpMulticastIO(FrameIO):
             return None     # as python-can: FD frames ignored on a bus opened without FD
         return (fid, data, flags, ts, None)
 
-    def recv_batch(self, timeout: float, limit: int, out: list) -> None:
-        sock = self.sock
-        if timeout > 0.0:
-            try:
-                ready, _, _ = _select.select((sock,), (), (), timeout)
-            except (OSError, ValueError) as exc:
-                self._error("select", f"cannot wait for the socket: {exc}")
-                return
-            if not ready:
-                return
-        recvmsg = sock.recvmsg
-        anc = self._anc
-        for _ in range(limit):
-            try:
-                raw, ancdata, _flags, _addr = recvmsg(4096, anc, _socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                if exc.errno in (_errno.EAGAIN, _errno.EWOULDBLOCK):
-                    return
-                self._error("recv", f"cannot read the socket: {exc}")
-                return
-            ts = 0.0
-            for level, kind, value in ancdata:
-                if level == _socket.SOL_SOCKET:
-                    if kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
-                        sec, ns = _TIMESPEC.unpack_from(value)
-                        ts = sec + ns * 1e-9
-                    elif kind == SO_RXQ_OVFL and len(value) >= 4:
-                        self._count_drops(_U32.unpack_from(value)[0])
-            if _addr and _addr[1] == self.src_port:
-                self.echoes_dropped += 1        # our own (no kernel filter)
-                continue
-            if not ts:
-                ts = _time.time()
-            frame = self._decode(raw, ts)
-            if frame is not None:
-                self._failing = 0
-                out.append(frame)
-
-    def _count_drops(self, total: int) -> None:
-        # The kernel puts the socket's drops since it was opened on each datagram queued
-        # after a drop (a 32-bit counter).
-        if getattr(self, "kernel_filter", False):
-            total -= self._own_sent & 0xFFFFFFFF
-        if total > self.dropped:
-            self.dropped = total
+    def _frame(self, raw: bytes, ancdata, addr) -> tuple | None:
+        ts = self._ancillary(ancdata)
+        if addr and addr[1] == self.src_port:
+            self.echoes_dropped += 1        # our own (no kernel filter)
+            return None
+        return self._decode(raw, ts or _time.time())
 
     def poll_drops(self) -> None:
         """Read the socket's drop count from /proc/net/udp (the kernel puts it on a
@@ -364,7 +381,7 @@ class UdpMulticastIO(FrameIO):
         return None
 
 
-class SocketcanIO(FrameIO):
+class SocketcanIO(_SocketIO):
     """python-can's socketcan read from its raw socket: frames in batches and the kernel's
     count of frames dropped for a full receive queue (SO_RXQ_OVFL). Sending stays
     python-can's."""
@@ -380,26 +397,16 @@ class SocketcanIO(FrameIO):
         from can.interfaces.socketcan.socketcan import dissect_can_frame
 
         super().__init__(bus)
-        self.sock: _socket.socket = bus.socket
-        self.sock.setsockopt(_socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-        _grow_receive_buffer(self.sock)
+        self._setup_socket(bus.socket)
         self._dissect = dissect_can_frame
         self._c = constants
-        self._mtu = constants.CANFD_MTU
-        self._anc = _socket.CMSG_SPACE(_TIMESPEC.size) + _socket.CMSG_SPACE(_U32.size)
+        self._size = constants.CANFD_MTU
 
     def parse(self, cf: bytes, ancdata) -> tuple:
         """A frame tuple from one read of the raw socket (and its ancillary data)."""
         c = self._c
         can_id, _dlc, _flags, data = self._dissect(cf)
-        ts = 0.0
-        for level, kind, value in ancdata:
-            if level == _socket.SOL_SOCKET:
-                if kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
-                    sec, ns = _TIMESPEC.unpack_from(value)
-                    ts = sec + ns * 1e-9
-                elif kind == SO_RXQ_OVFL and len(value) >= 4:
-                    self._count_drops(_U32.unpack_from(value)[0])
+        ts = self._ancillary(ancdata)
         ext = bool(can_id & c.CAN_EFF_FLAG)
         flags = ((EXTENDED if ext else 0) | (REMOTE if can_id & c.CAN_RTR_FLAG else 0)
                  | (ERROR if can_id & c.CAN_ERR_FLAG else 0)
@@ -407,34 +414,10 @@ class SocketcanIO(FrameIO):
         fid = can_id & (0x1FFFFFFF if ext else 0x7FF)
         return (fid, bytes(data), flags, ts or _time.time(), None)
 
-    _count_drops = UdpMulticastIO._count_drops
-
-    def recv_batch(self, timeout: float, limit: int, out: list) -> None:
-        sock = self.sock
-        if timeout > 0.0:
-            try:
-                ready, _, _ = _select.select((sock,), (), (), timeout)
-            except (OSError, ValueError) as exc:
-                self._error("select", f"cannot wait for the socket: {exc}")
-                return
-            if not ready:
-                return
-        for _ in range(limit):
-            try:
-                cf, ancdata, _flags, _addr = sock.recvmsg(self._mtu, self._anc,
-                                                          _socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:
-                if exc.errno in (_errno.EAGAIN, _errno.EWOULDBLOCK):
-                    return
-                self._error("recv", f"cannot read the socket: {exc}")
-                return
-            try:
-                frame = self.parse(cf, ancdata)
-            except Exception as exc:  # noqa: BLE001
-                self._error("undecodable frame", f"undecodable frame of {len(cf)} bytes: {exc}",
-                            read_failed=False)
-                continue
-            self._failing = 0
-            out.append(frame)
+    def _frame(self, raw: bytes, ancdata, addr) -> tuple | None:
+        try:
+            return self.parse(raw, ancdata)
+        except Exception as exc:  # noqa: BLE001
+            self._error("undecodable frame", f"undecodable frame of {len(raw)} bytes: {exc}",
+                        read_failed=False)
+            return None
