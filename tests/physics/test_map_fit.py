@@ -262,3 +262,22 @@ def test_validate_map_exits_1_above_tolerance(small_map, capsys):
     code = main(["validate", "--map", str(path), "--tolerance", "50"])
     out = capsys.readouterr().out
     assert code == 0 and "all rows within 50 %" in out
+
+
+@pytest.mark.slow
+def test_the_example_ecu_map_is_met_as_issue_10_asks():
+    # examples/maps/example-map.csv: an ECU-style table (1-80 mg at 300-1500 bar) of an
+    # injector the default free parameters cannot describe fully. Issue 10's bar for ECU maps:
+    # the fitted model's energizing time within 5 % (median) and 10 % (P90) of the map's.
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "maps" / "example-map.csv"
+    rows = map_fit.read_map_csv(path)
+    start = InjectorParameters.preset("passenger-car")
+    before = map_report(rows, start, workers=2).summary()
+    fit = fit_map(rows, start, workers=2)
+    after = fit.report.summary()
+    assert after["rows_with_energizing_time"] == len(rows) == 50
+    assert after["median_abs_energizing_time_error_pct"] <= 5.0
+    assert after["p90_abs_energizing_time_error_pct"] <= 10.0
+    assert before["median_abs_energizing_time_error_pct"] > 10.0    # the fit did it
