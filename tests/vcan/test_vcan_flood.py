@@ -73,6 +73,12 @@ def test_flood_and_logger_do_not_disturb_the_device(vinjector_device, ecu, rx_co
                 result = ecu.inject(cylinder, "MAIN", energizing_us, timeout=ANSWER_TIMEOUT_S)
                 results.append((cylinder, energizing_us, result))
             time.sleep(0.05)        # every injector at rest again before the next round
+        # The floods end before the status is awaited: on the lane's one emulated CPU three
+        # cangen and a candump can starve this process for longer than a status timeout
+        # (CI once saw 10 s without one). The status's counters are cumulative, so the one
+        # after the flood still says whether any of it reached the device.
+        for p in floods:
+            p.terminate()
         status = ecu.await_status(timeout=STATUS_TIMEOUT_S,
                                   predicate=lambda s: s.shots_simulated >= len(results))
     finally:
