@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from vinjector.clock import CLOCKS
 from vinjector.errors import UsageError
 
 
@@ -27,6 +28,11 @@ def add_subparser(subparsers) -> None:
                      "virtual bus; external ones python-can's configuration)")
     run_p.add_argument("--channel", default=None, help="python-can channel, e.g. vcan0")
     run_p.add_argument("--dbc", default=None, help="DBC file (default: the packaged one)")
+    run_p.add_argument("--clock", choices=CLOCKS, default=None,
+                     help="virtual: simulated time, the same run on any machine at any load "
+                     "(the default for in-process devices; a file's [device] clock "
+                     "otherwise); wall: the host's clock (the only one for external "
+                     "devices and real buses)")
     run_p.add_argument("--junit", default=None, metavar="REPORT.xml",
                      help="write a JUnit XML report (one testcase per expectation)")
     run_p.add_argument("--log", default=None, metavar="RUN.mcap",
@@ -106,6 +112,14 @@ def run_cmd(args) -> int:
             failed_check = True
             for m in exc.mistakes:
                 print(m, file=sys.stderr)
+    from vinjector.scenario.runner import scenario_clock
+
+    for scenario in scenarios:
+        try:
+            scenario_clock(scenario, args.clock, args.interface)
+        except ValueError as exc:
+            failed_check = True
+            print(f"{scenario.path or scenario.name}: {exc}", file=sys.stderr)
     if failed_check:
         print("scenario files have mistakes; nothing was run", file=sys.stderr)
         return 2
@@ -119,7 +133,7 @@ def run_cmd(args) -> int:
             recorder = McapRecorder(_log_path(args.log, scenario.name, len(scenarios) > 1))
         try:
             report = run_scenario(scenario, db=db, interface=args.interface,
-                                  channel=args.channel, recorder=recorder,
+                                  channel=args.channel, recorder=recorder, clock=args.clock,
                                   progress=(sys.stderr.isatty() if args.progress is None
                                             else args.progress))
         finally:

@@ -56,6 +56,7 @@ from vinjector.bus import (
     REMOTE,
     FrameIO,
     bus_config,
+    frame_of,
     message_of,
     open_bus,
     supports_kernel_filters,
@@ -69,6 +70,7 @@ from vinjector.device.injectors import (
 )
 from vinjector.device.simulation import BACKENDS, make_backends
 from vinjector.device.recorder import Recorder
+from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
     ENGINE_STATE,
@@ -94,6 +96,11 @@ from vinjector.wire import (
 log = logging.getLogger("vinjector.device")
 
 TIMINGS = ("realtime", "immediate")
+# Simulated time one command occupies the device in virtual time (its receive, simulation
+# and answer): what benchmarks/bench_device.py measured as the device's CPU per command on
+# the passenger-car preset (see the README). Simulation costs no virtual time, so this is
+# what makes a flood overload the device the same way on every run.
+SERVICE_TIME_S = 400e-6
 STATUS_PERIOD_S = 0.100
 # A frame timestamp further than this from the device's clock is taken as being on another
 # time base (hardware clocks, replays): the device's reception time is used instead.
@@ -284,6 +291,16 @@ class Device:
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
       kernel (socketcan); other interfaces see all frames and count unknown ones.
     - ``status_period_s``: period of ``VINJ_Status`` (default 0.1 s, the DBC's cycle time).
+    - ``clock``: ``"wall"`` (default: the host's clock, threads, the only choice on a real
+      bus), ``"virtual"`` (simulated time on the in-process bus: no threads, every frame,
+      result and status an event of one ``vinjector.clock.VirtualClock``, shared with an
+      ``EcuClient`` on the same channel; see docs/virtual-time.md) or a ``VirtualClock``.
+      A ``VirtualTimeBus`` given as ``bus`` brings its clock. Virtual time on any other
+      interface is a ValueError.
+    - ``service_time_s``: in virtual time, the simulated time each command occupies the
+      device (default ``SERVICE_TIME_S``, 400 us); it feeds the same queue bounds and
+      OVERLOAD answers as the wall clock's measured time per shot. Ignored on the wall
+      clock.
     - ``freeze_gc``: at start, collect garbage once and ``gc.freeze()`` what is alive, so
       Python's full collections (15-70 ms with the model's libraries loaded, measured) do
       not stall the device later; process-wide, so off by default for in-process use and
@@ -321,7 +338,8 @@ class Device:
                  queue_wait_s: float = 0.1, overlap: bool = True,
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0, workers: int = 1,
-                 simulation: str = "thread", freeze_gc: bool = False) -> None:
+                 simulation: str = "thread", freeze_gc: bool = False,
+                 clock: Any = None, service_time_s: float = SERVICE_TIME_S) -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
         if simulation not in BACKENDS:
@@ -336,6 +354,12 @@ class Device:
             raise ValueError(f"queue_wait_s = {queue_wait_s} is outside 0.001..60 s")
         if not 0.001 <= status_period_s <= 10.0:
             raise ValueError(f"status_period_s = {status_period_s} is outside 0.001..10 s")
+        if not 0.0 <= service_time_s <= 1.0:
+            raise ValueError(f"service_time_s = {service_time_s} is outside 0..1 s")
+        self.service_time_s = float(service_time_s)
+        bus, clock, opened = bus_on_clock(bus, interface, channel, clock)
+        self.clock = clock
+        self.virtual = clock.virtual
         self.codec = Codec(dbc)
         self.dbc_path = os.fspath(dbc) if dbc is not None else None
         self.timing = timing
@@ -364,13 +388,16 @@ class Device:
         self.status_period_s = float(status_period_s)
         self.drain_timeout_s = float(drain_timeout_s)
         self.kernel_filters = kernel_filters
-        self._bus_given = bus
+        self._bus_given = None if opened else bus
         self._bus_args = (interface, channel, dict(bus_kwargs or {}))
         self.bus: can.BusABC | None = bus
         self.bus_config: dict[str, Any] = (
             {"interface": getattr(bus, "__class__", type(bus)).__name__,
              "channel": getattr(bus, "channel_info", None)} if bus is not None
             else bus_config(interface, channel, **(bus_kwargs or {})))
+        if opened:
+            self.bus_config = {"interface": "virtual", "channel": bus.channel,
+                               "clock": "virtual"}
 
         from vinjector.physics import RAIL_PRESSURE_RANGE_PA
 
@@ -452,6 +479,13 @@ class Device:
         self._reset_pending: set[int] = set()
         self._last_rx_s = 0.0
         self._last_start: list[float | None] = [None] * self.injector_count
+        # Virtual time: when each worker's (modelled) server is free, the scheduled
+        # completions and answers (run at once when stopping), results in flight.
+        self._free_at_s = [0.0] * self.workers
+        self._timers: dict[int, Any] = {}
+        self._in_flight = 0
+        self._status_timer = None
+        self._clock_now = time.perf_counter if not self.virtual else clock.now_s
 
     # ---- life cycle --------------------------------------------------------------------
     def __enter__(self) -> "Device":
@@ -478,7 +512,7 @@ class Device:
 
     def now_s(self) -> float:
         """Device time in seconds since start (the time base of the injectors)."""
-        return time.perf_counter() - self._t0_perf
+        return self._clock_now() - self._t0_perf
 
     def wall_ns(self, device_time_s: float) -> int:
         return self._t0_wall_ns + int(round(device_time_s * 1e9))
@@ -511,11 +545,17 @@ class Device:
             # command is answered. Collect now, then leave what exists out of later sweeps.
             gc.collect()
             gc.freeze()
-        self._t0_perf = time.perf_counter()
-        self._t0_wall_ns = time.time_ns()
+        self._t0_perf = self._clock_now()
+        self._t0_wall_ns = self.clock.time_ns()
         self._state = DeviceState.NO_ENGINE_STATE
         self._started = True
+        use_clock = getattr(self.recorder, "use_clock", None)
+        if use_clock is not None:
+            use_clock(self.clock)
         self._record_metadata()
+        if self.virtual:
+            self._start_virtual()
+            return self
         self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-rx",
                                            daemon=True)
         self._worker_threads = [
@@ -565,8 +605,13 @@ class Device:
         """Stop: frames still in the bus's receive buffer are answered (commands with
         OVERLOAD), queued commands are simulated within ``drain_timeout_s`` (the rest are
         answered OVERLOAD), pending realtime results are sent at once, a last status is
-        sent, then the threads end (and the bus is shut down if the device opened it)."""
+        sent, then the threads end (and the bus is shut down if the device opened it).
+        In virtual time: frames sent up to now are received, queued commands simulated,
+        pending results sent, a last status sent, all at the clock's present time."""
         if not self._started or self._stopped:
+            return
+        if self.virtual:
+            self._stop_virtual()
             return
         self._stopped = True
         self._state = DeviceState.STOPPING
@@ -621,6 +666,9 @@ class Device:
             "solver": self.solver,
             "queue_limit": str(self.queue_limit),
             "dbc": self.dbc_path or "vinjector.dbc (packaged)",
+            "clock": self.clock.name,
+            **({"service_time_s": repr(self.service_time_s),
+                "wall_clock_start_ns": str(self.clock.wall_start_ns)} if self.virtual else {}),
         })
         for number, params in enumerate(self.parameters, start=1):
             # Beside the full set (what replay --verify re-runs): the preset it starts from.
@@ -716,9 +764,9 @@ class Device:
             # /can/tx is what reached the bus; a frame that did not is counted in
             # send_errors (and its result or status is still logged as decided).
             if msg is None:
-                msg = message_of((frame_id, data, 0, time.time(), None))
+                msg = message_of((frame_id, data, 0, self.clock.time_s(), None))
             else:
-                msg.timestamp = time.time()
+                msg.timestamp = self.clock.time_s()
             self._rec.frame("tx", msg)
 
     def _send(self, name: str, signals: dict[str, Any]) -> None:
@@ -855,7 +903,7 @@ class Device:
         """Reception time on the device clock: the frame's timestamp where it is on the
         same (wall-clock) time base, else now."""
         rx = now_s
-        if ts:
+        if ts and not self.virtual:
             age = time.time() - ts
             if -0.001 <= age <= TIMESTAMP_TRUST_S:
                 rx = now_s - max(0.0, age)
@@ -1129,22 +1177,37 @@ class Device:
                 record["fault"] = fault.to_dict() if fault is not None else None
             w = (cylinder - 1) % self.workers
             queue = self._queues[w]
+            virtual = self.virtual
             with self._queue_lock:
+                if virtual:
+                    # The modelled server: the command in service is the queue's head, the
+                    # rest wait; each takes service_time_s.
+                    waiting = max(0, len(queue) - 1)
+                    wait_s = max(0.0, self._free_at_s[w] - self.now_s())
+                    in_flight = self._in_flight
+                else:
+                    waiting = len(queue)
+                    wait_s = waiting * self._shot_wall_s[w]
+                    in_flight = len(self._pending)
                 if not self._accepting or self._worker_stop:
                     problem = (Status.OVERLOAD, "device stopping")
-                elif len(queue) >= self.queue_limit:
-                    problem = (Status.OVERLOAD, f"{len(queue)} commands waiting for "
+                elif waiting >= self.queue_limit:
+                    problem = (Status.OVERLOAD, f"{waiting} commands waiting for "
                                f"simulation; the allowed queue is {self.queue_limit}")
-                elif len(queue) * self._shot_wall_s[w] > self.queue_wait_s:
-                    problem = (Status.OVERLOAD, f"{len(queue)} commands waiting for "
-                               f"simulation would take {len(queue) * self._shot_wall_s[w] * 1e3:.0f}"
+                elif wait_s > self.queue_wait_s:
+                    problem = (Status.OVERLOAD, f"{waiting} commands waiting for "
+                               f"simulation would take {wait_s * 1e3:.0f}"
                                f" ms; the allowed wait is {self.queue_wait_s * 1e3:g} ms")
-                elif len(self._pending) >= self.max_in_flight:
-                    problem = (Status.OVERLOAD, f"{len(self._pending)} results pending; the "
+                elif in_flight >= self.max_in_flight:
+                    problem = (Status.OVERLOAD, f"{in_flight} results pending; the "
                                f"allowed number is {self.max_in_flight}")
                 else:
                     queue.append(job)
-                    if not self._inline:
+                    if virtual:
+                        done = max(self.now_s(), self._free_at_s[w]) + self.service_time_s
+                        self._free_at_s[w] = done
+                        self._schedule(done, self._complete_virtual, w)
+                    elif not self._inline:
                         self._queue_cvs[w].notify()
                     if record is not None:
                         record.update(status="ACCEPTED", reason="")
@@ -1278,10 +1341,88 @@ class Device:
         else:
             end = job.energizing_time_s
         wait = job.start_delay_s + end
+        if self.virtual:
+            self._in_flight += 1
+            item = (job, status, shot, reason, wait)
+            if self._stopped:
+                self._answer_virtual(item)
+            else:
+                self._schedule(job.rx_time_s + wait, self._answer_virtual, item)
+            return
         with self._timer_cv:
             heapq.heappush(self._pending, _Pending(job.rx_time_s + wait, job.seq,
                                                    (job, status, shot, reason, wait)))
             self._timer_cv.notify()
+
+    # ---- virtual time ------------------------------------------------------------------
+    def _start_virtual(self) -> None:
+        """No threads: frames arrive as events of the clock, completions and answers are
+        scheduled on it, and the status cycle is a periodic event from now."""
+        self.bus.set_listener(self._on_virtual_frame)
+        self._status_timer = self.clock.call_every(self.status_period_s, self._status_cycle,
+                                                   start_s=self.clock.now_s())
+        log.info("device started: %s", self.describe())
+
+    def _on_virtual_frame(self, msg: can.Message) -> None:
+        self._handle(frame_of(msg))
+
+    def _schedule(self, device_time_s: float, fn, *args) -> None:
+        """Call ``fn(*args)`` at device time ``device_time_s`` (kept, so that stopping
+        can run it at once)."""
+        key = next(self._seq)
+
+        def run() -> None:
+            self._timers.pop(key, None)
+            fn(*args)
+
+        self._timers[key] = (self.clock.call_at(self._t0_perf + device_time_s, run), run)
+
+    def _complete_virtual(self, w: int) -> None:
+        """The modelled service of worker ``w``'s oldest command ends: simulate it (the
+        physics itself takes no virtual time) and answer or schedule the answer."""
+        job = self._queues[w].popleft()
+        waited = self.now_s() - self.service_time_s - job.rx_time_s
+        if waited > self._stats.worst_queue_wait_s:
+            self._stats.worst_queue_wait_s = waited
+        self._simulate_guarded(job)
+
+    def _answer_virtual(self, item: tuple) -> None:
+        self._in_flight -= 1
+        job, status, shot, reason, wait = item
+        self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
+                     intended_wait_s=wait, shot=shot, reason=reason)
+
+    def _status_cycle(self) -> None:
+        try:
+            self._report_health()
+            self._send_status()
+        except Exception:  # noqa: BLE001
+            log.exception("cannot send status")
+
+    def _stop_virtual(self) -> None:
+        clock = self.clock
+        clock.run_due()                       # frames sent until now are received
+        self._stopped = True
+        self._state = DeviceState.STOPPING
+        self._accepting = False
+        self.bus.set_listener(None)
+        if self._status_timer is not None:
+            self._status_timer.cancel()
+        # Queued commands simulated and pending results sent now, in their order.
+        while self._timers:
+            key = min(self._timers, key=lambda k: self._timers[k][0])
+            timer, run = self._timers.pop(key)
+            timer.cancel()
+            run()
+        self._backends.close()
+        try:
+            self._send_status()
+        except Exception:  # noqa: BLE001
+            log.exception("cannot send status")
+        clock.run_due()                       # ...and reach the other endpoints
+        if self._bus_given is None and self.bus is not None:
+            self.bus.shutdown()
+        log.info("device stopped: %s", self.stats())
 
     # ---- timer: status and realtime results --------------------------------------------
     def _timer_loop(self) -> None:

@@ -45,6 +45,12 @@ class Recorder:
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
         """A file kept with the log (the DBC)."""
 
+    def use_clock(self, clock: Any) -> None:
+        """The clock the device runs on (``vinjector.clock``), given when it starts: the
+        times a recorder stamps on what it records come from it (simulated time in a
+        virtual run)."""
+        self.clock = clock
+
     def close(self) -> Any:
         """Flush and finish the log. -> what could not be recorded (``McapRecorder``:
         a ``LogFailures``), or None."""

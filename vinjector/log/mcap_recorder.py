@@ -66,7 +66,7 @@ if TYPE_CHECKING:  # pragma: no cover
 log = logging.getLogger(__name__)
 
 # queue item kinds (index into _KIND_NAMES)
-_FRAME, _COMMAND, _RESULT, _SHOT, _STATUS, _METADATA, _ATTACHMENT, _FLUSH, _STOP = range(9)
+_FRAME, _COMMAND, _RESULT, _SHOT, _STATUS, _METADATA, _ATTACHMENT, _FLUSH, _STOP, _LOSSLESS = range(10)
 _KIND_NAMES = ("frame", "command", "result", "shot", "status", "metadata", "attachment")
 _BATCH_COST = 64  # feeder batch size (a shot with trace costs 8, anything else 1)
 _GATHER_S = 0.005  # the feeder wakes at most ~200 times/s: fewer GIL hand-overs on the hot path
@@ -191,6 +191,11 @@ class McapRecorder(Recorder):
         self._drain_timeout_s = float(trace_drain_timeout_s)
         self._params = ParamsTracker()
         self._child_result: dict[str, Any] = {}
+        # The clock records are stamped on (``use_clock``: the device's, virtual time in a
+        # virtual run); lossless: a full queue makes the caller wait instead of dropping.
+        self._now_ns = time.time_ns
+        self.clock = None
+        self._lossless = False
 
         started_ns = time.time_ns()
         run = {
@@ -239,8 +244,23 @@ class McapRecorder(Recorder):
 
     # ---------------------------------------------------------------- hot path (enqueue)
 
+    def use_clock(self, clock: Any) -> None:
+        """Stamp what is recorded on ``clock`` (the device calls this when it starts). On
+        a virtual clock the log is lossless and deterministic: a full queue makes the run
+        wait (it costs no simulated time) instead of dropping, traces are never skipped."""
+        self.clock = clock
+        self._now_ns = clock.time_ns
+        if getattr(clock, "virtual", False) and not self._lossless:
+            self._lossless = True
+            self._queue.put((_LOSSLESS,))
+
     def _put(self, item: tuple) -> None:
         depth = self._queue.qsize()
+        if self._lossless and depth >= self.queue_size:
+            while (depth >= self.queue_size and not self._closed and self._error is None
+                   and self._thread.is_alive()):
+                time.sleep(0.001)
+                depth = self._queue.qsize()
         if self._closed or depth >= self.queue_size:
             self._count_drop(_KIND_NAMES[item[0]])
             return
@@ -260,25 +280,25 @@ class McapRecorder(Recorder):
     # device builds a new one per event).
 
     def frame(self, direction: str, msg: "can.Message") -> None:
-        self._put((_FRAME, time.time_ns(), direction, msg))
+        self._put((_FRAME, self._now_ns(), direction, msg))
 
     def command(self, record: dict[str, Any]) -> None:
-        self._put((_COMMAND, time.time_ns(), record))
+        self._put((_COMMAND, self._now_ns(), record))
 
     def result(self, record: dict[str, Any]) -> None:
-        self._put((_RESULT, time.time_ns(), record))
+        self._put((_RESULT, self._now_ns(), record))
 
     def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
-        self._put((_SHOT, time.time_ns(), injector, start_time_ns, result))
+        self._put((_SHOT, self._now_ns(), injector, start_time_ns, result))
 
     def status(self, record: dict[str, Any]) -> None:
-        self._put((_STATUS, time.time_ns(), record))
+        self._put((_STATUS, self._now_ns(), record))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
-        self._put((_METADATA, time.time_ns(), str(name), dict(data)))
+        self._put((_METADATA, self._now_ns(), str(name), dict(data)))
 
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
-        self._put((_ATTACHMENT, time.time_ns(), str(name), bytes(data), str(media_type)))
+        self._put((_ATTACHMENT, self._now_ns(), str(name), bytes(data), str(media_type)))
 
     def injector_parameters(self, injector: int, params: Any) -> None:
         """Record an injector's full parameter set as the device does (metadata
@@ -371,6 +391,11 @@ class McapRecorder(Recorder):
     def _final_stats(self) -> dict[str, Any]:
         stats = self.stats()
         del stats["queue_depth"], stats["written"], stats["traces"], stats["cpu_s"]
+        if self._lossless:
+            # a virtual run: the stats message goes at the run's (simulated) end, and
+            # without the queue depth, which is the host's, not the run's
+            stats["stats_time_ns"] = self._now_ns()
+            stats["host_only"] = ["max_queue_depth"]
         return stats
 
     # ---------------------------------------------------------------- normalizing
@@ -409,6 +434,8 @@ class McapRecorder(Recorder):
             if item[0] == _FLUSH:
                 item[1].set()
                 continue
+            if item[0] == _LOSSLESS:
+                continue
             self._count_drop(_KIND_NAMES[item[0]])
 
     def _note_failure(self, message: str) -> None:
@@ -445,6 +472,8 @@ class McapRecorder(Recorder):
                         flush()
                         last_flush, dirty = time.monotonic(), False
                         item[1].set()
+                        continue
+                    if item[0] == _LOSSLESS:   # traces are computed here, in line
                         continue
                     self._sent[_KIND_NAMES[item[0]]] += 1
                     sink.handle(self._plain(item))
@@ -553,6 +582,13 @@ class McapRecorder(Recorder):
                     if kind == _FLUSH:
                         flush = item
                         break
+                    if kind == _LOSSLESS:
+                        batch.append(("lossless",))
+                        try:
+                            item = q.get_nowait()
+                        except queue.Empty:
+                            break
+                        continue
                     batch.append(self._plain(item))
                     self._sent[_KIND_NAMES[kind]] += 1
                     cost += 8 if kind == _SHOT else 1
@@ -576,7 +612,9 @@ class McapRecorder(Recorder):
                 if stop is not None:
                     self._write_all(frame_bytes(("finish", self._final_stats())))
                     # the writer waits up to trace_drain_timeout_s for traces still due
-                    if not self._done.wait(self._drain_timeout_s + 60.0):
+                    # (lossless, a virtual run: the traces may be far behind, all are due)
+                    limit = 3600.0 if self._lossless else self._drain_timeout_s + 60.0
+                    if not self._done.wait(limit):
                         self._proc.kill()
                     self._proc.stdin.close()
                     self._proc.wait()

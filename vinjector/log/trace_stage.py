@@ -169,6 +169,13 @@ class TraceStage:
         self.max_backlog = int(max_backlog)
         self.in_flight = 0       # jobs submitted, result not yet back
         self.alive = True
+        # Lossless (a virtual run): a full backlog makes submit wait for the stage instead
+        # of skipping the trace. Counted apart from in_flight, which the writer's main
+        # thread lowers as it writes results (it is the thread that would be waiting).
+        self.lossless = False
+        self._submitted = 0
+        self._returned = 0
+        self._back_cv = threading.Condition()
         self._outbox: collections.deque = collections.deque()
         self._cv = threading.Condition()
         self._closing = False
@@ -187,8 +194,13 @@ class TraceStage:
 
     def submit(self, job: tuple) -> bool:
         """Queue a ``("job", ...)`` tuple; False when the backlog is full or the stage died."""
-        if not self.alive or self.in_flight >= self.max_backlog:
+        if self.lossless:
+            with self._back_cv:
+                while self.alive and self._submitted - self._returned >= self.max_backlog:
+                    self._back_cv.wait(0.1)
+        if not self.alive or (self.in_flight >= self.max_backlog and not self.lossless):
             return False
+        self._submitted += 1
         self.in_flight += 1
         self._push(job)
         return True
@@ -250,12 +262,17 @@ class TraceStage:
                 obj = None
             if obj is None:
                 self.alive = False
+                with self._back_cv:
+                    self._back_cv.notify_all()
                 self._on_results(None)
                 try:
                     self._proc.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     self.kill()
                 return
+            with self._back_cv:
+                self._returned += len(obj) if isinstance(obj, list) else 1
+                self._back_cv.notify_all()
             self._on_results(obj)
 
 

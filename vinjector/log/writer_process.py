@@ -40,9 +40,13 @@ def write_stats(sink, stats: dict[str, Any]) -> None:
 
     stats = dict(stats)
     stats["written"] = dict(sink.written + sink._pending)  # these stats go out with them
+    # A virtual run stamps them with its simulated end and leaves out what is the host's
+    # (the queue depth): the message stream of a virtual run is the same on every run.
+    log_time = stats.pop("stats_time_ns", None) or time.time_ns()
+    host_only = set(stats.pop("host_only", ()))
     msg = {k: stats[k] for k in ("written", "dropped", "dropped_total", "max_queue_depth",
-                                 "queue_size", "traces") if k in stats}
-    sink.add(S.TOPIC_LOG_STATS, S.LOG_STATS_SCHEMA, time.time_ns(), msg)
+                                 "queue_size", "traces") if k in stats and k not in host_only}
+    sink.add(S.TOPIC_LOG_STATS, S.LOG_STATS_SCHEMA, log_time, msg)
     sink.add_metadata(
         S.METADATA_STATS,
         {k: (v if isinstance(v, str) else json.dumps(v)) for k, v in stats.items()}
@@ -193,7 +197,8 @@ def _main() -> int:
         if traces is not None:
             traces.stage.hurry()   # the device has stopped: the stage may take a CPU now
             traces.stage.close()
-            deadline = time.monotonic() + drain_s
+            # lossless (a virtual run): every trace is due, however far behind
+            deadline = time.monotonic() + (3600.0 if traces.stage.lossless else drain_s)
             last = time.monotonic()
             while not traces.done and time.monotonic() < deadline:
                 try:
@@ -254,6 +259,10 @@ def _main() -> int:
                     return 0
             elif isinstance(obj, list):
                 for item in obj:
+                    if item[0] == "lossless":
+                        if traces is not None:
+                            traces.stage.lossless = True
+                        continue
                     sink.handle(item)
                 dirty = dirty or bool(obj)
             if dirty and time.monotonic() - last_flush >= interval:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 # The names are the wire contract's (``vinjector.wire``), under the names scenarios use.
 from vinjector.wire import ENGINE_STATE, FAULT_CONTROL, INJECTION_CMD, RESULT, STATUS
-from vinjector.wire import load_database  # strict; names the file in one line if not a DBC
+from vinjector.wire import dbc_path_of, load_database  # strict; names the file in one line if not a DBC
 from vinjector.wire.codec import E2E_SIGNALS  # filled by the sender; a scenario never sets them
 
 COMMAND = INJECTION_CMD
 FAULT = FAULT_CONTROL
 
 __all__ = ["COMMAND", "E2E_SIGNALS", "ENGINE_STATE", "FAULT", "RESULT", "STATUS",
-           "load_database", "result_messages", "result_signals"]
+           "dbc_path_of", "load_database", "result_messages", "result_signals"]
 
 
 def result_messages(db) -> list:

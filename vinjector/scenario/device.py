@@ -21,14 +21,19 @@ def device_kwargs(spec: DeviceSpec) -> dict[str, Any]:
         kwargs["tolerance"] = spec.tolerance
     if spec.seed is not None:
         kwargs["seed"] = spec.seed
+    if spec.service_time_s is not None:
+        kwargs["service_time_s"] = spec.service_time_s
     return kwargs
 
 
-def start_device(spec: DeviceSpec, interface: str | None, channel: Any, recorder=None):
-    """A started ``Device`` on ``interface``/``channel``; ``stop()`` it when done."""
+def start_device(spec: DeviceSpec, interface: str | None, channel: Any, recorder=None,
+                 dbc: Any = None, clock: Any = None):
+    """A started ``Device`` on ``interface``/``channel`` (on ``clock``: None is the wall
+    clock, or a ``VirtualClock``), with the DBC at ``dbc`` (None: the packaged one);
+    ``stop()`` it when done."""
     from vinjector.device.device import Device
 
-    device = Device(interface=interface, channel=channel, recorder=recorder,
-                    **device_kwargs(spec))
+    device = Device(interface=interface, channel=channel, recorder=recorder, dbc=dbc,
+                    clock=clock, **device_kwargs(spec))
     device.start()
     return device

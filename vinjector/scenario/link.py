@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import collections
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -131,6 +130,7 @@ class Link:
         self.wire = wire
         self.recorder = recorder
         self.ecu = EcuClient(bus=bus, codec=wire.codec, keep_results=10_000)
+        self.clock = self.ecu.clock     # the bus's: virtual time on a VirtualTimeBus
         # Every frame received in the last frames_keep_s (the runner widens it to its longest
         # window): a long run keeps a bounded log.
         self.frames: collections.deque[tuple[float, int, bytes]] = collections.deque()
@@ -143,7 +143,7 @@ class Link:
     # -- receiving -------------------------------------------------------------------
 
     def _on_frame(self, msg: can.Message) -> None:
-        t = time.perf_counter()
+        t = self.clock.now_s()
         if self.recorder is not None:
             self.recorder.frame("rx", msg)
         with self._frames_cv:
@@ -184,23 +184,22 @@ class Link:
     def next_frame(self, frame_id: int, after: float, timeout: float):
         """The first frame with ``frame_id`` received after ``after`` (waiting up to
         ``timeout``), or None."""
-        end = time.perf_counter() + timeout
+        found: list = []
+
+        def arrived() -> bool:
+            found[:] = self.frames_since(after, frame_id)[:1]
+            return bool(found)
+
         with self._frames_cv:
-            while True:
-                found = [f for f in self.frames_since(after, frame_id)]
-                if found:
-                    return found[0]
-                left = end - time.perf_counter()
-                if left <= 0:
-                    return None
-                self._frames_cv.wait(min(0.05, left))
+            self.clock.wait_for(arrived, timeout, cv=self._frames_cv)
+            return found[0] if found else None
 
     def wait_answered(self, pendings: list[Pending]) -> None:
         """Until each of ``pendings`` is answered or past its ``lost_after`` (then the client
         stops waiting for it); fills in each answered one's ``signals``."""
         for p in pendings:
             if not p.answered:
-                left = p.t_sent + p.lost_after - time.perf_counter()
+                left = p.t_sent + p.lost_after - self.clock.now_s()
                 try:
                     self.ecu.await_result(p.handle, timeout=max(0.0, left))
                 except TimeoutError:
@@ -250,7 +249,7 @@ class Link:
 
     @property
     def engine_running(self) -> bool:
-        return self.ecu._engine_thread is not None
+        return self.ecu.engine_state_running
 
     def send_spoilt(self, step, reply: bool, tag: str, lost_after: float) -> Pending | None:
         """Send a ``raw`` step's frame; a Pending when a reply is expected."""

@@ -172,6 +172,7 @@ class Step:
 
     kind = "step"
     only_on = ()  # interface names the step runs on (set by the parser); () = all
+    only_clock = None  # "virtual"/"wall": the clock the step runs on (`clock = ...`); None = both
 
     @property
     def title(self) -> str:
@@ -294,6 +295,8 @@ class DeviceSpec:
     params: Path | None = None
     tolerance: float | None = None
     seed: int | None = None
+    clock: str | None = None  # "virtual"/"wall"; None: the runner's default (virtual in-process)
+    service_time_s: float | None = None  # virtual time: None is the device's default
 
 
 @dataclass

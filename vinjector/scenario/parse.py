@@ -71,7 +71,7 @@ STEP_KINDS = (
     "count_frames",
 )
 TRENDS = ("increasing", "decreasing", "non-decreasing", "non-increasing")
-_COMMON_STEP_KEYS = ("kind", "label", "only_on")
+_COMMON_STEP_KEYS = ("kind", "label", "only_on", "clock")
 _REPLY_KEYS = ("deadline", "reply")
 
 
@@ -600,7 +600,8 @@ class _Parser:
             self.mistake(path, "`device` must be a table", "`[device]`")
             return spec
         self.check_keys(table, path, ("mode", "injectors", "injector", "timing", "params",
-                                      "tolerance", "seed"), "[device]")
+                                      "tolerance", "seed", "clock", "service_time"),
+                        "[device]")
         try:
             spec.mode = self.get(table, path, "mode", str, "in-process")
             if spec.mode not in ("in-process", "external"):
@@ -663,8 +664,27 @@ class _Parser:
                 self.mistake(path + ("seed",), f"seed = {spec.seed} is negative", "a seed is >= 0")
         except _Skip:
             pass
+        try:
+            spec.clock = self.get(table, path, "clock", str, None)
+            if spec.clock is not None and spec.clock not in ("virtual", "wall"):
+                self.mistake(path + ("clock",), f"unknown clock {spec.clock!r}",
+                             _suggest(spec.clock, ["virtual", "wall"]))
+                spec.clock = None
+            elif spec.clock == "virtual" and spec.mode == "external":
+                self.mistake(path + ("clock",), "clock = \"virtual\" needs an in-process "
+                             "device; an external device runs on the wall clock",
+                             "remove it, or use mode = \"in-process\"")
+                spec.clock = None
+        except _Skip:
+            pass
+        try:
+            spec.service_time_s = self.duration(table, path, "service_time", None,
+                                                maximum=1.0, limit="the longest service time")
+        except _Skip:
+            pass
         if spec.mode == "external":
-            for key in ("injectors", "injector", "timing", "params", "tolerance", "seed"):
+            for key in ("injectors", "injector", "timing", "params", "tolerance", "seed",
+                        "service_time"):
                 if key in table:
                     self.mistake(path + (key,), f"`{key}` has no effect on an external device",
                                  "remove it, or use mode = \"in-process\"")
@@ -724,6 +744,13 @@ class _Parser:
             step = None
         if step is not None and only_on:
             step.only_on = only_on
+        only_clock = raw.get("clock")
+        if only_clock is not None and only_clock not in ("virtual", "wall"):
+            self.mistake(path + ("clock",), f"unknown clock {only_clock!r} (the step runs "
+                         "only on this clock)", _suggest(str(only_clock), ["virtual", "wall"])
+                         or '`clock = "virtual"`')
+        elif step is not None and only_clock is not None:
+            step.only_clock = only_clock
         # Later steps may refer to this one's single reply by its label.
         if label and (kind == "raw" or (kind == "inject" and raw.get("repeat", 1) == 1)):
             if label in self.ref_labels:

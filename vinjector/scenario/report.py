@@ -29,6 +29,8 @@ class ScenarioReport:
     outcomes: list[Outcome] = field(default_factory=list)
     error: str | None = None  # the run could not finish (device did not start, ...)
     duration_s: float = 0.0
+    wall_duration_s: float = 0.0
+    clock: str = "wall"
     commands_sent: int = 0
     results_received: int = 0
 
@@ -80,7 +82,9 @@ def _summary(report: ScenarioReport) -> str:
                + (f" ({skipped} step{'s' if skipped > 1 else ''} skipped on this interface)"
                   if skipped else "")
                + f", {report.commands_sent} commands, {report.results_received} results, "
-               f"{report.duration_s:.1f} s")
+               f"{report.duration_s:.1f} s" + (
+                   f" of virtual time in {report.wall_duration_s:.1f} s"
+                   if report.clock == "virtual" else ""))
     if report.error:
         summary += f"\n{report.name}: ERROR: {report.error}"
     failed = [o for o in report.outcomes if not o.passed and o.detail]

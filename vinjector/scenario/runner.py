@@ -19,6 +19,9 @@ from typing import Any, Callable
 
 import can
 
+from vinjector.clock import CLOCKS, VirtualClock
+from vinjector.virtual_bus import VirtualTimeBus
+
 from vinjector.scenario import dbc as names
 from vinjector.scenario.link import Link, Pending, Wire
 from vinjector.scenario.model import (
@@ -43,6 +46,10 @@ from vinjector.scenario.parse import physical_choices
 from vinjector.scenario.report import Outcome, ScenarioReport
 
 _channel_ids = itertools.count()
+# In-process runs default to virtual time: what CI needs is the same verdict on every run,
+# whatever else the runner's machine is doing (docs/virtual-time.md); `--clock wall` or
+# `[device] clock = "wall"` gives the host's clock.
+DEFAULT_CLOCK = "virtual"
 
 
 class _Progress:
@@ -71,11 +78,14 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def _in_process_device(scenario: Scenario, interface: str, channel: str, db, recorder):
-    """Start a ``vinjector.device.Device`` as the scenario's ``[device]`` asks."""
+def _in_process_device(scenario: Scenario, interface: str, channel: str, db, recorder,
+                       clock=None):
+    """Start a ``vinjector.device.Device`` as the scenario's ``[device]`` asks, on the
+    DBC the runner checks against."""
     from vinjector.scenario.device import start_device
 
-    device = start_device(scenario.device, interface, channel, recorder)
+    device = start_device(scenario.device, interface, channel, recorder,
+                          dbc=names.dbc_path_of(db), clock=clock)
     try:
         yield device
     finally:
@@ -83,7 +93,10 @@ def _in_process_device(scenario: Scenario, interface: str, channel: str, db, rec
 
 
 def interface_name(bus: can.BusABC) -> str | None:
-    """python-can's name of the interface a bus belongs to (``"virtual"``, ...)."""
+    """python-can's name of the interface a bus belongs to (``"virtual"``, ...); the
+    in-process bus on virtual time is ``"virtual"`` too."""
+    if isinstance(bus, VirtualTimeBus):
+        return "virtual"
     cls = type(bus)
     for name, (module, class_name) in can.interfaces.BACKENDS.items():
         if class_name == cls.__name__ and cls.__module__.startswith(module):
@@ -172,8 +185,12 @@ class Runner:
         self.commands_sent = 0
         self.replies: dict[str, Pending] = {}  # label -> the single reply of that step
         self.result_sigs = names.result_signals(wire.db)
+        self.clock = link.ecu.clock       # every wait and time below is on it
 
     # -- helpers ---------------------------------------------------------------------
+
+    def sleep_until(self, target: float) -> None:
+        self.clock.sleep_until(target)
 
     def lost_after(self, signals: dict[str, float]) -> float:
         return self.s.defaults.deadline_s + signals.get("StartDelay", 0.0) * 1e-6
@@ -211,7 +228,7 @@ class Runner:
         expect = tally.expect
         prefix = f"{what}: " if what else ""
         n = tally.n
-        elapsed = time.perf_counter() - t_step if t_step else 0.0
+        elapsed = self.clock.now_s() - t_step if t_step else 0.0
         got = f"{tally.answered}/{n}"
         if tally.latency_max is not None:
             got += f", max {tally.latency_max * 1e3:.1f} ms"
@@ -308,7 +325,7 @@ class Runner:
         (``tallies[p.group]``) and forget them; with ``everything``, wait for the rest."""
         if everything:
             self.wait(list(inflight))
-        now = time.perf_counter()
+        now = self.clock.now_s()
         while inflight:
             p = inflight[0]
             if not everything and not p.answered and now <= p.t_sent + p.lost_after:
@@ -320,7 +337,8 @@ class Runner:
     # -- steps -----------------------------------------------------------------------
 
     def run(self) -> ScenarioReport:
-        t0 = time.perf_counter()
+        t0 = self.clock.now_s()
+        wall0 = time.perf_counter()
         # The frame log must reach back over the longest window a step looks at.
         windows = [getattr(st, name, 0.0) or 0.0 for st in self.s.steps
                    for name in ("during_s", "within_s")]
@@ -333,6 +351,11 @@ class Runner:
                         step.title, "only on " + ", ".join(step.only_on), "-",
                         f"skipped on {self.interface or 'this bus'}", True, step.line,
                         skipped=True))
+                elif step.only_clock and step.only_clock != self.clock.name:
+                    self.report.outcomes.append(Outcome(
+                        step.title, f"only in {step.only_clock} time", "-",
+                        f"skipped on the {self.clock.name} clock", True, step.line,
+                        skipped=True))
                 else:
                     getattr(self, "do_" + step.kind)(step)
                 self.progress.update()
@@ -342,14 +365,16 @@ class Runner:
         finally:
             with contextlib.suppress(Exception):
                 self.link.ecu.stop_engine_state()
-            self.report.duration_s = time.perf_counter() - t0
+            self.report.duration_s = self.clock.now_s() - t0
+            self.report.wall_duration_s = time.perf_counter() - wall0
+            self.report.clock = self.clock.name
             self.report.commands_sent = self.commands_sent
             self.report.results_received = self.link.results_count
         return self.report
 
     def final_checks(self) -> None:
         """Results that came for no outstanding command (duplicates, late ones, strays)."""
-        time.sleep(0.05)
+        self.clock.sleep(0.05)
         stray = list(self.link.unmatched)
         got = f"{len(stray)} results" if stray else "none"
         detail = f"first: {_signals_text(stray[0].signals)}" if stray else ""
@@ -363,14 +388,14 @@ class Runner:
 
     def do_engine_state(self, step: EngineStateStep) -> None:
         self.link.set_engine_state(step.signals, step.cycle_s, step.cyclic)
-        time.sleep(step.settle_s)
+        self.clock.sleep(step.settle_s)
 
     def do_inject(self, step: InjectStep) -> None:
-        t = time.perf_counter()
+        t = self.clock.now_s()
         pend = []
         for k in range(step.repeat):
             if k and step.interval_s:
-                _sleep_until(t + k * step.interval_s)
+                self.sleep_until(t + k * step.interval_s)
             tag = f"#{k + 1}" if step.repeat > 1 else ""
             pend.append(self.command(step.signals, tag))
         self.wait(pend)
@@ -381,15 +406,15 @@ class Runner:
     def do_engine_cycle(self, step: EngineCycleStep) -> None:
         if step.set_engine_speed and self.link.engine_running:
             self.link.set_engine_state({"EngineSpeed": step.speed_rpm}, None)
-            time.sleep(self.s.defaults.settle_s)
+            self.clock.sleep(self.s.defaults.settle_s)
         slot_s = 120.0 / step.speed_rpm / len(step.firing_order)
-        t0 = time.perf_counter()
+        t0 = self.clock.now_s()
         tallies = [self.tally(step.expect.merged(pulse.expect)) for pulse in step.pattern]
         inflight: collections.deque[Pending] = collections.deque()
         k = 0
         for cycle in range(step.cycles):
             for cyl in step.firing_order:
-                _sleep_until(t0 + k * slot_s)
+                self.sleep_until(t0 + k * slot_s)
                 k += 1
                 start = step.start_delay_us
                 prev_end = None
@@ -410,7 +435,7 @@ class Runner:
             self.report_tally(step, tally, self.pulse_name(pulse.signals), t0)
 
     def do_sweep(self, step: SweepStep) -> None:
-        t0 = time.perf_counter()
+        t0 = self.clock.now_s()
         pend = []
         unit = {s.name: s for s in self.wire.by_name[step.message].signals}[step.signal].unit
         for k, value in enumerate(step.values):
@@ -420,8 +445,12 @@ class Runner:
                     raise RuntimeError("a sweep over an engine-state signal needs an "
                                        "engine_state step before it")
                 self.link.set_engine_state({step.signal: value}, None)
-                time.sleep(step.settle_s)
+                self.clock.sleep(step.settle_s)
             else:
+                if k:
+                    # each point from an injector at rest (back to back, the next pulse
+                    # would start while the needle of the last one still settles)
+                    self.clock.sleep(step.settle_s)
                 sig[step.signal] = value
             p = self.command(sig, f"{step.signal} = {_fmt(value)} {unit or ''}".strip(), k)
             self.wait([p])
@@ -437,14 +466,14 @@ class Runner:
                      step.trend_lines.get(field), detail)
 
     def do_wait(self, step: WaitStep) -> None:
-        time.sleep(step.duration_s)
+        self.clock.sleep(step.duration_s)
 
     def do_fault(self, step: FaultStep) -> None:
         self.link.send_message(names.FAULT, step.signals)
-        time.sleep(step.settle_s)
+        self.clock.sleep(step.settle_s)
 
     def do_raw(self, step: RawStep) -> None:
-        t = time.perf_counter()
+        t = self.clock.now_s()
         if step.expect.reply:
             p = self.link.send_spoilt(step, True, step.label, self.lost_after(step.signals))
             if p is None:
@@ -460,7 +489,7 @@ class Runner:
             self.link.send_spoilt(step, False, step.label, 0.0)
             self.progress.update()
             window = step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
-            time.sleep(window)
+            self.clock.sleep(window)
             # Nothing else is outstanding between steps, so any result now is a reply.
             new = self.link.results_since(before)
             detail = f"first: {_signals_text(new[0].signals)}" if new else ""
@@ -470,7 +499,7 @@ class Runner:
             del self.link.unmatched[:]  # accounted for here
 
     def do_stream(self, step: StreamStep) -> None:
-        t0 = time.perf_counter()
+        t0 = self.clock.now_s()
         tallies = [self.tally(step.expect)]
         inflight: collections.deque[Pending] = collections.deque()
         first_sent = last_sent = 0.0
@@ -479,9 +508,9 @@ class Runner:
         late_sends = 0
         for k in range(step.count):
             target = t0 + k * period
-            now = time.perf_counter()
+            now = self.clock.now_s()
             if now < target:
-                _sleep_until(target)
+                self.sleep_until(target)
             elif now - target > 0.005:
                 late_sends += 1
             sig = dict(step.signals)
@@ -502,7 +531,7 @@ class Runner:
 
     def do_expect_message(self, step: ExpectMessageStep) -> None:
         frame_id = self.wire.by_name[step.message].frame_id
-        t = time.perf_counter()
+        t = self.clock.now_s()
         f = self.link.next_frame(frame_id, t, step.within_s)
         if f is None:
             self.add(step, f"{step.message} within {_ms(step.within_s)}", "a frame", "none",
@@ -521,8 +550,8 @@ class Runner:
                          m.format(v), m.check(v), e.line)
 
     def do_count_frames(self, step: CountFramesStep) -> None:
-        t = time.perf_counter()
-        time.sleep(step.during_s)
+        t = self.clock.now_s()
+        self.clock.sleep(step.during_s)
         frames = self.link.frames_since(t, step.frame_id)
         frames = [f for f in frames if f[0] <= t + step.during_s]
         what = step.message or f"ID {step.frame_id:#x}"
@@ -551,29 +580,44 @@ def _trend_ok(vals: list[float], direction: str) -> bool:
     }[direction]
 
 
-def _sleep_until(target: float) -> None:
-    # Plain sleeps, no spinning: the device may share this process (and its GIL).
-    while True:
-        delay = target - time.perf_counter()
-        if delay <= 0:
-            return
-        time.sleep(delay)
+def scenario_clock(scenario: Scenario, clock: str | None = None,
+                   interface: str | None = None) -> str:
+    """The clock a run of ``scenario`` uses: ``clock`` (the command line's), else the
+    file's ``[device] clock``, else virtual for an in-process device on the in-process bus
+    and wall otherwise. Raises ``ValueError`` for virtual time where it cannot be."""
+    external = scenario.device.mode == "external"
+    on_real_bus = external or interface not in (None, "virtual")
+    chosen = clock or scenario.device.clock
+    if chosen is None:
+        return "wall" if on_real_bus else DEFAULT_CLOCK
+    if chosen not in CLOCKS:
+        raise ValueError(f"clock {chosen!r} is not one of: {', '.join(CLOCKS)}")
+    if chosen == "virtual" and on_real_bus:
+        where = ("an external device" if external else f"interface {interface!r}")
+        raise ValueError(f"clock 'virtual' works only with an in-process device on the "
+                         f"in-process bus; {where} runs on the wall clock")
+    return chosen
 
 
 def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
                  channel: str | None = None, recorder=None, progress: bool = False,
-                 bus_factory: Callable[..., can.BusABC] | None = None) -> ScenarioReport:
+                 bus_factory: Callable[..., can.BusABC] | None = None,
+                 clock: str | None = None) -> ScenarioReport:
     """Run ``scenario`` and return its report (never raises for a failed expectation).
 
     In-process devices go on a private ``virtual`` channel unless ``interface``/``channel``
     are given; an ``external`` device is reached through ``interface``/``channel`` or
     python-can's own configuration. ``recorder`` (a ``vinjector.log`` recorder) is handed
-    to an in-process device, or gets the runner's frames for an external one.
+    to an in-process device, or gets the runner's frames for an external one. ``clock``:
+    ``"virtual"`` or ``"wall"`` (None: ``scenario_clock``'s choice; virtual time for an
+    in-process device, see docs/virtual-time.md); a ``ValueError`` for virtual time on a
+    real bus or with an external device.
     """
     if db is None:
         db = names.load_database()
     wire = Wire(db)
     external = scenario.device.mode == "external"
+    clock_name = scenario_clock(scenario, clock, interface)
     kwargs: dict[str, Any] = {}
     if interface is not None:
         kwargs["interface"] = interface
@@ -588,10 +632,15 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
     bar = _Progress(scenario, progress)
     with contextlib.ExitStack() as stack:
         try:
+            virtual = VirtualClock() if clock_name == "virtual" else None
             if not external:
                 stack.enter_context(_in_process_device(
-                    scenario, kwargs.get("interface"), kwargs.get("channel"), db, recorder))
-            bus = bus_factory(**kwargs)
+                    scenario, kwargs.get("interface"), kwargs.get("channel"), db, recorder,
+                    virtual))
+            if virtual is not None:
+                bus = VirtualTimeBus(kwargs["channel"], clock=virtual)
+            else:
+                bus = bus_factory(**kwargs)
             stack.callback(bus.shutdown)
         except Exception as exc:  # noqa: BLE001 - the report says why nothing ran
             report.error = f"could not start: {type(exc).__name__}: {exc}"

@@ -37,6 +37,7 @@ from typing import Any, Callable
 import can
 
 from vinjector.bus import bus_config, open_bus
+from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     ENGINE_STATE,
     FAULT_CONTROL,
@@ -155,17 +156,27 @@ class EcuClient:
     python-can's configuration as defaults (nothing configured: the in-process ``virtual``
     bus, channel ``"vinjector"``, which is also the device's default). ``dbc`` as for the
     device. ``start()`` starts the receiver thread (the context manager does it).
+
+    ``clock``: None (the bus's: a ``VirtualTimeBus`` brings its virtual clock, any other
+    bus the wall clock), ``"wall"``, ``"virtual"`` (the in-process channel's virtual
+    clock, shared with a ``Device(clock="virtual")`` on the same channel) or a
+    ``VirtualClock``. In virtual time there is no receiver thread: frames arrive as events
+    of the clock, and every wait (``await_result``, ``await_status``, ``wait_for``,
+    ``sleep``) runs the simulation forward in simulated time, on the calling thread.
     """
 
     def __init__(self, *, bus: can.BusABC | None = None, interface: str | None = None,
                  channel: Any = None, bus_kwargs: dict[str, Any] | None = None,
                  dbc: Any = None, codec: Codec | None = None,
-                 keep_results: int = 100_000) -> None:
+                 keep_results: int = 100_000, clock: Any = None) -> None:
         self.codec = codec if codec is not None else Codec(dbc)
-        self._bus_given = bus
+        bus, self.clock, opened = bus_on_clock(bus, interface, channel, clock)
+        self.virtual = self.clock.virtual
+        self._bus_given = None if opened else bus
         self.bus_config = (bus_config(interface, channel, **(bus_kwargs or {}))
                            if bus is None else {})
         self.bus = bus
+        self._engine_timer = None
         self._counters = {name: AliveCounter() for name in (INJECTION_CMD, ENGINE_STATE,
                                                             FAULT_CONTROL)}
         device_tx = tuple(n for n in (RESULT, RESULT2, STATUS, STATUS2, STATUS3)
@@ -214,6 +225,9 @@ class EcuClient:
     def start(self) -> "EcuClient":
         if self.bus is None:
             self.bus = open_bus(**self.bus_config)
+        if self.virtual:
+            self.bus.set_listener(self._on_message)
+            return self
         if self._rx_thread is None:
             self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-ecu-rx",
                                                daemon=True)
@@ -224,6 +238,8 @@ class EcuClient:
         """Stop the cyclic engine state and the receiver; shut the bus down if the client
         opened it."""
         self.stop_engine_state()
+        if self.virtual and self.bus is not None:
+            self.bus.set_listener(None)
         self._rx_stop.set()
         if self._rx_thread is not None:
             self._rx_thread.join(2.0)
@@ -291,7 +307,12 @@ class EcuClient:
         self._engine_signals = self._engine_state_signals(
             rail_pressure_bar, engine_speed_rpm, fuel_temperature_c, supply_voltage_v)
         self.send_signals(ENGINE_STATE, self._engine_signals)
-        if self._engine_thread is not None:
+        if self._engine_thread is not None or self._engine_timer is not None:
+            return
+        if self.virtual:
+            self._engine_timer = self.clock.call_every(
+                period_s, lambda: self.send_signals(ENGINE_STATE, dict(self._engine_signals)),
+                start_s=self.clock.now_s() + period_s)
             return
         self._engine_stop.clear()
 
@@ -333,14 +354,17 @@ class EcuClient:
 
     @property
     def engine_state_running(self) -> bool:
-        """Whether the cyclic ``ECU_EngineState`` thread is sending."""
-        return self._engine_thread is not None
+        """Whether the cyclic ``ECU_EngineState`` is being sent."""
+        return self._engine_thread is not None or self._engine_timer is not None
 
     def next_counter(self, message: str) -> int:
         """The alive counter the next frame of ``message`` (an ECU-side message) will carry."""
         return self._counters[message].peek()
 
     def stop_engine_state(self) -> None:
+        if self._engine_timer is not None:
+            self._engine_timer.cancel()
+            self._engine_timer = None
         self._engine_stop.set()
         if self._engine_thread is not None:
             self._engine_thread.join(1.0)
@@ -362,7 +386,7 @@ class EcuClient:
             data = send()
             raw = self.codec.raw(INJECTION_CMD, data)
             handle = PendingCommand(counter=raw["Counter"], signals=signals,
-                                    sent_time=time.perf_counter(), data=data,
+                                    sent_time=self.clock.now_s(), data=data,
                                     cylinder=raw["Cylinder"], pulse_type=raw["PulseType"])
             self._pending.append(handle)
         return handle
@@ -413,7 +437,7 @@ class EcuClient:
             "CoilTemperature": "NO_OVERRIDE" if coil_temperature_c is None
             else coil_temperature_c})
         if settle_s:
-            time.sleep(settle_s)
+            self.clock.sleep(settle_s)
         return data
 
     def clear_faults(self) -> bytes:
@@ -433,7 +457,11 @@ class EcuClient:
             if not matches:
                 raise ValueError(f"no command with counter {handle} is waiting")
             handle = matches[0]
-        if not handle.event.wait(timeout):
+        if self.virtual:
+            arrived = self.clock.wait_for(handle.event.is_set, timeout)
+        else:
+            arrived = handle.event.wait(timeout)
+        if not arrived:
             with self._lock:
                 if handle in self._pending:
                     self._pending.remove(handle)
@@ -446,7 +474,8 @@ class EcuClient:
                      ) -> DeviceStatusReport:
         """The next status pair received after this call (matching ``predicate`` if given).
         Raises ``TimeoutError``."""
-        deadline = time.perf_counter() + timeout
+        clock = self.clock
+        deadline = clock.now_s() + timeout
         with self._lock:
             seen = self._status_count
             while True:
@@ -455,10 +484,13 @@ class EcuClient:
                     if predicate is None or predicate(report):
                         return report
                 seen = self._status_count
-                left = deadline - time.perf_counter()
+                left = deadline - clock.now_s()
                 if left <= 0:
                     raise TimeoutError(f"no matching VINJ_Status within {timeout:g} s")
-                self._lock.wait(left)
+                if self.virtual:
+                    clock.wait_for(lambda: self._status_count != seen, left)
+                else:
+                    self._lock.wait(left)
 
     @property
     def latest_status(self) -> DeviceStatusReport | None:
@@ -466,6 +498,8 @@ class EcuClient:
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
         """Wait until ``predicate()`` (checked whenever a frame arrives) is true."""
+        if self.virtual:
+            return self.clock.wait_for(predicate, timeout)
         deadline = time.perf_counter() + timeout
         with self._lock:
             while not predicate():
@@ -474,6 +508,11 @@ class EcuClient:
                     return False
                 self._lock.wait(min(left, 0.05))
         return True
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` pass on the client's clock (in virtual time: simulated, with
+        everything due in them happening; ``time.sleep`` would not advance it)."""
+        self.clock.sleep(seconds)
 
     def _rx_loop(self) -> None:
         while not self._rx_stop.is_set():
@@ -484,32 +523,35 @@ class EcuClient:
                     return
                 time.sleep(0.01)
                 continue
-            if msg is None:
-                continue
-            now = time.perf_counter()
-            if self.on_frame is not None:
-                self.on_frame(msg)
-            name = self._rx_names.get(msg.arbitration_id)
-            if name is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-                continue        # our own frames echoed (udp_multicast) and others
-            self.frames_received += 1
-            data = bytes(msg.data)
-            try:
-                values = self.codec.decode(name, data)
-            except WireError as exc:
-                with self._lock:
-                    self.e2e_errors.append(str(exc))
-                continue
-            if self._checkers[name].check(values["Counter"]) is CounterStatus.BAD_COUNTER:
-                with self._lock:
-                    self.e2e_errors.append(f"{name}.Counter = {values['Counter']} after "
-                                           f"{self._checkers[name].last}")
+            if msg is not None:
+                self._on_message(msg)
+
+    def _on_message(self, msg: can.Message) -> None:
+        """One frame received (on the receiver thread, or as a virtual-time event)."""
+        now = self.clock.now_s()
+        if self.on_frame is not None:
+            self.on_frame(msg)
+        name = self._rx_names.get(msg.arbitration_id)
+        if name is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return          # our own frames echoed (udp_multicast) and others
+        self.frames_received += 1
+        data = bytes(msg.data)
+        try:
+            values = self.codec.decode(name, data)
+        except WireError as exc:
             with self._lock:
-                if name in (RESULT, RESULT2):
-                    self._on_result_part(name, values, now)
-                else:
-                    self._on_status_part(name, values, now)
-                self._lock.notify_all()
+                self.e2e_errors.append(str(exc))
+            return
+        if self._checkers[name].check(values["Counter"]) is CounterStatus.BAD_COUNTER:
+            with self._lock:
+                self.e2e_errors.append(f"{name}.Counter = {values['Counter']} after "
+                                       f"{self._checkers[name].last}")
+        with self._lock:
+            if name in (RESULT, RESULT2):
+                self._on_result_part(name, values, now)
+            else:
+                self._on_status_part(name, values, now)
+            self._lock.notify_all()
 
     def _on_result_part(self, name: str, values: dict[str, Any], now: float) -> None:
         other = RESULT2 if name == RESULT else RESULT

@@ -31,6 +31,7 @@ from vinjector.wire.codec import (
     Status,
     TimingMode,
     WireError,
+    dbc_path_of,
     default_dbc_path,
     load_database,
 )
@@ -77,6 +78,7 @@ __all__ = [
     "crc8_sae_j1850",
     "crc_start",
     "e2e_crc",
+    "dbc_path_of",
     "default_dbc_path",
     "load_database",
     "next_counter",

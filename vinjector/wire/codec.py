@@ -139,7 +139,20 @@ def default_dbc_path() -> str:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str, mtime_ns: int) -> cantools.database.can.Database:
-    return cantools.database.load_file(path, database_format="dbc", strict=True)
+    db = cantools.database.load_file(path, database_format="dbc", strict=True)
+    _DBC_PATHS[id(db)] = (db, path)
+    return db
+
+
+# The file each database came from (kept with the database, so an id is never reused).
+_DBC_PATHS: dict[int, tuple[cantools.database.can.Database, str]] = {}
+
+
+def dbc_path_of(db: cantools.database.can.Database | None) -> str | None:
+    """The file ``load_database`` read ``db`` from (None: not read by it, or no ``db``):
+    so that a device started for a database checks frames against the same file."""
+    entry = _DBC_PATHS.get(id(db)) if db is not None else None
+    return entry[1] if entry is not None and entry[0] is db else None
 
 
 def load_database(path: str | os.PathLike | None = None) -> cantools.database.can.Database:

@@ -1,0 +1,137 @@
+"""An in-process CAN bus on virtual time (``vinjector.clock.VirtualClock``).
+
+Like python-can's ``virtual`` interface, every endpoint on a channel receives what the
+others send; unlike it, a frame is not handed over through a queue that another thread
+polls, but delivered by an event of the channel's clock at the sending time: the device
+and the ECU side run on one thread, in one order of events, whatever the machine's load.
+
+Endpoints are python-can buses (``can.BusABC``): ``send`` and ``recv`` work as usual, and
+``recv(timeout)`` advances virtual time while it waits, so ECU code written against
+python-can runs on it unchanged (from one thread: no ``can.Notifier``). The device and
+``EcuClient`` register a listener instead of polling (``set_listener``). Delivery takes no
+time (as on python-can's virtual bus); arbitration and bit timing are not modelled.
+"""
+
+from __future__ import annotations
+
+import collections
+import weakref
+from typing import Any, Callable
+
+import can
+
+from vinjector.bus import bus_config
+from vinjector.clock import VirtualClock, WallClock, make_clock
+
+_CHANNEL_CLOCKS: "weakref.WeakValueDictionary[Any, VirtualClock]" = weakref.WeakValueDictionary()
+
+
+def channel_clock(channel: Any) -> VirtualClock:
+    """The virtual clock of an in-process channel: made by the first endpoint that asks,
+    shared by all that ask while it lives (so a device and an ECU opened on the same
+    channel with ``clock="virtual"`` share one time)."""
+    clock = _CHANNEL_CLOCKS.get(channel)
+    if clock is None:
+        clock = VirtualClock()
+        _CHANNEL_CLOCKS[channel] = clock
+    return clock
+
+
+class VirtualTimeBus(can.BusABC):
+    """One endpoint on ``channel`` of ``clock`` (default: the channel's shared clock)."""
+
+    def __init__(self, channel: Any = "vinjector", clock: VirtualClock | None = None,
+                 receive_own_messages: bool = False, **kwargs: Any) -> None:
+        self.clock = clock if clock is not None else channel_clock(channel)
+        if clock is not None and channel not in _CHANNEL_CLOCKS:
+            _CHANNEL_CLOCKS[channel] = clock
+        self.channel = channel
+        self.channel_info = f"virtual-time channel {channel!r}"
+        self.receive_own_messages = bool(receive_own_messages)
+        self._queue: collections.deque[can.Message] = collections.deque()
+        self._listener: Callable[[can.Message], None] | None = None
+        self._open = True
+        self._peers = self.clock.channels.setdefault(channel, [])
+        self._peers.append(self)
+        super().__init__(channel=channel, **kwargs)
+
+    def set_listener(self, listener: Callable[[can.Message], None] | None) -> None:
+        """Have every frame delivered by calling ``listener(msg)`` (in the delivery event)
+        instead of queueing it for ``recv``; None: queue again."""
+        self._listener = listener
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        clock = self.clock
+        stamp = clock.time_s()
+        for peer in self._peers:
+            if peer is self and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=stamp, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
+                data=bytes(msg.data), is_fd=msg.is_fd, is_rx=peer is not self,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator, check=False)
+            clock.call_soon(peer._deliver, copy)
+
+    def _deliver(self, msg: can.Message) -> None:
+        if not self._open:
+            return
+        listener = self._listener
+        if listener is not None:
+            listener(msg)
+        else:
+            self._queue.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        queue = self._queue
+        if not queue:
+            if timeout is None:
+                self.clock.run_until(None, lambda: bool(queue))
+            elif timeout > 0:
+                self.clock.wait_for(lambda: bool(queue), timeout)
+            else:
+                self.clock.run_due()
+        if queue:
+            return queue.popleft(), False
+        return None, False
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            try:
+                self._peers.remove(self)
+            except ValueError:  # pragma: no cover
+                pass
+        super().shutdown()
+
+
+def bus_on_clock(bus: can.BusABC | None, interface: str | None, channel: Any,
+                 clock: Any) -> tuple[can.BusABC | None, "WallClock | VirtualClock", bool]:
+    """``(bus, clock, opened)`` for a device's or an ECU client's arguments: ``clock``
+    None/"wall" keeps ``bus`` (None: the caller opens one from interface/channel);
+    "virtual" or a ``VirtualClock`` opens a ``VirtualTimeBus`` on the in-process channel
+    (``opened`` True: the caller shuts it down), sharing the channel's clock; a
+    ``VirtualTimeBus`` given brings its clock. Virtual time on any other interface is a
+    ValueError: a real bus runs on the wall clock."""
+    if isinstance(bus, VirtualTimeBus):
+        if clock not in (None, "virtual", bus.clock):
+            raise ValueError(f"clock = {clock!r}: the bus given runs on its own virtual "
+                             "clock; pass clock=None or that clock")
+        return bus, bus.clock, False
+    if not (clock == "virtual" or isinstance(clock, VirtualClock)):
+        return bus, make_clock(clock), False
+    if bus is not None:
+        raise ValueError(f"clock = 'virtual' needs the in-process bus; the bus given is "
+                         f"{type(bus).__name__}, which runs on the wall clock")
+    config = bus_config(interface, channel)
+    if config.get("interface") != "virtual":
+        raise ValueError(f"clock = 'virtual' works only on the in-process bus (interface "
+                         f"'virtual'); interface {config.get('interface')!r} runs on the "
+                         "wall clock")
+    name = config.get("channel", "vinjector")
+    shared = clock if isinstance(clock, VirtualClock) else channel_clock(name)
+    return VirtualTimeBus(name, clock=shared), shared, True
