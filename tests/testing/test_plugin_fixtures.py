@@ -115,3 +115,50 @@ def test_the_injector_option_sets_the_default(pytester):
     assert result.ret != 0
     result.stderr.fnmatch_lines(["*--vinjector-injector diesel: unknown injector preset; "
                                  "the presets are: paper, heavy-duty, passenger-car*"])
+
+
+CLOCK_TESTS = """
+import pytest
+from vinjector.wire import Status
+
+def test_default_is_virtual_time(vinjector_device, ecu, vinjector_clock):
+    assert vinjector_clock == "virtual" and vinjector_device.clock is ecu.clock
+    ecu.send_engine_state(800)
+    t0 = ecu.clock.now_s()
+    ecu.sleep(60.0)                               # a minute of simulated time, at once
+    assert ecu.clock.now_s() - t0 == pytest.approx(60.0, abs=1e-9)
+    assert ecu.inject(1, "MAIN", 700).status == Status.OK
+    status = ecu.await_status(timeout=0.2)
+    assert status.shots_simulated == 1
+
+@pytest.mark.vinjector(clock="wall")
+def test_marker_asks_for_the_wall_clock(vinjector_device, ecu, vinjector_clock):
+    assert vinjector_clock == "wall" and not vinjector_device.virtual and not ecu.virtual
+    ecu.send_engine_state(800)
+    assert ecu.inject(1, "MAIN", 700).status == Status.OK
+"""
+
+
+def test_fixtures_run_in_virtual_time_unless_asked(pytester):
+    pytester.makepyfile(CLOCK_TESTS)
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)
+
+
+def test_the_clock_option_sets_the_default(pytester):
+    pytester.makepyfile("""
+def test_wall(vinjector_device, ecu, vinjector_clock):
+    assert vinjector_clock == "wall" and not vinjector_device.virtual
+""")
+    result = pytester.runpytest("--vinjector-clock", "wall", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1)
+
+
+def test_virtual_time_on_a_real_bus_is_a_usage_error(pytester):
+    pytester.makepyfile("def test_x(ecu):\n    pass\n")
+    result = pytester.runpytest("--vinjector-clock", "virtual", "--vinjector-interface",
+                                "socketcan", "--vinjector-channel", "vcan0",
+                                "-p", "no:cacheprovider")
+    assert result.ret == pytest.ExitCode.USAGE_ERROR
+    result.stderr.fnmatch_lines(["*--vinjector-clock virtual works only with the in-process "
+                                 "device*interface 'socketcan' runs on the wall clock*"])

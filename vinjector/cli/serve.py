@@ -18,6 +18,7 @@ import time
 import uuid
 from typing import Any
 
+from vinjector.clock import CLOCKS
 from vinjector.errors import UsageError
 from vinjector.units import parse_duration_s, parse_fraction
 
@@ -95,6 +96,10 @@ def add_subparser(subparsers) -> None:
                    help="run a built-in ECU against the device on a private virtual bus, "
                         "print the results and exit")
     p.add_argument("--json", action="store_true", help="with --demo: print JSON, not a table")
+    p.add_argument("--clock", choices=CLOCKS, default=None,
+                   help="with --demo: virtual (default: simulated time, the same answers on "
+                        "every run, faster than real time) or wall; a device serving a bus "
+                        "runs on the wall clock")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     p.set_defaults(func=run)
 
@@ -137,6 +142,10 @@ def run(args) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.json and not args.demo:
         raise UsageError("--json goes with --demo")
+    if args.clock == "virtual" and not args.demo:
+        raise UsageError("--clock virtual goes with --demo: a device serving a bus for other "
+                         "processes runs on the wall clock (virtual time needs every party "
+                         "in this process)")
     from vinjector.device.injectors import base_parameters
 
     base_parameters(args.params, args.injector)   # a bad name or file: exit 2 before any log
@@ -198,8 +207,9 @@ def _run_demo(args) -> int:
 
     recorder = _make_recorder(args)
     try:
-        report = run_demo(recorder=recorder, **{k: v for k, v in _device_kwargs(
-            args, recorder).items() if k != "recorder"})
+        report = run_demo(recorder=recorder, clock=args.clock or "virtual",
+                          **{k: v for k, v in _device_kwargs(args, recorder).items()
+                             if k != "recorder"})
     finally:
         failures = recorder.close()
     if failures:

@@ -7,7 +7,9 @@ shows each with its line. Scenarios that take longer than 10 s (``soak.toml``) g
 ``slow`` marker, so ``-m "not slow"`` leaves them out.
 
 Options: ``--scenario-interface`` / ``--scenario-channel`` put the runner (and in-process
-devices) on a given python-can bus; ``--scenario-dbc`` checks against another DBC.
+devices) on a given python-can bus; ``--scenario-dbc`` checks against another DBC;
+``--scenario-clock virtual|wall`` overrides the clock (default: in-process devices run in
+virtual time, so a scenario's verdict does not depend on the CI machine's load).
 Registered as the ``pytest11`` entry point ``vinjector-scenarios``.
 """
 
@@ -28,6 +30,9 @@ def pytest_addoption(parser) -> None:
                     "virtual bus per in-process device)")
     group.addoption("--scenario-channel", default=None, help="python-can channel, e.g. vcan0")
     group.addoption("--scenario-dbc", default=None, help="DBC for scenario files")
+    group.addoption("--scenario-clock", default=None, choices=("virtual", "wall"),
+                    help="clock of scenario runs (default: the file's [device] clock, else "
+                    "virtual time for in-process devices, the wall clock otherwise)")
 
 
 def _named_on_command_line(config, path: Path) -> bool:
@@ -108,7 +113,8 @@ class ScenarioItem(pytest.Item):
         scenario = load_scenario(self.path, db=db)  # ScenarioError: mistakes, nothing sent
         report = run_scenario(scenario, db=db,
                               interface=config.getoption("scenario_interface"),
-                              channel=config.getoption("scenario_channel"))
+                              channel=config.getoption("scenario_channel"),
+                              clock=config.getoption("scenario_clock"))
         self.user_properties.append(("expectations", len(report.outcomes)))
         self.user_properties.append(("failures", report.failures))
         if not report.passed:

@@ -624,8 +624,12 @@ def run_scenario(scenario: Scenario, *, db=None, interface: str | None = None,
     if channel is not None:
         kwargs["channel"] = channel
     if not external and interface is None:
-        kwargs = {"interface": "virtual",
-                  "channel": channel or f"vinjector-scenario-{os.getpid()}-{next(_channel_ids)}"}
+        # A private channel: on the wall clock one no other run in this process uses; in
+        # virtual time the clock is the run's own, so the name can be the same every run
+        # (it is in every logged frame).
+        private = ("vinjector-scenario" if clock_name == "virtual"
+                   else f"vinjector-scenario-{os.getpid()}-{next(_channel_ids)}")
+        kwargs = {"interface": "virtual", "channel": channel or private}
     if bus_factory is None:
         from vinjector.bus import open_bus as bus_factory  # python-can's config
     report = ScenarioReport(scenario.name, str(scenario.path or ""))

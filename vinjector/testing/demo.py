@@ -4,7 +4,8 @@ A device and an ``EcuClient`` on a private in-process ``virtual`` bus: the ECU s
 engine state cyclically and, at two operating points, the pulses of one firing to each
 cylinder in firing order 1-3-4-2, then one command that breaks the contract on purpose.
 Every command's answer is collected into a report (``run_demo``) that ``format_table``
-prints.
+prints. By default both run in virtual time (``vinjector.clock``): the same table on every
+run and every machine, answer times included; ``clock="wall"`` runs on the host's clock.
 
 The pulses are those an ECU sends a passenger-car injector (the device's default preset):
 at idle a pilot of about 1 mg and a main of about 10 mg at 400 bar; at part load a main of
@@ -39,7 +40,7 @@ def start_delays_us(pulses) -> list[tuple[str, int, int]]:
 
 
 def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
-             **device_kwargs: Any) -> dict[str, Any]:
+             clock: str = "virtual", **device_kwargs: Any) -> dict[str, Any]:
     """Run the demo; returns ``{"rows": [...], "status": {...}, "ok": bool, ...}``."""
     from vinjector.device import Device
     from vinjector.testing.ecu import EcuClient
@@ -48,8 +49,8 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     with Device(interface="virtual", channel=channel, injectors=injectors, timing=timing,
-                recorder=recorder, **device_kwargs) as device, \
-            EcuClient(interface="virtual", channel=channel) as ecu:
+                recorder=recorder, clock=clock, **device_kwargs) as device, \
+            EcuClient(interface="virtual", channel=channel, clock=device.clock) as ecu:
         startup_s = time.perf_counter() - t_start
         first = True
         for point, rail, rpm, pulses in OPERATING_POINTS:
@@ -58,7 +59,7 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
                 first = False
             else:
                 ecu.update_engine_state(rail, rpm)
-            time.sleep(0.03)          # a few engine-state cycles at the new point
+            ecu.sleep(0.03)           # a few engine-state cycles at the new point
             for cyl in FIRING_ORDER[:injectors] if injectors >= 4 else range(1, injectors + 1):
                 sent = []
                 for pulse, et, sd in start_delays_us(pulses):
@@ -85,6 +86,8 @@ def run_demo(injectors: int = 4, timing: str = "realtime", recorder=None,
         "device_results_sent": stats.results_sent,
         "e2e_errors": e2e_errors,
         "timing": timing,
+        "clock": clock,
+        "simulated_s": round(device.clock.now_s(), 6) if clock == "virtual" else None,
         "injectors": injectors,
         "injector": injector,
         "startup_s": round(startup_s, 3),
@@ -127,7 +130,9 @@ def format_table(report: dict[str, Any]) -> str:
                          for i, (x, w) in enumerate(zip(c, widths))).rstrip()
 
     out = [f"vinjector demo: {report['injectors']} injectors ({report.get('injector', '')}), "
-           f"timing {report['timing']}, ECU and device on an in-process virtual CAN bus",
+           f"timing {report['timing']}, ECU and device on an in-process virtual CAN bus"
+           + (", in virtual time" if report.get("clock") == "virtual" else
+              ", on the wall clock"),
            "(start us = StartDelay: from the command's reception to start of energizing)"]
     point = None
     for r in rows:
@@ -149,7 +154,9 @@ def format_table(report: dict[str, Any]) -> str:
             f"VINJ_Status: {st['DeviceState']}, {st['ShotsSimulated']} shots simulated, "
             f"{st['CommandsRejected']} rejected, {st['Overruns']} overload, worst latency "
             f"{st['WorstLatency']} us.",
-            f"Start-up {report['startup_s']:.2f} s, whole demo {report['elapsed_s']:.2f} s. "
+            f"Start-up {report['startup_s']:.2f} s, whole demo {report['elapsed_s']:.2f} s"
+            + (f" ({report['simulated_s']:.3f} s of virtual time). "
+               if report.get("simulated_s") is not None else ". ")
             + ("All answers as expected." if report["ok"] else "UNEXPECTED ANSWERS (see status)."),
             ]
     if report["startup_s"] > 3:
