@@ -192,3 +192,58 @@ def test_the_in_process_device_checks_against_the_runner_s_dbc(tmp_path):
     report = run_scenario(scenario, db=db, recorder=recorder)
     assert report.passed
     assert recorder.metadata_records["vinjector.device"]["dbc"] == str(mine)
+
+
+FLOOD = """\
+    [scenario]
+    name = "flood"
+
+    [device]
+    injectors = 4
+    timing = "immediate"
+
+    [[steps]]
+    kind = "engine_state"
+    RailPressure = "800bar"
+
+    [[steps]]
+    kind = "stream"
+    label = "5000/s for 1 s"
+    rate = 5000
+    duration = "1s"
+    cylinders = [1, 2, 3, 4]
+    PulseType = "MAIN"
+    EnergizingTime = "500us"
+    expect = { Status = { one_of = ["OK", "OVERLOAD"] } }
+"""
+
+
+class _Results(Recorder):
+    def __init__(self) -> None:
+        self.results: list[tuple] = []
+
+    def result(self, record) -> None:
+        self.results.append((record["time_ns"], record["cylinder"], record["status"],
+                             record["quantity_mg"], record["rx_time_ns"]))
+
+
+def test_a_flood_gets_the_same_overload_answers_on_every_run():
+    """5,000 commands/s against a device that serves one per 400 us (2,500/s): the queue
+    grows by one command every 400 us until it holds its limit of 128 waiting (after
+    128 x 0.4 ms = 51.2 ms), and from then on about every second command is answered
+    OVERLOAD, at the same simulated instants on every run."""
+    runs = []
+    for _ in range(2):
+        recorder = _Results()
+        report = run_scenario(_parse(FLOOD), recorder=recorder)
+        assert report.passed, [o for o in report.outcomes if not o.passed]
+        runs.append(recorder.results)
+    assert runs[0] == runs[1]
+    statuses = [r[2] for r in runs[0]]
+    assert len(statuses) == 5000
+    overload = statuses.count("OVERLOAD")
+    # served: 1 s of service at 2,500/s plus what the 100 ms queue still holds at the end
+    assert 2500 - 50 <= statuses.count("OK") <= 2500 + 300 and overload > 2000
+    start_ns = min(r[4] for r in runs[0])           # the stream's first command
+    first_overload_ms = min(r[0] for r in runs[0] if r[2] == "OVERLOAD") / 1e6 - start_ns / 1e6
+    assert 50.8 <= first_overload_ms <= 51.6, first_overload_ms
