@@ -371,7 +371,7 @@ def test_only_on_runs_a_step_on_the_named_interfaces_and_skips_it_elsewhere(tmp_
     assert "skipped on virtual" in skipped[0].got
     assert report.commands_sent == 1
     table = format_table(report)
-    assert "skipped" in table and "1 step skipped on this interface" in table
+    assert "skipped" in table and "1 step skipped on this bus or clock" in table
     junit = tmp_path / "j.xml"
     write_junit([report], junit)
     suite = ET.parse(junit).getroot().find("testsuite")

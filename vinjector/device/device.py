@@ -1021,10 +1021,8 @@ class Device:
             return Status.BAD_FRAME, f"{name} received as a remote frame"
         if flags & FD:
             return Status.BAD_FRAME, f"{name} received as a CAN FD frame (classic CAN only)"
-        if len(data) != spec.length:
-            return Status.BAD_LENGTH, (f"{name} frame has DLC {len(data)}; "
-                                       f"the allowed length is {spec.length}")
         try:
+            self.codec.check_length(spec, data)    # the contract's own words
             self.codec.check_crc(spec, data)
         except WireError as exc:
             return exc.status, str(exc)

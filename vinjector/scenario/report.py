@@ -79,7 +79,7 @@ def _summary(report: ScenarioReport) -> str:
     total = len(report.outcomes) - skipped
     verdict = "PASSED" if report.passed else "FAILED"
     summary = (f"{report.name}: {verdict} — {total - report.failures}/{total} expectations hold"
-               + (f" ({skipped} step{'s' if skipped > 1 else ''} skipped on this interface)"
+               + (f" ({skipped} step{'s' if skipped > 1 else ''} skipped on this bus or clock)"
                   if skipped else "")
                + f", {report.commands_sent} commands, {report.results_received} results, "
                f"{report.duration_s:.1f} s" + (
