@@ -52,8 +52,6 @@ import can
 from vinjector.bus import (
     ERROR,
     EXTENDED,
-    FD,
-    REMOTE,
     FrameIO,
     bus_config,
     frame_of,
@@ -61,6 +59,7 @@ from vinjector.bus import (
     open_bus,
     supports_kernel_filters,
 )
+from vinjector.device.admission import CommandAdmission, check_frame, queue_problem
 from vinjector.device.injectors import (
     fault_is_reported,
     injector_fault,
@@ -84,13 +83,11 @@ from vinjector.wire import (
     AliveCounter,
     Codec,
     CounterChecker,
-    CounterStatus,
     DeviceState,
     FaultType,
     Status,
     TimingMode,
     WireError,
-    next_counter,
 )
 
 log = logging.getLogger("vinjector.device")
@@ -416,15 +413,9 @@ class Device:
                                  if n in self.codec.specs)
         self._id_result = spec(RESULT).frame_id
         self._id_result2 = spec(RESULT2).frame_id
-        # The hot path: commands checked and decoded without a dict, results packed
-        # straight into bytes.
-        cmd = spec(INJECTION_CMD)
-        self._cmd_unpack = cmd.checked_unpacker(
-            ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"))
-        sigs = cmd.signals
-        self._cmd_physical = tuple(None if sigs[n].identity else sigs[n].to_physical
-                                   for n in ("EnergizingTime", "StartDelay"))
-        self._pulse_names = dict(sigs["PulseType"].choices)
+        # The hot path: commands checked and decoded without a dict (admission.py),
+        # results packed straight into bytes.
+        self._pulse_names = dict(spec(INJECTION_CMD).signals["PulseType"].choices)
         self._result_pulse_names = dict(spec(RESULT).signals["PulseType"].choices)
         self._pack_result = spec(RESULT).packer(
             ("Cylinder", "PulseType", "CmdCounter", "Status", "Quantity", "HydraulicDelay"))
@@ -443,6 +434,9 @@ class Device:
         self._reported_at = {"rx_errors": -REPORT_EVERY_S, "frames_lost": -REPORT_EVERY_S}
         self._checkers = {self._id_cmd: CounterChecker(), self._id_engine: CounterChecker(),
                           self._id_fault: CounterChecker()}
+        self._admission = CommandAdmission(self.codec, self.injector_count,
+                                           self.rail_pressure_range_pa,
+                                           self._checkers[self._id_cmd])
         self._tx_counters = {n: AliveCounter() for n in DEVICE_TX_MESSAGES}
         self._send_lock = threading.Lock()
         self._stats_lock = threading.Lock()
@@ -1013,32 +1007,8 @@ class Device:
         except Exception:  # noqa: BLE001
             log.exception("cannot send status")
 
-    def _check_frame(self, frame: tuple, name: str) -> tuple[Status, str] | None:
-        """Length, frame kind, CRC and counter: None if fine, else (status, reason)."""
-        spec = self.codec.spec(name)
-        _fid, data, flags, _ts, _msg = frame
-        if flags & REMOTE:
-            return Status.BAD_FRAME, f"{name} received as a remote frame"
-        if flags & FD:
-            return Status.BAD_FRAME, f"{name} received as a CAN FD frame (classic CAN only)"
-        try:
-            self.codec.check_length(spec, data)    # the contract's own words
-            self.codec.check_crc(spec, data)
-        except WireError as exc:
-            return exc.status, str(exc)
-        return self._check_counter(spec, name, data[1] & 0x0F)
-
-    def _check_counter(self, spec, name: str, counter: int) -> tuple[Status, str] | None:
-        checker = self._checkers[spec.frame_id]
-        previous = checker.last
-        if checker.check(counter) is CounterStatus.BAD_COUNTER:
-            allowed = "0..14" if previous is None else str(next_counter(previous))
-            return Status.BAD_COUNTER, (f"{name}.Counter = {counter} after {previous}; "
-                                        f"the allowed value is {allowed}")
-        return None
-
     def _on_engine_state(self, frame: tuple, now: float) -> None:
-        problem = self._check_frame(frame, ENGINE_STATE)
+        problem = check_frame(self.codec, self._checkers[self._id_engine], frame, ENGINE_STATE)
         if problem is None:
             try:
                 values = self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
@@ -1060,7 +1030,7 @@ class Device:
             self._state = DeviceState.READY
 
     def _on_fault_control(self, frame: tuple) -> None:
-        problem = self._check_frame(frame, FAULT_CONTROL)
+        problem = check_frame(self.codec, self._checkers[self._id_fault], frame, FAULT_CONTROL)
         if problem is None:
             try:
                 values = self.codec.decode(FAULT_CONTROL, frame[1], check_crc=False)
@@ -1091,65 +1061,11 @@ class Device:
                 self._fault_types[index] = kind
         log.info("fault on cylinder %s: %s", cylinder, fault)
 
-    def _admit(self, frame: tuple, engine: EngineState | None):
-        """The checks of one ECU_InjectionCmd frame, in the contract's order: returns
-        ``(problem, values, echo)`` where ``problem`` is None or ``(status, reason)``,
-        ``values`` the decoded ``(cylinder, pulse_raw, energizing_time_us,
-        start_delay_us)`` when the frame decoded, and ``echo`` the raw ``(cylinder,
-        pulse_type, counter, energizing_time, start_delay)`` fields to answer with."""
-        _fid, data, flags, _ts, _msg = frame
-        fast = None if flags & (REMOTE | FD) else self._cmd_unpack(data)
-        if fast is not None:
-            # Length, CRC and every value fine: only the counter is left to check.
-            cyl, pulse, et_raw, sd_raw, counter = fast
-            echo = fast[:2] + (counter, et_raw, sd_raw)
-            problem = self._check_counter(self.codec.specs[INJECTION_CMD], INJECTION_CMD,
-                                          counter)
-            if problem is not None:
-                return problem, None, echo
-            to_et, to_sd = self._cmd_physical
-            values = (cyl, pulse, et_raw if to_et is None else to_et(et_raw),
-                      sd_raw if to_sd is None else to_sd(sd_raw))
-        else:
-            # Something is wrong: the codec's checks say what, in their words.
-            raw = self.codec.raw(INJECTION_CMD, data if not flags & REMOTE else b"")
-            echo = (raw["Cylinder"], raw["PulseType"], raw["Counter"], raw["EnergizingTime"],
-                    raw["StartDelay"])
-            problem = self._check_frame(frame, INJECTION_CMD)
-            if problem is None:
-                try:
-                    d = self.codec.decode(INJECTION_CMD, data, check_crc=False)
-                except WireError as exc:
-                    return (exc.status, str(exc)), None, echo
-                values = (d["Cylinder"], echo[1], d["EnergizingTime"], d["StartDelay"])
-            else:
-                return problem, None, echo
-        cylinder = values[0]
-        if cylinder > self.injector_count:
-            return (Status.OUT_OF_RANGE,
-                    f"ECU_InjectionCmd.Cylinder = {cylinder} is outside the allowed range "
-                    f"1..{self.injector_count} (the device has {self.injector_count} "
-                    "injectors)"), values, echo
-        if engine is None:
-            return (Status.NO_RAIL_PRESSURE, "no valid ECU_EngineState received yet"), \
-                values, echo
-        low, high = self.rail_pressure_range_pa
-        rail = engine.rail_pressure_pa
-        if rail < low:
-            return (Status.NO_RAIL_PRESSURE,
-                    f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is below the "
-                    f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar"), values, echo
-        if rail > high:
-            return (Status.OUT_OF_RANGE,
-                    f"ECU_EngineState.RailPressure = {rail / 1e5:g} bar is above the "
-                    f"model's allowed range {low / 1e5:g}..{high / 1e5:g} bar"), values, echo
-        return None, values, echo
-
     def _on_command(self, frame: tuple, rx_time: float) -> None:
         with self._stats_lock:
             self._stats.commands_received += 1
         engine = self._engine
-        problem, values, echo = self._admit(frame, engine)
+        problem, values, echo = self._admission.admit(frame, engine)
         cyl_raw, pulse_raw, counter = echo[0], echo[1], echo[2]
         record = None
         if self._recording:
@@ -1187,19 +1103,12 @@ class Device:
                     waiting = len(queue)
                     wait_s = waiting * self._shot_wall_s[w]
                     in_flight = len(self._pending)
-                if not self._accepting or self._worker_stop:
-                    problem = (Status.OVERLOAD, "device stopping")
-                elif waiting >= self.queue_limit:
-                    problem = (Status.OVERLOAD, f"{waiting} commands waiting for "
-                               f"simulation; the allowed queue is {self.queue_limit}")
-                elif wait_s > self.queue_wait_s:
-                    problem = (Status.OVERLOAD, f"{waiting} commands waiting for "
-                               f"simulation would take {wait_s * 1e3:.0f}"
-                               f" ms; the allowed wait is {self.queue_wait_s * 1e3:g} ms")
-                elif in_flight >= self.max_in_flight:
-                    problem = (Status.OVERLOAD, f"{in_flight} results pending; the "
-                               f"allowed number is {self.max_in_flight}")
-                else:
+                problem = queue_problem(
+                    accepting=self._accepting and not self._worker_stop, waiting=waiting,
+                    queue_limit=self.queue_limit, wait_s=wait_s,
+                    queue_wait_s=self.queue_wait_s, in_flight=in_flight,
+                    max_in_flight=self.max_in_flight)
+                if problem is None:
                     queue.append(job)
                     if virtual:
                         done = max(self.now_s(), self._free_at_s[w]) + self.service_time_s

@@ -1,0 +1,118 @@
+"""The admission rules, frame by frame: every row of the README's answers table that a
+frame decides (OK, OUT_OF_RANGE, UNKNOWN_VALUE, BAD_CRC, BAD_COUNTER, BAD_LENGTH, BAD_FRAME,
+NO_RAIL_PRESSURE, OVERLOAD), with no thread, bus or clock."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from vinjector.bus import FD, REMOTE
+from vinjector.device.admission import CommandAdmission, check_frame, queue_problem
+from vinjector.wire import ENGINE_STATE, INJECTION_CMD, Codec, CounterChecker, Status
+
+CODEC = Codec()
+CMD_ID = CODEC.frame_id(INJECTION_CMD)
+RANGE_PA = (100e5, 2500e5)
+ENGINE = SimpleNamespace(rail_pressure_pa=800e5)
+
+
+def command(counter=0, cylinder=1, pulse="MAIN", et=500, sd=0, **kw) -> bytes:
+    return CODEC.encode(INJECTION_CMD, {"Cylinder": cylinder, "PulseType": pulse,
+                                        "EnergizingTime": et, "StartDelay": sd}, counter, **kw)
+
+
+def frame(data: bytes, flags: int = 0) -> tuple:
+    return (CMD_ID, data, flags, 0.0, None)
+
+
+@pytest.fixture
+def admission() -> CommandAdmission:
+    return CommandAdmission(CODEC, injector_count=4, rail_pressure_range_pa=RANGE_PA)
+
+
+def test_a_good_command_is_accepted_with_its_values(admission):
+    a = admission.admit(frame(command(0, 3, "PILOT1", 250, 1200)), ENGINE)
+    assert a.problem is None
+    cyl, pulse, et_us, sd_us = a.values
+    assert (cyl, et_us, sd_us) == (3, 250, 1200)
+    assert a.echo[:3] == (3, pulse, 0)
+
+
+@pytest.mark.parametrize("signals, status, words", [
+    ({"et": 25000}, Status.OUT_OF_RANGE, "EnergizingTime"),
+    ({"cylinder": 6}, Status.OUT_OF_RANGE, "the device has 4 injectors"),
+    ({"pulse": 14}, Status.UNKNOWN_VALUE, "PulseType"),
+])
+def test_values_outside_the_contract(admission, signals, status, words):
+    a = admission.admit(frame(command(0, check=False, **signals)), ENGINE)
+    assert a.problem is not None and a.problem[0] == status, a.problem
+    assert words in a.problem[1]
+
+
+def test_e2e_checks(admission):
+    bad_crc = bytearray(command(0))
+    bad_crc[0] ^= 0x5A
+    assert admission.admit(frame(bytes(bad_crc)), ENGINE).problem[0] == Status.BAD_CRC
+    # a spoilt frame does not use up the counter: 0 is still next
+    assert admission.admit(frame(command(0)), ENGINE).problem is None
+    jump = admission.admit(frame(command(5)), ENGINE).problem
+    assert jump[0] == Status.BAD_COUNTER and "Counter = 5 after 0" in jump[1]
+    assert "the allowed value is 1" in jump[1]
+
+
+def test_a_short_frame_is_bad_length_with_the_fields_it_has(admission):
+    data = command(0, 2, "MAIN", 700)[:5]
+    a = admission.admit(frame(data), ENGINE)
+    assert a.problem[0] == Status.BAD_LENGTH and "DLC 5" in a.problem[1]
+    assert a.echo[0] == 2 and a.values is None
+
+
+@pytest.mark.parametrize("flags, words", [(REMOTE, "remote frame"), (FD, "CAN FD")])
+def test_remote_and_fd_frames_are_bad_frames(admission, flags, words):
+    a = admission.admit(frame(command(0), flags), ENGINE)
+    assert a.problem[0] == Status.BAD_FRAME and words in a.problem[1]
+
+
+@pytest.mark.parametrize("engine, status, words", [
+    (None, Status.NO_RAIL_PRESSURE, "no valid ECU_EngineState"),
+    (SimpleNamespace(rail_pressure_pa=50e5), Status.NO_RAIL_PRESSURE, "below"),
+    (SimpleNamespace(rail_pressure_pa=3000e5), Status.OUT_OF_RANGE, "above"),
+])
+def test_rail_pressure(admission, engine, status, words):
+    a = admission.admit(frame(command(0)), engine)
+    assert a.problem[0] == status and words in a.problem[1]
+    assert a.values is not None            # decoded: the answer echoes its fields
+
+
+def test_unanswered_frames_have_the_same_checks():
+    checker = CounterChecker()
+    data = CODEC.encode(ENGINE_STATE, {"RailPressure": 800, "EngineSpeed": 900,
+                                       "FuelTemperature": "NOT_AVAILABLE",
+                                       "SupplyVoltage": "DEFAULT"}, 0)
+    fid = CODEC.frame_id(ENGINE_STATE)
+    assert check_frame(CODEC, checker, (fid, data, 0, 0.0, None), ENGINE_STATE) is None
+    again = check_frame(CODEC, checker, (fid, data, 0, 0.0, None), ENGINE_STATE)
+    assert again[0] == Status.BAD_COUNTER
+    assert check_frame(CODEC, checker, (fid, data[:4], 0, 0.0, None),
+                       ENGINE_STATE)[0] == Status.BAD_LENGTH
+
+
+LIMITS = dict(queue_limit=128, queue_wait_s=0.1, max_in_flight=4096)
+
+
+@pytest.mark.parametrize("state, words", [
+    (dict(accepting=False, waiting=0, wait_s=0.0, in_flight=0), "device stopping"),
+    (dict(accepting=True, waiting=128, wait_s=0.0, in_flight=0), "the allowed queue is 128"),
+    (dict(accepting=True, waiting=10, wait_s=0.1001, in_flight=0), "the allowed wait is 100 ms"),
+    (dict(accepting=True, waiting=0, wait_s=0.0, in_flight=4096), "the allowed number is 4096"),
+])
+def test_overload(state, words):
+    problem = queue_problem(**state, **LIMITS)
+    assert problem[0] == Status.OVERLOAD and words in problem[1]
+
+
+def test_room_in_the_queue_is_no_problem():
+    assert queue_problem(accepting=True, waiting=127, wait_s=0.1, in_flight=4095,
+                         **LIMITS) is None
