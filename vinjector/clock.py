@@ -261,6 +261,82 @@ class VirtualClock:
         return f"VirtualClock(now={self.now_s():.6f} s, {len(self._heap)} scheduled)"
 
 
+class WallScheduler:
+    """Timers on the wall clock (``time.perf_counter`` seconds), run by one thread of its
+    own: the same ``call_at``/``call_every``/``Timer.cancel`` as ``VirtualClock``, so the
+    device schedules its answers and its status cycle one way on either clock. Safe to call
+    from any thread; a callback that raises is logged, the thread goes on. A periodic timer
+    that fell behind (a stalled host) skips to now instead of firing a burst."""
+
+    def __init__(self, name: str = "vinjector-timer",
+                 on_start: Callable[[], Any] | None = None) -> None:
+        self._heap: list[Timer] = []
+        self._seq = itertools.count()
+        self._cv = threading.Condition()
+        self._stopped = False
+        self._on_start = on_start
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> "WallScheduler":
+        self._thread.start()
+        return self
+
+    def call_at(self, t_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
+        timer = Timer(int(t_s * 1e9), next(self._seq), fn, args)
+        with self._cv:
+            heapq.heappush(self._heap, timer)
+            if self._heap[0] is timer:
+                self._cv.notify()
+        return timer
+
+    def call_every(self, period_s: float, fn: Callable[[], Any],
+                   start_s: float | None = None) -> Timer:
+        if not period_s > 0:
+            raise ValueError(f"period {period_s!r} s is not > 0")
+        start = time.perf_counter() if start_s is None else start_s
+        timer = Timer(int(start * 1e9), next(self._seq), fn, (), int(period_s * 1e9))
+        with self._cv:
+            heapq.heappush(self._heap, timer)
+            self._cv.notify()
+        return timer
+
+    def stop(self, timeout: float | None = None) -> None:
+        """End the thread; timers not yet run stay unrun (the caller flushes its own)."""
+        with self._cv:
+            self._stopped = True
+            self._cv.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    def _run(self) -> None:
+        import logging
+
+        log = logging.getLogger("vinjector.clock")
+        if self._on_start is not None:
+            self._on_start()
+        heap, cv = self._heap, self._cv
+        while True:
+            with cv:
+                while True:
+                    if self._stopped:
+                        return
+                    while heap and heap[0].cancelled:
+                        heapq.heappop(heap)
+                    now_ns = time.perf_counter_ns()
+                    if heap and heap[0].t_ns <= now_ns:
+                        timer = heapq.heappop(heap)
+                        if timer.period_ns:
+                            timer.t_ns = max(timer.t_ns + timer.period_ns, now_ns)
+                            timer.seq = next(self._seq)
+                            heapq.heappush(heap, timer)
+                        break
+                    cv.wait(None if not heap else (heap[0].t_ns - now_ns) / 1e9)
+            try:
+                timer.fn(*timer.args)
+            except Exception:  # noqa: BLE001 - the timer thread must not die
+                log.exception("timer callback %r failed", timer.fn)
+
+
 def make_clock(clock: "str | WallClock | VirtualClock | None") -> "WallClock | VirtualClock":
     """A clock from a name (``"wall"``, ``"virtual"``) or a clock object (None: wall)."""
     if clock is None or clock == "wall":

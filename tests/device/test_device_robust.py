@@ -228,8 +228,10 @@ def test_frames_the_kernel_dropped_are_counted_as_lost():
         while time.monotonic() < deadline and dev.stats().frames_lost == 0:
             time.sleep(0.05)
         time.sleep(dev.status_period_s * 3)
-        stats = dev.stats()
-        lost = stats.frames_lost
+    # (after stop, which reads what is still in the socket: a loaded host may not have
+    # caught up with the backlog by now)
+    stats = dev.stats()
+    lost = stats.frames_lost
     assert lost > 0 and stats.frames_dropped == lost
     # (the device's own status frames, echoed, may be among those dropped)
     assert 40_000 <= stats.ignored_by_reason.get("unknown ID", 0) + lost <= 40_000 + 200

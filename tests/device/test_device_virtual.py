@@ -1,5 +1,5 @@
-"""The device end to end on python-can's in-process virtual bus (through the plugin's
-fixtures)."""
+"""The device end to end on the in-process bus (through the plugin's fixtures, in virtual
+time unless a test asks for the wall clock)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def test_results_match_simulate_shot(vinjector_device, ecu):
     cases = [(1, 700), (2, 1000), (3, 2000), (4, 4000), (1, 1500), (2, 800)]
     for index, (cyl, et) in enumerate(cases):
         if index == 4:
-            time.sleep(REST_S)     # cylinders 1 and 2 at rest again
+            ecu.sleep(REST_S)      # cylinders 1 and 2 at rest again (on either clock)
         result = ecu.inject(cyl, "MAIN", et)
         ref = vinjector.simulate_shot(et * 1e-6, 500e5, vinjector_device.parameters[cyl - 1])
         q, hd, dur = expected_fields(ref)
@@ -51,15 +51,19 @@ def test_engine_state_inputs_reach_the_model(vinjector_device, ecu):
 
 
 def test_pilot_main_continues_from_the_injector_state():
+    # In virtual time both commands arrive at the same instant, as the test means them to
+    # (on a loaded host's wall clock the main could come late enough to find the injector
+    # at rest).
     rec = ListRecorder()
     with Device(interface="virtual", channel="pilot-main", timing="immediate",
-                recorder=rec) as dev, EcuClient(interface="virtual", channel="pilot-main") as ecu:
+                recorder=rec, clock="virtual") as dev, \
+            EcuClient(interface="virtual", channel="pilot-main", clock="virtual") as ecu:
         ecu.send_engine_state(1200)
         pilot = ecu.send_command(1, "PILOT1", 250, 0)     # about 3 mg
         main = ecu.send_command(1, "MAIN", 700, 350)      # starts while the pilot still moves
         r_pilot, r_main = ecu.await_result(pilot), ecu.await_result(main)
         assert r_pilot.status == r_main.status == Status.OK
-        time.sleep(0.05)
+        ecu.sleep(0.05)
     (_, _, shot_pilot), (_, _, shot_main) = rec.shots
     assert shot_pilot.inputs["initial_state"] is None
     assert shot_main.inputs["initial_state"] is not None            # not reset
@@ -294,7 +298,7 @@ def test_stuck_open_needle_keeps_being_answered_after_a_long_gap(monkeypatch):
         assert dev.stats().rejected_by_status == {}
 
 
-@pytest.mark.vinjector(workers=2)
+@pytest.mark.vinjector(workers=2, clock="wall")     # the worker threads are the point
 def test_two_workers_keep_each_injector_in_order(vinjector_device, ecu):
     ecu.send_engine_state(900)
     handles = [ecu.send_command(1 + i % 4, "MAIN", 700 + 10 * i) for i in range(24)]

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import collections
 import gc
-import heapq
 import itertools
 import logging
 import os
@@ -59,6 +58,7 @@ from vinjector.bus import (
     open_bus,
     supports_kernel_filters,
 )
+from vinjector.clock import WallScheduler
 from vinjector.device.admission import CommandAdmission, check_frame, queue_problem
 from vinjector.device.injectors import (
     fault_is_reported,
@@ -182,13 +182,6 @@ class _Job:
     def __repr__(self) -> str:
         return (f"command cylinder {self.cylinder} pulse {self.pulse_raw} counter "
                 f"{self.counter} energizing {self.energizing_time_s * 1e6:g} us")
-
-
-@dataclass(order=True)
-class _Pending:
-    due_s: float
-    seq: int
-    payload: Any = field(compare=False)
 
 
 def _name_os_thread(name: str) -> None:
@@ -454,11 +447,8 @@ class Device:
         # whichever thread (receiver or worker) takes it: each injector's order is kept.
         self._sim_locks = [threading.Lock() for _ in range(self.workers)]
         self._worker_busy = [False] * self.workers
-        self._pending: list[_Pending] = []
-        self._timer_cv = threading.Condition()
         self._rx_stop = threading.Event()
         self._worker_stop = False
-        self._timer_stop = False
         self._accepting = True
         self._threads: list[threading.Thread] = []
         # The receiver may simulate itself unless there are several workers or child
@@ -479,6 +469,7 @@ class Device:
         self._timers: dict[int, Any] = {}
         self._in_flight = 0
         self._status_timer = None
+        self._scheduler: Any = None        # the virtual clock, or a WallScheduler
         self._clock_now = time.perf_counter if not self.virtual else clock.now_s
 
     # ---- life cycle --------------------------------------------------------------------
@@ -555,10 +546,13 @@ class Device:
         self._worker_threads = [
             threading.Thread(target=self._worker_loop, args=(w,), name=f"vinjector-sim{w}",
                              daemon=True) for w in range(self.workers)]
-        self._timer_thread = threading.Thread(target=self._timer_loop, name="vinjector-timer",
-                                              daemon=True)
-        self._threads = [self._rx_thread, *self._worker_threads, self._timer_thread]
-        for thread in self._threads:
+        self._scheduler = WallScheduler("vinjector-timer",
+                                        on_start=lambda: _name_os_thread("vinjector-timer"))
+        self._threads = [self._rx_thread, *self._worker_threads, self._scheduler._thread]
+        self._status_timer = self._scheduler.call_every(
+            self.status_period_s, self._status_cycle, start_s=self._clock_now())
+        self._scheduler.start()
+        for thread in self._threads[:-1]:
             thread.start()
         log.info("device started: %s", self.describe())
         return self
@@ -622,10 +616,11 @@ class Device:
         for thread in self._worker_threads:
             thread.join(timeout)
         self._backends.close()
-        with self._timer_cv:
-            self._timer_stop = True
-            self._timer_cv.notify_all()
-        self._timer_thread.join(timeout)
+        # The timer thread ends; the results still pending go out at once, in their order,
+        # then a last status.
+        self._scheduler.stop(timeout)
+        self._flush_scheduled()
+        self._status_cycle()
         if self._io is not None:
             self._io.close()
         if self._bus_given is None and self.bus is not None:
@@ -1102,7 +1097,7 @@ class Device:
                 else:
                     waiting = len(queue)
                     wait_s = waiting * self._shot_wall_s[w]
-                    in_flight = len(self._pending)
+                    in_flight = self._in_flight
                 problem = queue_problem(
                     accepting=self._accepting and not self._worker_stop, waiting=waiting,
                     queue_limit=self.queue_limit, wait_s=wait_s,
@@ -1248,53 +1243,44 @@ class Device:
         else:
             end = job.energizing_time_s
         wait = job.start_delay_s + end
-        if self.virtual:
+        with self._stats_lock:
             self._in_flight += 1
-            item = (job, status, shot, reason, wait)
-            if self._stopped:
-                self._answer_virtual(item)
-            else:
-                self._schedule(job.rx_time_s + wait, self._answer_virtual, item)
-            return
-        with self._timer_cv:
-            heapq.heappush(self._pending, _Pending(job.rx_time_s + wait, job.seq,
-                                                   (job, status, shot, reason, wait)))
-            self._timer_cv.notify()
+        item = (job, status, shot, reason, wait)
+        if self._stopped and self.virtual:
+            self._answer_due(item)        # stopping in virtual time: everything now
+        else:
+            self._schedule(job.rx_time_s + wait, self._answer_due, item)
 
-    # ---- virtual time ------------------------------------------------------------------
-    def _start_virtual(self) -> None:
-        """No threads: frames arrive as events of the clock, completions and answers are
-        scheduled on it, and the status cycle is a periodic event from now."""
-        self.bus.set_listener(self._on_virtual_frame)
-        self._status_timer = self.clock.call_every(self.status_period_s, self._status_cycle,
-                                                   start_s=self.clock.now_s())
-        log.info("device started: %s", self.describe())
-
-    def _on_virtual_frame(self, msg: can.Message) -> None:
-        self._handle(frame_of(msg))
-
+    # ---- scheduled: realtime results, the status cycle ------------------------------------
     def _schedule(self, device_time_s: float, fn, *args) -> None:
-        """Call ``fn(*args)`` at device time ``device_time_s`` (kept, so that stopping
-        can run it at once)."""
+        """Call ``fn(*args)`` at device time ``device_time_s`` on the device's scheduler
+        (the virtual clock, or the wall clock's timer thread); kept until it ran, so that
+        stopping can run it at once. Runs at most once, whichever comes first."""
         key = next(self._seq)
+        timers = self._timers
 
         def run() -> None:
-            self._timers.pop(key, None)
+            if timers.pop(key, None) is not None:
+                fn(*args)
+
+        timers[key] = (self._scheduler.call_at(self._t0_perf + device_time_s, run), fn, args)
+
+    def _flush_scheduled(self) -> None:
+        """Run what is scheduled now, in its order (stopping), including what that
+        schedules in turn."""
+        timers = self._timers
+        while timers:
+            key = min(timers, key=lambda k: timers[k][0])
+            entry = timers.pop(key, None)
+            if entry is None:
+                continue
+            timer, fn, args = entry
+            timer.cancel()
             fn(*args)
 
-        self._timers[key] = (self.clock.call_at(self._t0_perf + device_time_s, run), run)
-
-    def _complete_virtual(self, w: int) -> None:
-        """The modelled service of worker ``w``'s oldest command ends: simulate it (the
-        physics itself takes no virtual time) and answer or schedule the answer."""
-        job = self._queues[w].popleft()
-        waited = self.now_s() - self.service_time_s - job.rx_time_s
-        if waited > self._stats.worst_queue_wait_s:
-            self._stats.worst_queue_wait_s = waited
-        self._simulate_guarded(job)
-
-    def _answer_virtual(self, item: tuple) -> None:
-        self._in_flight -= 1
+    def _answer_due(self, item: tuple) -> None:
+        with self._stats_lock:
+            self._in_flight -= 1
         job, status, shot, reason, wait = item
         self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
                      intended_wait_s=wait, shot=shot, reason=reason)
@@ -1306,6 +1292,28 @@ class Device:
         except Exception:  # noqa: BLE001
             log.exception("cannot send status")
 
+    # ---- virtual time ------------------------------------------------------------------
+    def _start_virtual(self) -> None:
+        """No threads: frames arrive as events of the clock, completions and answers are
+        scheduled on it, and the status cycle is a periodic event from now."""
+        self.bus.set_listener(self._on_virtual_frame)
+        self._scheduler = self.clock
+        self._status_timer = self.clock.call_every(self.status_period_s, self._status_cycle,
+                                                   start_s=self.clock.now_s())
+        log.info("device started: %s", self.describe())
+
+    def _on_virtual_frame(self, msg: can.Message) -> None:
+        self._handle(frame_of(msg))
+
+    def _complete_virtual(self, w: int) -> None:
+        """The modelled service of worker ``w``'s oldest command ends: simulate it (the
+        physics itself takes no virtual time) and answer or schedule the answer."""
+        job = self._queues[w].popleft()
+        waited = self.now_s() - self.service_time_s - job.rx_time_s
+        if waited > self._stats.worst_queue_wait_s:
+            self._stats.worst_queue_wait_s = waited
+        self._simulate_guarded(job)
+
     def _stop_virtual(self) -> None:
         clock = self.clock
         clock.run_due()                       # frames sent until now are received
@@ -1316,51 +1324,10 @@ class Device:
         if self._status_timer is not None:
             self._status_timer.cancel()
         # Queued commands simulated and pending results sent now, in their order.
-        while self._timers:
-            key = min(self._timers, key=lambda k: self._timers[k][0])
-            timer, run = self._timers.pop(key)
-            timer.cancel()
-            run()
+        self._flush_scheduled()
         self._backends.close()
-        try:
-            self._send_status()
-        except Exception:  # noqa: BLE001
-            log.exception("cannot send status")
+        self._status_cycle()
         clock.run_due()                       # ...and reach the other endpoints
         if self._bus_given is None and self.bus is not None:
             self.bus.shutdown()
         log.info("device stopped: %s", self.stats())
-
-    # ---- timer: status and realtime results --------------------------------------------
-    def _timer_loop(self) -> None:
-        _name_os_thread("vinjector-timer")
-        next_status = self.now_s()
-        while True:
-            due: list[_Pending] = []
-            send_status = False
-            with self._timer_cv:
-                now = self.now_s()
-                stopping = self._timer_stop
-                while self._pending and (stopping or self._pending[0].due_s <= now):
-                    due.append(heapq.heappop(self._pending))
-                if now >= next_status or stopping:
-                    send_status = True
-                    next_status = max(next_status + self.status_period_s, now)
-                elif not due:
-                    wake = next_status
-                    if self._pending:
-                        wake = min(wake, self._pending[0].due_s)
-                    self._timer_cv.wait(max(0.0, wake - now))
-                    continue
-            for item in due:
-                job, status, shot, reason, wait = item.payload
-                self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
-                             intended_wait_s=wait, shot=shot, reason=reason)
-            if send_status:
-                try:
-                    self._report_health()
-                    self._send_status()
-                except Exception:  # noqa: BLE001
-                    log.exception("cannot send status")
-            if stopping:
-                return
