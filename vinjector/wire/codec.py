@@ -401,6 +401,43 @@ def _signal_spec(sig) -> SignalSpec:
     )
 
 
+def _fast_decoder(spec: MessageSpec):
+    """``data -> dict | None``: ``Codec.decode``'s result for a frame that passes every
+    check (same keys in the same order), None for one that does not."""
+    order = list(spec.unpack(bytes(spec.length)))
+    names = tuple(n for n in order if n not in E2E_SIGNALS)
+    unpack = spec.checked_unpacker(names)
+    position = {n: i for i, n in enumerate(names)}
+    plan = []
+    for n in order:
+        if n == "Counter":
+            plan.append((n, len(names), None))
+        elif n == "CRC":
+            plan.append((n, None, None))
+        elif n in E2E_SIGNALS:
+            return lambda data: None          # an E2E signal this decoder does not know
+        else:
+            sig = spec.signals[n]
+            plan.append((n, position[n], sig.to_physical))
+    crc_index = spec.crc_index
+
+    def decode(data: bytes):
+        raw = unpack(data)
+        if raw is None:
+            return None
+        out = {}
+        for n, i, convert in plan:
+            if i is None:
+                out[n] = data[crc_index]
+            elif convert is None:
+                out[n] = raw[i]
+            else:
+                out[n] = convert(raw[i])
+        return out
+
+    return decode
+
+
 class Codec:
     """Encode/decode the contract's messages (thread-safe: it holds no mutable state).
 
@@ -415,6 +452,8 @@ class Codec:
         self.database = database
         self.specs: dict[str, MessageSpec] = {}
         self.by_id: dict[int, MessageSpec] = {}
+        # filled on first use (idempotent: a race builds the same decoder twice)
+        self._fast_decoders: dict[str, Any] = {}
         for name in MESSAGE_NAMES:
             try:
                 message = database.get_message_by_name(name)
@@ -543,6 +582,15 @@ class Codec:
         spec = (self.specs.get(name_or_id) if isinstance(name_or_id, str) else None) \
             or self.spec(name_or_id)
         data = bytes(data)
+        if check and check_crc:
+            # A good frame is decoded without exceptions or a raw dict; a bad one falls
+            # through to the checks below, which say what is wrong.
+            fast = self._fast_decoders.get(spec.name)
+            if fast is None:
+                fast = self._fast_decoders[spec.name] = _fast_decoder(spec)
+            values = fast(data)
+            if values is not None:
+                return values
         if check:
             self.check_length(spec, data)
             if check_crc:
