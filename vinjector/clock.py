@@ -152,6 +152,13 @@ class VirtualClock:
     def _ns(cls, t_s: float) -> int:
         return int(round(cls._finite(t_s) * 1e9))
 
+    @classmethod
+    def _wait_ns(cls, seconds: float) -> int:
+        # a wait in whole ns: up, unless within 1e-3 ns of one (float noise: 0.067 s is
+        # 67000000.00000001 ns), and at least 1 ns when > 0 (a wait always ends)
+        s = cls._finite(float(seconds))
+        return max(1, math.ceil(s * 1e9 - 1e-3)) if s > 0 else 0
+
     # ---- scheduling ---------------------------------------------------------------------
     def call_at(self, t_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
         """Call ``fn(*args)`` at time ``t_s`` (now if that has passed)."""
@@ -166,7 +173,9 @@ class VirtualClock:
         return timer
 
     def call_later(self, delay_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
-        return self.call_at(self.now_s() + max(0.0, delay_s), fn, *args)
+        timer = Timer(self._now_ns + max(0, self._ns(delay_s)), next(self._seq), fn, args)
+        heapq.heappush(self._heap, timer)
+        return timer
 
     def call_every(self, period_s: float, fn: Callable[[], Any],
                    start_s: float | None = None) -> Timer:
@@ -212,6 +221,9 @@ class VirtualClock:
         self._enter()
         end_ns = (None if t_end_s is None
                   else max(self._now_ns, math.ceil(self._finite(t_end_s) * 1e9 - 1e-3)))
+        return self._run(end_ns, predicate)
+
+    def _run(self, end_ns: int | None, predicate: Callable[[], Any] | None) -> bool:
         heap = self._heap
         while True:
             if predicate is not None and predicate():
@@ -241,21 +253,21 @@ class VirtualClock:
         if not self._in_event:
             self.run_until(self.now_s())
 
-    def _after(self, seconds: float) -> float:
-        # now + seconds, rounded up to the next nanosecond: a wait always ends
-        return (self._now_ns + math.ceil(max(0.0, float(seconds)) * 1e9)) / 1e9
-
     def sleep(self, seconds: float) -> None:
-        self.run_until(self._after(seconds))
+        # the end in integer ns (not via float seconds: at 1e7 s a float no longer
+        # resolves 1 ns, and a tiny sleep would not advance)
+        self._enter()
+        self._run(self._now_ns + self._wait_ns(seconds), None)
 
     def sleep_until(self, t_s: float) -> None:
-        self.run_until(max(self.now_s(), t_s))
+        self.run_until(self._finite(t_s))
 
     def wait_for(self, predicate: Callable[[], Any], timeout_s: float,
                  cv: Any = None, poll_s: float = 0.0) -> bool:
         """Run events until ``predicate()`` holds (True) or ``timeout_s`` of virtual time
         passed (False). ``cv`` and ``poll_s`` are for the wall clock and ignored."""
-        return self.run_until(self._after(timeout_s), predicate)
+        self._enter()
+        return self._run(self._now_ns + self._wait_ns(timeout_s), predicate)
 
     def __repr__(self) -> str:
         return f"VirtualClock(now={self.now_s():.6f} s, {len(self._heap)} scheduled)"
