@@ -21,7 +21,7 @@ from typing import Any, Callable
 import can
 
 from vinjector.bus import bus_config
-from vinjector.clock import VirtualClock, WallClock, make_clock
+from vinjector.clock import ClockError, VirtualClock, WallClock, make_clock
 
 _CHANNEL_CLOCKS: "weakref.WeakValueDictionary[Any, VirtualClock]" = weakref.WeakValueDictionary()
 
@@ -86,18 +86,35 @@ class VirtualTimeBus(can.BusABC):
         else:
             self._queue.append(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame that passes the filters, waiting up to ``timeout`` s of virtual
+        time (None: until one comes). ``BusABC.recv`` would count the timeout on the wall
+        clock: a timeout would then last many simulated ones, a filtered-out frame restart
+        it."""
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         queue = self._queue
-        if not queue:
+
+        def ready() -> bool:
+            while queue and not self._matches_filters(queue[0]):
+                queue.popleft()
+            return bool(queue)
+
+        if not ready():
             if timeout is None:
-                self.clock.run_until(None, lambda: bool(queue))
+                if not self.clock.run_until(None, ready):
+                    raise ClockError(f"recv() on {self.channel_info} with no timeout and "
+                                     "nothing is scheduled on its virtual clock: no frame "
+                                     "can ever come")
             elif timeout > 0:
-                self.clock.wait_for(lambda: bool(queue), timeout)
+                self.clock.wait_for(ready, timeout)
             else:
                 self.clock.run_due()
+                ready()
         if queue:
-            return queue.popleft(), False
-        return None, False
+            return queue.popleft(), True
+        return None, True
 
     def shutdown(self) -> None:
         if self._open:
