@@ -481,7 +481,7 @@ class Device:
         self._last_start: list[float | None] = [None] * self.injector_count
         # Virtual time: when each worker's (modelled) server is free, the scheduled
         # completions and answers (run at once when stopping), results in flight.
-        self._free_at_s = [0.0] * self.workers
+        self._free_at_ns = [0] * self.workers     # on the clock, in integer ns: exact bounds
         self._timers: dict[int, Any] = {}
         self._in_flight = 0
         self._status_timer = None
@@ -1183,7 +1183,8 @@ class Device:
                     # The modelled server: the command in service is the queue's head, the
                     # rest wait; each takes service_time_s.
                     waiting = max(0, len(queue) - 1)
-                    wait_s = max(0.0, self._free_at_s[w] - self.now_s())
+                    now_ns = self.clock.now_ns()
+                    wait_s = max(0, self._free_at_ns[w] - now_ns) / 1e9
                     in_flight = self._in_flight
                 else:
                     waiting = len(queue)
@@ -1204,9 +1205,10 @@ class Device:
                 else:
                     queue.append(job)
                     if virtual:
-                        done = max(self.now_s(), self._free_at_s[w]) + self.service_time_s
-                        self._free_at_s[w] = done
-                        self._schedule(done, self._complete_virtual, w)
+                        done_ns = (max(now_ns, self._free_at_ns[w])
+                                   + round(self.service_time_s * 1e9))
+                        self._free_at_ns[w] = done_ns
+                        self._schedule(done_ns / 1e9 - self._t0_perf, self._complete_virtual, w)
                     elif not self._inline:
                         self._queue_cvs[w].notify()
                     if record is not None:
