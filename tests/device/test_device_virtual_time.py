@@ -171,6 +171,49 @@ def test_burst_at_one_instant_first_n_ok_rest_overload(start_s, service_s, queue
     assert stats.worst_queue_wait_s == pytest.approx((n_ok - 1) * service_s, abs=1e-9)
 
 
+def test_two_workers_are_two_servers():
+    """Worker w serves the cylinders with (cylinder - 1) % 2 == w: each is its own server
+    under the same rule."""
+    rec = ListRecorder()
+    clock, device, ecu = open_pair(recorder=rec, timing="immediate", workers=2,
+                                   service_time_s=1e-3, queue_wait_s=3e-3)
+    try:
+        ecu.send_engine_state(800)
+        ecu.sleep(0.0042)
+        t = clock.now_ns()
+        handles = [ecu.send_command(1 + k % 4, "MAIN", 400) for k in range(20)]
+        results = [ecu.await_result(h, timeout=5.0) for h in handles]
+    finally:
+        close_pair(device, ecu)
+    expected = [None] * 20
+    for w in (0, 1):
+        mine = [k for k in range(20) if (k % 4) % 2 == w]
+        for k, answer in zip(mine, server_model([t] * len(mine), MS, 3 * MS, 128)):
+            expected[k] = answer
+    assert [(r.status.name, ns(r.received_time)) for r in results] == expected
+    assert sum(1 for s, _ in expected if s == "OK") == 8       # 4 per server: 0..3 ms wait
+
+
+def test_max_in_flight_bounds_the_realtime_results_pending():
+    """Realtime results due 1 s after reception, one command per ms, at most 5 pending:
+    the 6th and later are refused until the first is answered."""
+    clock, device, ecu = open_pair(max_in_flight=5)
+    try:
+        ecu.send_engine_state(800)
+        ecu.sleep(0.001)
+        handles = []
+        for k in range(8):
+            handles.append(ecu.send_command(1 + k % 4, "MAIN", 300 + 10 * k,
+                                            start_delay_us=1_000_000))
+            ecu.sleep(0.001)
+        results = [ecu.await_result(h, timeout=3.0) for h in handles]
+    finally:
+        close_pair(device, ecu)
+    assert [r.status.name for r in results] == ["OK"] * 5 + ["OVERLOAD"] * 3
+    assert all(ns(r.latency_s) == 0 for r in results[5:])           # refused at once
+    assert all(r.latency_s > 1.0 for r in results[:5])
+
+
 def flood():
     """5,000 commands/s for 0.2 s (one every 200 us) at the default 400 us service time:
     the queue fills until its 128-command bound, then every other command is refused."""

@@ -1411,11 +1411,12 @@ class Device:
         if self._status_timer is not None:
             self._status_timer.cancel()
         # Queued commands simulated and pending results sent now, in their order.
+        # (sorted once: a min() per timer made stopping quadratic, 15 s for 4000 pending)
         while self._timers:
-            key = min(self._timers, key=lambda k: self._timers[k][0])
-            timer, run = self._timers.pop(key)
-            timer.cancel()
-            run()
+            for key in sorted(self._timers, key=lambda k: self._timers[k][0]):
+                timer, run = self._timers.pop(key)
+                timer.cancel()
+                run()
         self._backends.close()
         try:
             self._send_status()
