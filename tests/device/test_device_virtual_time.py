@@ -397,11 +397,11 @@ def test_device_and_client_opened_by_name_share_the_channel_clock():
 
 
 # ---- (g) the MCAP log on simulated time -----------------------------------------------------
-def record_run(path):
+def record_run(path, writer):
     from vinjector.log.mcap_recorder import McapRecorder
     from vinjector.log.reader import LogFile
 
-    rec = McapRecorder(path)
+    rec = McapRecorder(path, writer=writer)
     clock = VirtualClock()
     device = Device(clock=clock, interface="virtual", channel="vt-mcap", recorder=rec,
                     trace_interval_s=20e-6)
@@ -426,9 +426,17 @@ def record_run(path):
 
 
 def test_mcap_log_times_are_simulated_time_and_two_runs_are_identical(tmp_path):
-    first, sent, ecu, end = record_run(tmp_path / "a.mcap")
-    second, _, _, _ = record_run(tmp_path / "b.mcap")
-    assert first == second
+    """Two runs, one with the writer in its own process (the default), one in a thread:
+    the same messages at the same (simulated) log times. (The process writer's /log/stats
+    also counts its trace stage, which the thread writer does not have.)"""
+    first, sent, ecu, end = record_run(tmp_path / "a.mcap", "process")
+    second, _, _, _ = record_run(tmp_path / "b.mcap", "thread")
+    assert len(first) == len(second)
+    assert first[:-1] == second[:-1]
+    (topic, t1, stats1), (_, t2, stats2) = first[-1], second[-1]
+    assert topic == "/log/stats" and t1 == t2 == end        # at the simulated end
+    assert stats1.pop("traces")["skipped"] == 0
+    assert stats1 == stats2 and stats1["dropped_total"] == 0
     status_times = [lt for t, lt, _ in first if t == "/device/status"]
     # every 100 ms from the start at 0, and one at the stop
     assert status_times == list(range(0, end + 1, 100 * MS)) + [end]
