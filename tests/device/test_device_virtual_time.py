@@ -90,12 +90,23 @@ def test_same_commands_same_results_statuses_and_latencies(device_kw):
     first = run_sequence(**device_kw)
     second = run_sequence(**device_kw)
     assert first == second
-    answers, statuses, logged, _shots, counters, _end = first
+    answers, statuses, logged, _shots, counters, end = first
     assert len(answers) == 24 and len(logged) == 24
+    # every valid command is accepted (at most 10 at once x 0.4 ms, far inside the 100 ms
+    # bound); the coking fault only loses flow, it is not reported
     by_status = collections.Counter(a["status"] for a, _t, _s in answers)
-    assert by_status["OUT_OF_RANGE"] == 1 and by_status["OK"] >= 18
-    assert len({a["latency_s"] for a, _t, _s in answers}) > 5    # latencies are not trivial
-    assert len(statuses) >= 3
+    assert by_status == {"OK": 23, "OUT_OF_RANGE": 1}
+    # the burst: the k-th is served after k x 400 us; from the 4th on that is later than
+    # its end of injection (~1.3 ms), so it is answered then, late
+    burst = [a["latency_s"] for a, _t, _s in answers[14:]]
+    assert [ns(x) for x in burst[3:]] == [k * ns(SERVICE_TIME_S) for k in range(4, 11)]
+    worst = max(r[4] for r in logged) * 1e-6               # the worst latency logged...
+    assert counters[3] > 0 and counters[3] == pytest.approx(worst, rel=1e-12)   # ...counted
+    # the run's length by hand: 21.3 ms, 12 commands with 0/0.7/1.4 ms gaps (8.4 ms), the
+    # fault's 2 ms settle, 50 ms, the burst's last answer at 10 x 0.4 ms, then 300 ms
+    assert end == ns(0.0213) + ns(0.0084) + ns(0.002) + ns(0.05) + 10 * ns(SERVICE_TIME_S) \
+        + ns(0.3)
+    assert [ns(t) for t, _ in statuses] == [0, 100 * MS, 200 * MS, 300 * MS]
 
 
 def test_the_seed_matters_so_the_comparison_is_not_vacuous():
