@@ -11,8 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vinjector import InjectorParameters  # noqa: E402
-from vinjector.physics.characteristic import characteristic_map  # noqa: E402
+from vinjector import InjectorParameters, simulate_shot  # noqa: E402
 from vinjector.physics.presets import preset_info  # noqa: E402
 
 RAILS_BAR = {"passenger-car": [200, 400, 800, 1200, 1600, 2000],
@@ -23,11 +22,13 @@ ETS_S = np.arange(100, 3000 + 0.5, 5) * 1e-6
 
 def plot(name: str, path: Path) -> None:
     rails = np.array(RAILS_BAR[name], dtype=float)
-    m = characteristic_map(InjectorParameters.preset(name), ETS_S, rails * 1e5)
+    params = InjectorParameters.preset(name)
+    quantity_mg = np.array([[simulate_shot(et, bar * 1e5, params).quantity_mg for et in ETS_S]
+                            for bar in rails])
     fig, (whole, zoom) = plt.subplots(1, 2, figsize=(12, 5))
     for k, bar in enumerate(rails):
         for ax in (whole, zoom):
-            ax.plot(ETS_S * 1e3, m.quantity_mg[k], lw=1.3, label=f"{bar:.0f} bar")
+            ax.plot(ETS_S * 1e3, quantity_mg[k], lw=1.3, label=f"{bar:.0f} bar")
     whole.set_title(f"{name}: quantity against energizing time")
     t0, t1, q1 = PILOT_ZOOM[name]
     zoom.set_xlim(t0, t1)

@@ -14,7 +14,6 @@ import pytest
 
 from vinjector import InjectorParameters, simulate_shot
 from vinjector.physics import nozzle
-from vinjector.physics.characteristic import characteristic_map
 from vinjector.physics.presets import preset_info
 
 MODERN = ("passenger-car", "heavy-duty")
@@ -26,12 +25,24 @@ def rails_bar(name):
     return np.arange(low, high + 0.5, 100)
 
 
+class Characteristic:
+    """Quantity (mg) and hydraulic delay (s, nan where nothing is injected) per rail
+    pressure (rows) and energizing time (columns), through ``simulate_shot``."""
+
+    def __init__(self, params, ets_s, rails_pa) -> None:
+        shots = [[simulate_shot(float(et), float(rail), params) for et in ets_s]
+                 for rail in rails_pa]
+        self.quantity_mg = np.array([[r.quantity_mg for r in row] for row in shots])
+        self.hydraulic_delay_s = np.array(
+            [[math.nan if r.hydraulic_delay_s is None else r.hydraulic_delay_s for r in row]
+             for row in shots])
+
+
 @pytest.fixture(scope="module", params=MODERN)
 def characteristic(request):
     name = request.param
     rails = rails_bar(name)
-    m = characteristic_map(InjectorParameters.preset(name), GRID_ET_S, rails * 1e5, workers=1)
-    return name, rails, m
+    return name, rails, Characteristic(InjectorParameters.preset(name), GRID_ET_S, rails * 1e5)
 
 
 def energizing_time_us(ets, q, quantity_mg):
