@@ -1170,7 +1170,9 @@ def least_duration_s(step, scenario: Scenario) -> float:
         return 120.0 / step.speed_rpm / max(1, len(step.firing_order)) * firings + (
             scenario.defaults.settle_s if step.set_engine_speed else 0.0)
     if isinstance(step, SweepStep):
-        return settle * len(step.values) if step.message == names.ENGINE_STATE else 0.0
+        # a settle before each engine-state point; between command points (each from rest)
+        return settle * (len(step.values) if step.message == names.ENGINE_STATE
+                         else max(0, len(step.values) - 1))
     if isinstance(step, StreamStep):
         return step.count / step.rate_hz
     if isinstance(step, ExpectMessageStep):
