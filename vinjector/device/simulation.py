@@ -1,34 +1,357 @@
 """Where the device's shots are computed: in its own threads, or in child processes.
 
-``ThreadBackend`` keeps the ``vinjector.Injector`` objects in the device process. The model
-holds Python's GIL while it integrates, so a busy simulator thread starves the device's
-receiver (and an in-process ECU) of the GIL. ``ProcessBackend`` runs the injectors of one
-worker in a child process instead: the worker thread only waits on a pipe (without the
-GIL), and several workers use several cores. Start-up costs one interpreter per worker
+``ThreadBackend`` keeps the device's injectors (``DeviceInjector``) in the device process.
+The integration itself runs without the GIL (the fast solver is compiled ``nogil``), so
+the receiver (and an in-process ECU) run on the other core meanwhile; what holds the GIL is
+the Python around it, which ``DeviceInjector`` keeps short. ``ProcessBackend`` runs the
+injectors of one worker in a child process instead: the worker thread only waits on a
+pipe, and several workers use several cores. Start-up costs one interpreter per worker
 (about a second each, loading numba's cache).
 
 Both offer ``fire(index, start_time_s, energizing_time_s, rail_pressure_pa, **kwargs)`` ->
-``ShotResult``, ``reset(index)`` and ``close()``; errors from the model come back as
+the shot (a ``DeviceShot`` or a ``ShotResult``: the same attributes; ``full_result`` gives
+the ``ShotResult``), ``reset(index)`` and ``close()``; errors from the model come back as
 ``ValueError`` with its message.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import multiprocessing
 import threading
 from typing import Any, Sequence
 
+import numpy as np
+
 BACKENDS = ("thread", "process")
+
+# How many engine states (rail pressure, supply voltage, fuel temperature) an injector keeps
+# the shot's constants for; an ECU that varies its rail pressure continuously misses and
+# derives them again (a few microseconds).
+SETUP_CACHE_SIZE = 64
+
+
+class DeviceShot:
+    """One shot of a ``DeviceInjector``: what the device answers with (quantity, hydraulic
+    delay, injection duration, end of injection), read straight from the solver's buffers;
+    everything else of the ``ShotResult`` ``simulate_shot`` gives for the same inputs
+    (``result()``, ``to_dict()``, ``inputs``, ``final_state``) is built on first use.
+    The restart points stay with the injector (``result().restart_points`` is None)."""
+
+    __slots__ = ("quantity_mg", "start_of_injection_s", "end_of_injection_s",
+                 "peak_rate_mg_per_ms", "end_time_s", "at_rest", "steps", "solver",
+                 "_state", "_modes", "_args", "_initial", "_result")
+
+    trace = None
+    restart_points = None
+
+    def __init__(self, summary: np.ndarray, state: np.ndarray, modes: np.ndarray,
+                 quantity_kg: float, args: tuple, initial: tuple | None,
+                 solver: str) -> None:
+        from vinjector.physics.solvers import fast
+
+        soi = float(summary[fast.S_SOI])
+        eoi = float(summary[fast.S_EOI])
+        # (as simulate_shot: no closing without an opening, none before it)
+        if math.isnan(soi):
+            soi = math.nan
+            eoi = math.nan
+        elif not math.isnan(eoi) and eoi < soi:
+            eoi = math.nan
+        self.quantity_mg = quantity_kg * 1e6
+        self.start_of_injection_s = None if math.isnan(soi) else soi
+        self.end_of_injection_s = None if math.isnan(eoi) else eoi
+        self.peak_rate_mg_per_ms = float(summary[fast.S_PEAK]) * 1e3
+        self.end_time_s = float(summary[fast.S_T_END])
+        self.at_rest = bool(summary[fast.S_AT_REST])
+        self.steps = int(summary[fast.S_STEPS])
+        self.solver = solver
+        self._state = state
+        self._modes = modes
+        self._args = args            # (energizing time, rail pressure, volts, fuel temperature)
+        self._initial = initial      # InjectorState's fields, or None
+        self._result = None
+
+    @property
+    def injected(self) -> bool:
+        return self.start_of_injection_s is not None
+
+    @property
+    def hydraulic_delay_s(self) -> float | None:
+        return self.start_of_injection_s
+
+    @property
+    def injection_duration_s(self) -> float | None:
+        if self.start_of_injection_s is None or self.end_of_injection_s is None:
+            return None
+        return self.end_of_injection_s - self.start_of_injection_s
+
+    def final_state_fields(self) -> tuple:
+        """The final state as ``InjectorState``'s fields (as ``from_arrays`` reads them)."""
+        s, m = self._state, self._modes
+        return (float(s[0]), float(s[1]), float(s[2]), float(s[3]), float(s[4]),
+                float(s[5]), int(m[0]), int(m[1]), bool(m[2]))
+
+    def result(self):
+        """The ``ShotResult`` (without restart points), built once."""
+        if self._result is None:
+            from vinjector.physics.result import InjectorState, ShotResult
+
+            et, pl, volts, fuel_c = self._args
+            initial = self._initial
+            inputs = {
+                "energizing_time_s": et, "rail_pressure_pa": pl, "supply_voltage_v": volts,
+                "fuel_temperature_c": fuel_c, "fault": None,
+                "initial_state": (None if initial is None
+                                  else InjectorState(*initial).to_dict()),
+                "duration_s": None, "sample_interval_s": None, "solver": self.solver,
+            }
+            self._result = ShotResult(
+                quantity_mg=self.quantity_mg, start_of_injection_s=self.start_of_injection_s,
+                end_of_injection_s=self.end_of_injection_s,
+                peak_rate_mg_per_ms=self.peak_rate_mg_per_ms, end_time_s=self.end_time_s,
+                at_rest=self.at_rest,
+                final_state=InjectorState.from_arrays(self._state, self._modes),
+                inputs=inputs, solver=self.solver, trace=None, steps=self.steps,
+                restart_points=None)
+        return self._result
+
+    @property
+    def final_state(self):
+        return self.result().final_state
+
+    @property
+    def inputs(self) -> dict[str, Any]:
+        return self.result().inputs
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.result().to_dict()
+
+
+def full_result(shot: Any):
+    """The ``ShotResult`` of a shot a backend's ``fire`` returned."""
+    return shot.result() if isinstance(shot, DeviceShot) else shot
+
+
+class DeviceInjector:
+    """``vinjector.Injector`` for the device: the same shots, bit for bit
+    (``tests/device/test_device_injector_fast_path.py``), with less Python around the
+    integration for the device's usual shot (fast solver, no fault, no trace).
+
+    It fires on the fast solver's lower-level door (``fast.integrate``, which ``solve``
+    and so ``simulate_shot`` are built on) with the constants derived once per engine state
+    and the buffers allocated once, and returns a ``DeviceShot``. Everything else (a fault,
+    a trace, another solver) goes through ``simulate_shot`` as ``Injector.fire`` does, and
+    returns its ``ShotResult``; either continues from the other's state. One thread at a
+    time per injector (the device's worker for it).
+    """
+
+    def __init__(self, params: Any, solver: str = "fast") -> None:
+        from vinjector.physics import Injector, model
+        from vinjector.physics.solvers import fast
+
+        self.params = params
+        self.solver = solver
+        self._general = Injector(params, solver=solver)
+        self._m = model
+        self._fast = fast if solver == "fast" else None
+        p = params
+        self._off = model.PULSE_QUENCH if p.drive_peak_current_a > 0.0 else model.PULSE_OFF
+        # The closed form past rest (Injector.state_at), without a fault.
+        self._resistance_ohm = p.coil_resistance_20c_ohm * (
+            1.0 + p.coil_temperature_coefficient_per_k * (p.coil_temperature_c - 20.0)
+        ) + p.series_resistance_ohm
+        self._setups: dict[tuple, tuple] = {}
+        self._c = np.empty(model.N_CONSTANTS)
+        self._s0 = np.empty(model.N_STATE)
+        self._modes0 = np.empty(model.N_MODES, dtype=np.int64)
+        if self._fast is not None:
+            self._buffers = fast.Buffers(restart_points=True)    # the last shot's
+            self._spare = fast.Buffers(restart_points=True)      # the next one's
+            self._short = fast.Buffers()                         # continuations
+        self._last: Any = None          # DeviceShot or ShotResult
+        self._last_start_s: float | None = None
+
+    def reset(self) -> None:
+        self._last = None
+        self._last_start_s = None
+        self._general.reset()
+
+    # ---- the constants of one engine state ----------------------------------------------
+    def _setup(self, rail_pressure_pa: Any, supply_voltage_v: Any,
+               fuel_temperature_c: Any) -> tuple:
+        key = (rail_pressure_pa, supply_voltage_v, fuel_temperature_c)
+        setup = self._setups.get(key)
+        if setup is None:
+            from vinjector.physics import shot as door
+
+            p = self.params
+            pl = door._check("rail_pressure_pa", rail_pressure_pa,
+                             door.RAIL_PRESSURE_RANGE_PA, "Pa")
+            volts = p.supply_voltage_v if supply_voltage_v is None else door._check(
+                "supply_voltage_v", supply_voltage_v, door.SUPPLY_VOLTAGE_RANGE_V, "V")
+            fuel_c = (p.fuel_reference_temperature_c if fuel_temperature_c is None
+                      else door._check("fuel_temperature_c", fuel_temperature_c,
+                                       door.FUEL_TEMPERATURE_RANGE_C, "degC"))
+            # As simulate_shot derives them without a fault; the energizing time is the
+            # one constant that changes from shot to shot (set per shot).
+            c = self._m.derive_constants(
+                p, energizing_time_s=0.0, rail_pressure_pa=pl, supply_voltage_v=volts,
+                fuel_temperature_c=fuel_c, coil_temperature_c=p.coil_temperature_c,
+                coil_open=False, coil_short=False, needle_lock=self._m.LOCK_NONE,
+                nozzle_flow_loss_fraction=0.0)
+            c.setflags(write=False)
+            if len(self._setups) >= SETUP_CACHE_SIZE:
+                self._setups.clear()
+            setup = self._setups[key] = (c, pl, volts, fuel_c)
+        return setup
+
+    def _integrate(self, c0: np.ndarray, et: float, pl: float, state: tuple | None,
+                   t_stop: float, buffers: Any, drive_phase: int | None = None,
+                   drive_elapsed_s: float = 0.0) -> np.ndarray:
+        """simulate_shot's set-up of s0 and the modes, without a fault, and the
+        integration into ``buffers``."""
+        m = self._m
+        c = self._c
+        c[:] = c0
+        c[m.C_ET] = et
+        s0, modes0 = self._s0, self._modes0
+        if state is None:
+            s0[:] = 0.0
+            s0[m.I_PW] = pl
+            modes0[0], modes0[1], modes0[2] = m.SEAT, m.SEAT, 1
+        else:
+            s0[0], s0[1], s0[2], s0[3], s0[4], s0[5], s0[6] = (*state[:6], 0.0)
+            modes0[0], modes0[1], modes0[2] = state[6], state[7], int(state[8])
+        modes0[m.M_PULSE] = m.PULSE_ON if et > 0.0 else self._off
+        if drive_phase is not None and et > 0.0:
+            modes0[m.M_PULSE] = drive_phase
+            c[m.C_TPEAK] = max(self.params.drive_peak_time_s - drive_elapsed_s, 0.0)
+        if modes0[m.M_SETTLED]:
+            if modes0[m.M_ARM] == m.SEAT:
+                s0[m.I_PW] = pl      # a refilled chamber follows the rail
+            else:
+                modes0[m.M_SETTLED] = 0
+        return self._fast.integrate(c, s0, modes0, t_stop, 0.0, buffers)
+
+    def _final_state(self, summary: np.ndarray, buffers: Any, t_stop: float) -> np.ndarray:
+        """The state at ``t_stop`` (as ``solve``: past rest only the current decays)."""
+        s = buffers.state
+        if summary[self._fast.S_AT_REST]:
+            from vinjector.physics.solvers import base
+
+            t_end = summary[self._fast.S_T_END]
+            return base.state_after_rest(t_end, s, max(t_stop, t_end), self._c)
+        return s.copy()
+
+    # ---- Injector's contract ------------------------------------------------------------
+    def state_at(self, time_s: float, rail_pressure_pa: float) -> tuple | None:
+        """The state at ``time_s`` as ``InjectorState``'s fields; None when at rest and
+        unpowered (``Injector.state_at``)."""
+        last = self._last
+        if last is None or self._last_start_s is None:
+            return None
+        if not isinstance(last, DeviceShot):
+            st = self._general.state_at(time_s, rail_pressure_pa)
+            return None if st is None else (
+                st.current_a, st.armature_lift_m, st.armature_velocity_m_per_s,
+                st.chamber_pressure_pa, st.needle_lift_m, st.needle_velocity_m_per_s,
+                st.armature_mode, st.needle_mode, st.chamber_settled)
+        dt = time_s - self._last_start_s
+        if dt < 0:
+            raise ValueError(
+                f"start_time_s = {time_s!r} s is before the previous pulse's start "
+                f"{self._last_start_s!r} s; pulses must come in time order")
+        if last.at_rest and dt >= last.end_time_s:
+            current = float(last._state[0]) * math.exp(
+                -(dt - last.end_time_s) * self._resistance_ohm / self.params.coil_inductance_h)
+            if abs(current) < 1e-6:
+                return None
+            m = self._m
+            return (current, 0.0, 0.0, float(rail_pressure_pa), 0.0, 0.0, m.SEAT, m.SEAT,
+                    True)
+        if not last.at_rest and dt >= last.end_time_s:
+            return last.final_state_fields()
+        # Inside the last shot: continue from its last restart point at or before dt.
+        m, fast = self._m, self._fast
+        n = m.N_STATE
+        points = self._buffers.restarts[: int(self._buffers.summary[fast.S_RESTARTS])]
+        k = int(np.searchsorted(points[:, 0], dt, side="right")) - 1
+        row = points[k]
+        t_k = float(row[0])
+        modes = row[1 + n:].astype(np.int64)
+        state = (float(row[1]), float(row[2]), float(row[3]), float(row[4]), float(row[5]),
+                 float(row[6]), int(modes[m.M_ARM]), int(modes[m.M_NEEDLE]),
+                 bool(modes[m.M_SETTLED]))
+        if dt - t_k <= 0.0:
+            return state
+        phase = int(row[1 + n + m.M_PULSE])
+        pulse_on = m.PULSE_ON <= phase <= m.PULSE_HOLD
+        et0, pl, volts, fuel_c = last._args
+        et = max(et0 - t_k, 0.0) if pulse_on else 0.0
+        from vinjector.physics import shot as door
+
+        duration = door._check("duration_s", dt - t_k, door.DURATION_RANGE_S, "s",
+                               low_open=True)
+        c0 = self._setup(pl, volts, fuel_c)[0]
+        buffers = self._short
+        summary = self._integrate(c0, et, pl, state, duration, buffers,
+                                  phase if pulse_on else None, t_k)
+        s = self._final_state(summary, buffers, duration)
+        mo = buffers.modes
+        return (float(s[0]), float(s[1]), float(s[2]), float(s[3]), float(s[4]),
+                float(s[5]), int(mo[0]), int(mo[1]), bool(mo[2]))
+
+    def fire(self, start_time_s: float, energizing_time_s: float, rail_pressure_pa: float,
+             *, supply_voltage_v: Any = None, fuel_temperature_c: Any = None,
+             fault: Any = None, sample_interval_s: Any = None, **kwargs: Any):
+        if (self._fast is None or sample_interval_s is not None or kwargs
+                or (fault is not None and (isinstance(fault, dict) or fault.any))):
+            return self._fire_general(start_time_s, energizing_time_s, rail_pressure_pa,
+                                      supply_voltage_v=supply_voltage_v,
+                                      fuel_temperature_c=fuel_temperature_c, fault=fault,
+                                      sample_interval_s=sample_interval_s, **kwargs)
+        from vinjector.physics import shot as door
+
+        # (in Injector.fire's order: the pulse's time first, then simulate_shot's checks)
+        state = self.state_at(start_time_s, rail_pressure_pa)
+        et = door._check("energizing_time_s", energizing_time_s, door.ENERGIZING_TIME_RANGE_S,
+                         "s")
+        c0, pl, volts, fuel_c = self._setup(rail_pressure_pa, supply_voltage_v,
+                                            fuel_temperature_c)
+        buffers = self._spare
+        t_stop = et + door.SETTLE_WINDOW_S
+        summary = self._integrate(c0, et, pl, state, t_stop, buffers)
+        shot = DeviceShot(summary, self._final_state(summary, buffers, t_stop),
+                          buffers.modes.copy(), float(buffers.state[self._m.I_MASS]),
+                          (et, pl, volts, fuel_c), state, self.solver)
+        self._spare, self._buffers = self._buffers, buffers
+        self._last = shot
+        self._last_start_s = float(start_time_s)
+        return shot
+
+    def _fire_general(self, start_time_s: float, energizing_time_s: float,
+                      rail_pressure_pa: float, **kwargs: Any):
+        """``Injector.fire``, from this injector's state."""
+        from vinjector.physics import InjectorState, simulate_shot
+
+        state = self.state_at(start_time_s, rail_pressure_pa)
+        result = simulate_shot(energizing_time_s, rail_pressure_pa, self.params,
+                               solver=self.solver,
+                               initial_state=None if state is None else InjectorState(*state),
+                               restart_points=True, **kwargs)
+        self._last = result
+        self._last_start_s = self._general._last_start_s = float(start_time_s)
+        self._general._last = result
+        return result
 
 
 class ThreadBackend:
     """Injectors in this process."""
 
     def __init__(self, parameters: Sequence[Any], solver: str) -> None:
-        from vinjector.physics import Injector
-
-        self._injectors = [Injector(p, solver=solver) for p in parameters]
+        self._injectors = [DeviceInjector(p, solver=solver) for p in parameters]
 
     def fire(self, index: int, start_time_s: float, energizing_time_s: float,
              rail_pressure_pa: float, **kwargs: Any):
@@ -46,9 +369,9 @@ def _child(conn, parameters, solver, trace_interval_s) -> None:  # pragma: no co
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent decides when to stop
-    from vinjector.physics import Injector, simulate_shot
+    from vinjector.physics import simulate_shot
 
-    injectors = {i: Injector(p, solver=solver) for i, p in parameters.items()}
+    injectors = {i: DeviceInjector(p, solver=solver) for i, p in parameters.items()}
     if injectors:
         first = next(iter(injectors.values()))
         simulate_shot(1e-3, 500e5, first.params, solver=solver)
@@ -71,7 +394,8 @@ def _child(conn, parameters, solver, trace_interval_s) -> None:  # pragma: no co
             else:
                 shot = injectors[index].fire(*args, **kwargs)
                 # the restart points stay with the child's injector; the parent needs none
-                conn.send(("ok", dataclasses.replace(shot, restart_points=None)))
+                conn.send(("ok", shot.result() if isinstance(shot, DeviceShot)
+                           else dataclasses.replace(shot, restart_points=None)))
         except ValueError as exc:
             conn.send(("ValueError", str(exc)))
         except Exception as exc:  # noqa: BLE001

@@ -301,24 +301,57 @@ def trace_rows(t_stop: float, sample_interval_s: float) -> int:
     return int(math.floor(t_stop / sample_interval_s + 1e-9)) + 1
 
 
+class Buffers:
+    """What ``_integrate`` writes for one shot, allocated once and reused shot after shot
+    (``integrate``): a caller that fires many shots (the device, one per injector) saves the
+    allocations; ``solve`` makes fresh ones per call. One shot at a time per instance."""
+
+    __slots__ = ("state", "modes", "summary", "restarts", "trace")
+
+    def __init__(self, restart_points: bool = False, trace_rows: int = 0) -> None:
+        self.state = np.empty(model.N_STATE)
+        self.modes = np.empty(model.N_MODES, dtype=np.int64)
+        self.summary = np.empty(N_SUMMARY)
+        # empty, not zeros: a shot touches only the rows it writes (the pages of the rest
+        # are never faulted in)
+        self.restarts = np.empty((MAX_RESTARTS if restart_points else 0,
+                                  1 + model.N_STATE + model.N_MODES))
+        self.trace = np.empty((trace_rows, N_TRACE))
+
+
+def integrate(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
+              sample_interval_s: float, buffers: Buffers, rtol: float | None = None,
+              max_steps: int = MAX_STEPS) -> np.ndarray:
+    """The fast solver's integration of one shot into ``buffers``; what ``solve`` is built
+    on (``solve`` adds the part past rest, the trace's tail and its ``SolverOutput``).
+
+    ``s0`` (float64) and ``modes0`` (int64) are read, not changed. Afterwards
+    ``buffers.state``/``buffers.modes`` hold the state where the integration stopped (at
+    rest or at ``t_stop``), ``buffers.restarts[:summary[S_RESTARTS]]`` the restart points
+    (when the buffers have room for them), ``buffers.trace[:summary[S_SAMPLES]]`` the
+    samples; returns the summary (indices ``S_*``). Bit for bit what ``solve`` computes.
+    """
+    rtol = float(c[model.C_RTOL]) if rtol is None else rtol
+    summary = buffers.summary
+    _integrate(c, s0, modes0, t_stop, sample_interval_s, buffers.trace, rtol, base.ABS_TOL,
+               _A, _B, _C, _E, _P, max_steps, buffers.state, buffers.modes, summary,
+               buffers.restarts)
+    if summary[S_STEPS] >= max_steps:
+        raise RuntimeError(f"fast solver took more than {max_steps} steps for one shot")
+    return summary
+
+
 def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
           sample_interval_s: float = 0.0, trace_to_rest: bool = False,
           restart_points: bool = False, rtol: float | None = None,
           max_steps: int = MAX_STEPS) -> SolverOutput:
-    # The parameter set says how tight (fast_solver_relative_tolerance_fraction).
-    rtol = float(c[model.C_RTOL]) if rtol is None else rtol
     rows = trace_rows(t_stop, sample_interval_s)
-    # empty, not zeros: a shot followed to rest touches only its first rows of the buffer
-    # (the pages of the rest are never faulted in); rows not written are set below.
-    trace = np.empty((rows, N_TRACE))
-    s_out = np.empty(model.N_STATE)
-    modes_out = np.empty(model.N_MODES, dtype=np.int64)
-    summary = np.empty(N_SUMMARY)
-    restarts = np.empty((MAX_RESTARTS if restart_points else 0,
-                         1 + model.N_STATE + model.N_MODES))
-    _integrate(c, np.asarray(s0, dtype=np.float64), np.asarray(modes0, dtype=np.int64),
-               float(t_stop), float(sample_interval_s), trace, rtol, base.ABS_TOL,
-               _A, _B, _C, _E, _P, max_steps, s_out, modes_out, summary, restarts)
+    buffers = Buffers(restart_points, rows)
+    summary = integrate(c, np.asarray(s0, dtype=np.float64),
+                        np.asarray(modes0, dtype=np.int64), float(t_stop),
+                        float(sample_interval_s), buffers, rtol, max_steps)
+    trace, s_out, modes_out, restarts = (buffers.trace, buffers.state, buffers.modes,
+                                         buffers.restarts)
     t_end = summary[S_T_END]
     at_rest = bool(summary[S_AT_REST])
     filled = int(summary[S_SAMPLES])
@@ -335,8 +368,6 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         state = base.state_after_rest(t_end, s_out, max(t_stop, t_end), c)
     elif filled < rows:
         trace[filled:] = 0.0
-    if int(summary[S_STEPS]) >= max_steps:
-        raise RuntimeError(f"fast solver took more than {MAX_STEPS} steps for one shot")
     return SolverOutput(
         end_time_s=float(t_end), at_rest=at_rest,
         start_of_injection_s=float(summary[S_SOI]), end_of_injection_s=float(summary[S_EOI]),
