@@ -46,28 +46,20 @@ class DeviceShot:
     trace = None
     restart_points = None
 
-    def __init__(self, summary: np.ndarray, state: np.ndarray, modes: np.ndarray,
-                 quantity_kg: float, args: tuple, initial: tuple | None,
+    def __init__(self, quantity_mg: float, start_of_injection_s: float | None,
+                 end_of_injection_s: float | None, peak_rate_mg_per_ms: float,
+                 end_time_s: float, at_rest: bool, steps: int, state: np.ndarray,
+                 modes: np.ndarray, args: tuple, initial: tuple | None,
                  solver: str) -> None:
-        from vinjector.physics.solvers import fast
-
-        soi = float(summary[fast.S_SOI])
-        eoi = float(summary[fast.S_EOI])
-        # (as simulate_shot: no closing without an opening, none before it)
-        if math.isnan(soi):
-            soi = math.nan
-            eoi = math.nan
-        elif not math.isnan(eoi) and eoi < soi:
-            eoi = math.nan
-        self.quantity_mg = quantity_kg * 1e6
-        self.start_of_injection_s = None if math.isnan(soi) else soi
-        self.end_of_injection_s = None if math.isnan(eoi) else eoi
-        self.peak_rate_mg_per_ms = float(summary[fast.S_PEAK]) * 1e3
-        self.end_time_s = float(summary[fast.S_T_END])
-        self.at_rest = bool(summary[fast.S_AT_REST])
-        self.steps = int(summary[fast.S_STEPS])
+        self.quantity_mg = quantity_mg
+        self.start_of_injection_s = start_of_injection_s
+        self.end_of_injection_s = end_of_injection_s
+        self.peak_rate_mg_per_ms = peak_rate_mg_per_ms
+        self.end_time_s = end_time_s
+        self.at_rest = at_rest
+        self.steps = steps
         self.solver = solver
-        self._state = state
+        self._state = state          # the final state vector and modes (copies)
         self._modes = modes
         self._args = args            # (energizing time, rail pressure, volts, fuel temperature)
         self._initial = initial      # InjectorState's fields, or None
@@ -149,12 +141,15 @@ class DeviceInjector:
 
     def __init__(self, params: Any, solver: str = "fast") -> None:
         from vinjector.physics import Injector, model
-        from vinjector.physics.solvers import fast
+        from vinjector.physics import shot as door
+        from vinjector.physics.solvers import base, fast
 
         self.params = params
         self.solver = solver
         self._general = Injector(params, solver=solver)
         self._m = model
+        self._door = door               # simulate_shot's range checks
+        self._base = base
         self._fast = fast if solver == "fast" else None
         p = params
         self._off = model.PULSE_QUENCH if p.drive_peak_current_a > 0.0 else model.PULSE_OFF
@@ -184,8 +179,7 @@ class DeviceInjector:
         key = (rail_pressure_pa, supply_voltage_v, fuel_temperature_c)
         setup = self._setups.get(key)
         if setup is None:
-            from vinjector.physics import shot as door
-
+            door = self._door
             p = self.params
             pl = door._check("rail_pressure_pa", rail_pressure_pa,
                              door.RAIL_PRESSURE_RANGE_PA, "Pa")
@@ -239,10 +233,8 @@ class DeviceInjector:
         """The state at ``t_stop`` (as ``solve``: past rest only the current decays)."""
         s = buffers.state
         if summary[self._fast.S_AT_REST]:
-            from vinjector.physics.solvers import base
-
             t_end = summary[self._fast.S_T_END]
-            return base.state_after_rest(t_end, s, max(t_stop, t_end), self._c)
+            return self._base.state_after_rest(t_end, s, max(t_stop, t_end), self._c)
         return s.copy()
 
     # ---- Injector's contract ------------------------------------------------------------
@@ -290,8 +282,7 @@ class DeviceInjector:
         pulse_on = m.PULSE_ON <= phase <= m.PULSE_HOLD
         et0, pl, volts, fuel_c = last._args
         et = max(et0 - t_k, 0.0) if pulse_on else 0.0
-        from vinjector.physics import shot as door
-
+        door = self._door
         duration = door._check("duration_s", dt - t_k, door.DURATION_RANGE_S, "s",
                                low_open=True)
         c0 = self._setup(pl, volts, fuel_c)[0]
@@ -312,8 +303,7 @@ class DeviceInjector:
                                       supply_voltage_v=supply_voltage_v,
                                       fuel_temperature_c=fuel_temperature_c, fault=fault,
                                       sample_interval_s=sample_interval_s, **kwargs)
-        from vinjector.physics import shot as door
-
+        door, fast = self._door, self._fast
         # (in Injector.fire's order: the pulse's time first, then simulate_shot's checks)
         state = self.state_at(start_time_s, rail_pressure_pa)
         et = door._check("energizing_time_s", energizing_time_s, door.ENERGIZING_TIME_RANGE_S,
@@ -323,9 +313,19 @@ class DeviceInjector:
         buffers = self._spare
         t_stop = et + door.SETTLE_WINDOW_S
         summary = self._integrate(c0, et, pl, state, t_stop, buffers)
-        shot = DeviceShot(summary, self._final_state(summary, buffers, t_stop),
-                          buffers.modes.copy(), float(buffers.state[self._m.I_MASS]),
-                          (et, pl, volts, fuel_c), state, self.solver)
+        final = self._final_state(summary, buffers, t_stop)
+        values = summary.tolist()            # Python floats, as float() of each gives
+        soi, eoi = values[fast.S_SOI], values[fast.S_EOI]
+        # (as simulate_shot: no closing without an opening, none before it)
+        if soi != soi:
+            eoi = math.nan
+        elif eoi == eoi and eoi < soi:
+            eoi = math.nan
+        shot = DeviceShot(
+            float(buffers.state[self._m.I_MASS]) * 1e6, None if soi != soi else soi,
+            None if eoi != eoi else eoi, values[fast.S_PEAK] * 1e3, values[fast.S_T_END],
+            bool(values[fast.S_AT_REST]), int(values[fast.S_STEPS]), final,
+            buffers.modes.copy(), (et, pl, volts, fuel_c), state, self.solver)
         self._spare, self._buffers = self._buffers, buffers
         self._last = shot
         self._last_start_s = float(start_time_s)
