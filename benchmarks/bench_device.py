@@ -234,15 +234,41 @@ def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_u
 
 
 def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
-                 rail_bar: float = 800.0, n: int = 1500) -> float:
-    """CPU us per ``Injector.fire`` in the device's pattern (round robin at ``rate``)."""
-    from vinjector.physics import Injector
+                 rail_bar: float = 800.0, n: int = 1500, kind: str = "Injector") -> float:
+    """CPU us per ``Injector.fire`` in the device's pattern (round robin at ``rate``);
+    ``kind="DeviceInjector"``: per shot of the device's own injector (the same numbers,
+    constants and buffers kept per injector), ``"integration"``: of the compiled
+    integration alone (the fast solver's ``_integrate``, what no Python around it can
+    undercut)."""
+    from vinjector.physics import Injector, InjectorParameters
 
-    from vinjector.physics import InjectorParameters
+    params = InjectorParameters.preset(DEVICE["injector"])
+    if kind == "Injector":
+        fleet = [Injector(params) for _ in range(injectors)]
+    else:
+        from vinjector.device.simulation import DeviceInjector
 
-    fleet = [Injector(InjectorParameters.preset(DEVICE["injector"])) for _ in range(injectors)]
+        fleet = [DeviceInjector(params) for _ in range(injectors)]
     fleet[0].fire(0.0, energizing_time_us * 1e-6, rail_bar * 1e5)       # compiled, warm
     fleet[0].reset()
+    if kind == "integration":
+        from vinjector.physics.solvers import fast
+
+        spent = [0.0]
+        integrate = fast._integrate
+
+        def timed(*args):
+            t = time.thread_time()
+            integrate(*args)
+            spent[0] += time.thread_time() - t
+
+        fast._integrate = timed
+        try:
+            for i in range(n):
+                fleet[i % injectors].fire(i / rate, energizing_time_us * 1e-6, rail_bar * 1e5)
+        finally:
+            fast._integrate = integrate
+        return spent[0] / n * 1e6
     t0 = time.process_time()
     for i in range(n):
         fleet[i % injectors].fire(i / rate, energizing_time_us * 1e-6, rail_bar * 1e5)
@@ -674,9 +700,16 @@ def ceiling_search(args, recorder, trace, key: str, run=None) -> tuple[float | N
 
 def print_device_path(args) -> None:
     path, shot = device_path_us(args.rate, args.injectors, args.energizing_time_us)
+    own = shot_cost_us(args.rate, args.injectors, args.energizing_time_us,
+                       kind="DeviceInjector")
+    bare = shot_cost_us(args.rate, args.injectors, args.energizing_time_us,
+                        kind="integration")
     print(f"device path without a bus (admission, shot, answer packed): {path:.0f} us per "
           f"command; the shot alone {shot:.0f} us: ratio {path / shot:.2f} "
           f"(the rest of a command's cost is the bus: reads, sends, wake-ups)", flush=True)
+    print(f"      the shot on the device's injector (DeviceInjector) {own:.0f} us, its "
+          f"compiled integration alone {bare:.0f} us: device path / integration "
+          f"{path / bare:.2f}", flush=True)
 
 
 def main_udp(args) -> int:

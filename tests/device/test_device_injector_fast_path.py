@@ -152,3 +152,15 @@ def test_reference_solver_is_simulate_shots_own():
     a, b = dev.fire(0.0, 1e-3, 800e5), ref.fire(0.0, 1e-3, 800e5)
     assert not isinstance(a, DeviceShot)
     _same(a, b)
+
+
+def test_a_device_shot_travels_from_a_child_process_whole():
+    """A ProcessBackend's child sends the DeviceShot itself (plain values)."""
+    import pickle
+
+    dev, ref = _pair("passenger-car")
+    dev.fire(0.0, 0.3e-3, 1600e5)
+    ref.fire(0.0, 0.3e-3, 1600e5)
+    shot = pickle.loads(pickle.dumps(dev.fire(0.6e-3, 1e-3, 1600e5)))
+    assert isinstance(shot, DeviceShot)
+    _same(shot, ref.fire(0.6e-3, 1e-3, 1600e5))

@@ -67,7 +67,7 @@ from vinjector.device.injectors import (
     injector_origins,
     injector_parameters,
 )
-from vinjector.device.simulation import BACKENDS, make_backends
+from vinjector.device.simulation import BACKENDS, full_result, make_backends
 from vinjector.device.recorder import Recorder
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
@@ -1264,7 +1264,7 @@ class Device:
         with self._stats_lock:
             self._stats.shots_simulated += 1
         if self._recording:
-            self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), shot)
+            self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), full_result(shot))
         status = Status.INJECTOR_FAULT if fault_is_reported(job.fault) else Status.OK
         reason = self._fault_types[index].name if status == Status.INJECTOR_FAULT else ""
         if self.timing == "immediate":

@@ -65,6 +65,13 @@ class DeviceShot:
         self._initial = initial      # InjectorState's fields, or None
         self._result = None
 
+    def __reduce__(self):
+        # (to the device from a ProcessBackend's child: plain values, no ShotResult)
+        return (DeviceShot, (self.quantity_mg, self.start_of_injection_s,
+                             self.end_of_injection_s, self.peak_rate_mg_per_ms,
+                             self.end_time_s, self.at_rest, self.steps, self._state,
+                             self._modes, self._args, self._initial, self.solver))
+
     @property
     def injected(self) -> bool:
         return self.start_of_injection_s is not None
@@ -394,7 +401,7 @@ def _child(conn, parameters, solver, trace_interval_s) -> None:  # pragma: no co
             else:
                 shot = injectors[index].fire(*args, **kwargs)
                 # the restart points stay with the child's injector; the parent needs none
-                conn.send(("ok", shot.result() if isinstance(shot, DeviceShot)
+                conn.send(("ok", shot if isinstance(shot, DeviceShot)
                            else dataclasses.replace(shot, restart_points=None)))
         except ValueError as exc:
             conn.send(("ValueError", str(exc)))
