@@ -71,6 +71,7 @@ SO_TIMESTAMPNS = getattr(_socket, "SO_TIMESTAMPNS", 35)
 SO_RXQ_OVFL = getattr(_socket, "SO_RXQ_OVFL", 40)
 _TIMESPEC = _struct.Struct("@ll")
 _U32 = _struct.Struct("=I")
+_DOUBLE = _struct.Struct(">d")
 # Consecutive failing reads (no frame in between) after which the reader pauses 10 ms: a
 # bus that fails every read (an interface gone down) must not spin a CPU. A bad datagram
 # between good ones never pauses.
@@ -312,11 +313,16 @@ class UdpMulticastIO(_SocketIO):
         # datagram we sent (counted before it goes out, so the difference never
         # over-counts).
         self._own_sent = 0
+        # A sent frame is python-can's message dict, msgpack'ed: the same bytes as
+        # packb({"timestamp": t, "arbitration_id": id, ..., "dlc": n, "data": data, ...}),
+        # put together from pieces packed once per (id, length) (packing the dict cost
+        # more than the sendto).
         self._template = {
             "timestamp": 0.0, "arbitration_id": 0, "is_extended_id": False,
             "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": 8,
             "data": b"", "is_fd": False, "bitrate_switch": False,
             "error_state_indicator": False}
+        self._pieces: dict[tuple[int, int], tuple[bytes, bytes]] = {}
 
     def _decode(self, raw: bytes, ts: float):
         try:
@@ -365,13 +371,35 @@ class UdpMulticastIO(_SocketIO):
     def close(self) -> None:
         self.tx.close()
 
+    def _pieces_for(self, frame_id: int, size: int) -> tuple[bytes, bytes]:
+        """The packed message before the timestamp's 8 bytes, and after them up to the
+        data (which ends it but for the fixed tail)."""
+        d = dict(self._template, arbitration_id=frame_id, dlc=size, data=bytes(size))
+        keys = list(d)
+        if keys[0] != "timestamp" or keys[-4] != "data" or size > 255:
+            raise ValueError(f"cannot pre-pack a frame of {size} bytes")
+        pack = self._pack
+        head = b"\x8b" + pack("timestamp") + b"\xcb"      # fixmap of 11, float 64
+        middle = b"".join(pack(k) + pack(d[k]) for k in keys[1:-4]) + pack("data") + bytes(
+            (0xC4, size))                                     # bin 8
+        tail = b"".join(pack(k) + pack(d[k]) for k in keys[-3:])
+        if len(d) != 11:
+            raise ValueError("the message dict changed")
+        pieces = (head, middle, tail)
+        if len(self._pieces) < 256:
+            self._pieces[(frame_id, size)] = pieces
+        return pieces
+
+    def packet(self, frame_id: int, data: bytes, timestamp: float) -> bytes:
+        """The datagram of one frame (python-can's udp_multicast format)."""
+        pieces = self._pieces.get((frame_id, len(data)))
+        if pieces is None:
+            pieces = self._pieces_for(frame_id, len(data))
+        head, middle, tail = pieces
+        return b"".join((head, _DOUBLE.pack(timestamp), middle, data, tail))
+
     def send(self, frame_id: int, data: bytes, timeout: float) -> None:
-        d = self._template
-        d["timestamp"] = _time.time()
-        d["arbitration_id"] = frame_id
-        d["data"] = data
-        d["dlc"] = len(data)
-        packet = self._pack(d, use_bin_type=True)
+        packet = self.packet(frame_id, data, _time.time())
         self._own_sent += 1
         try:
             self.tx.sendto(packet, self._dest)
