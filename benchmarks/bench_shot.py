@@ -8,6 +8,10 @@ Issue 10: >= 4,000 shots/s (fast solver, one core) for a 1 ms passenger-car shot
 and for a pilot (0.3 ms) followed by a main (1 ms, 0.3 ms dwell after the pilot's end) on one
 ``vinjector.Injector`` (a pair is two shots; the main continues from the pilot's state).
 
+Issue 15: the same two on the device's own injector (``vinjector.device.simulation.
+DeviceInjector``: the same numbers bit for bit, with the constants kept per engine state,
+the buffers per injector and the result built only when asked for), beside ``Injector``.
+
 Shots per second are counted against the process's CPU time, so that other load on the machine
 does not count against the solver.
 """
@@ -48,17 +52,33 @@ def modern_shots_per_second(seconds: float) -> tuple[float, int]:
     return _rate(lambda: simulate_shot(MODERN_ET_S, MODERN_RAIL_PA, params), seconds)
 
 
-def pilot_main_shots_per_second(seconds: float) -> tuple[float, int]:
-    from vinjector import Injector, InjectorParameters
+def device_shots_per_second(seconds: float) -> tuple[float, int]:
+    from vinjector import InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
 
-    injector = Injector(InjectorParameters.preset(MODERN))
+    injector = DeviceInjector(InjectorParameters.preset(MODERN))
+    clock = [0.0]
+
+    def shot():
+        clock[0] += 0.1                                     # each one from rest
+        injector.fire(clock[0], MODERN_ET_S, MODERN_RAIL_PA)
+
+    return _rate(shot, seconds)
+
+
+def pilot_main_shots_per_second(seconds: float, device: bool = False) -> tuple[float, int]:
+    from vinjector import Injector, InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
+
+    injector = (DeviceInjector if device else Injector)(InjectorParameters.preset(MODERN))
     clock = [0.0]
 
     def pair():
         start = clock[0]
         injector.fire(start, PILOT_ET_S, MODERN_RAIL_PA)
         main = injector.fire(start + PILOT_ET_S + DWELL_S, MAIN_ET_S, MODERN_RAIL_PA)
-        assert main.inputs["initial_state"] is not None     # really a continuation
+        if not device:      # (a DeviceShot builds its inputs only when asked)
+            assert main.inputs["initial_state"] is not None     # really a continuation
         clock[0] = start + 0.1                              # the next cycle starts at rest
 
     return _rate(pair, seconds, shots_per_run=2)
@@ -83,6 +103,8 @@ def main() -> int:
     ref, n_ref = shots_per_second("reference", args.seconds)
     modern, n_modern = modern_shots_per_second(args.seconds)
     pair, n_pair = pilot_main_shots_per_second(args.seconds)
+    device, n_device = device_shots_per_second(args.seconds)
+    device_pair, n_device_pair = pilot_main_shots_per_second(args.seconds, device=True)
     warm = warm_start_seconds()
     print("one core, shots per CPU second")
     print(f"5 ms shot at 500 bar (paper)")
@@ -93,6 +115,11 @@ def main() -> int:
     print(f"fast solver      {modern:10.0f} shots/s   ({n_modern} shots)   target >= 4000")
     print(f"pilot 0.3 ms + main 1 ms after a 0.3 ms dwell, {MODERN}, 1600 bar (Injector)")
     print(f"fast solver      {pair:10.0f} shots/s   ({n_pair} shots)   target >= 4000")
+    print(f"the same on the device's injector (DeviceInjector, same numbers)")
+    print(f"1 ms shot        {device:10.0f} shots/s   ({n_device} shots)   "
+          f"{device / modern:.2f} x Injector")
+    print(f"pilot + main     {device_pair:10.0f} shots/s   ({n_device_pair} shots)   "
+          f"{device_pair / pair:.2f} x Injector")
     print(f"warm process start to first shot: {warm:.2f} s      target <= 3 s")
     return 0
 
