@@ -30,7 +30,10 @@ The shot's own cost is measured in the same run, in this process, before each ra
 ``Injector.fire`` per command as the device calls it (cylinders round robin at the
 commanded rate, so a pulse continues from its injector's state as in the device), CPU time
 per shot. The device's CPU per command is printed beside it as a ratio, which compares
-across machines and busy moments where absolute figures do not.
+across machines and busy moments where absolute figures do not. Beside the device path
+without a bus, two floors are printed: the same shots on the device's own injector
+(``DeviceInjector``: same numbers, constants and buffers kept, the result built only when
+asked for), and the compiled integration alone, which no Python around it can undercut.
 
 Two things about the machine are measured beside the device, because they bound what any
 device can show on it:
