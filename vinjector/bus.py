@@ -376,15 +376,13 @@ class UdpMulticastIO(_SocketIO):
         data (which ends it but for the fixed tail)."""
         d = dict(self._template, arbitration_id=frame_id, dlc=size, data=bytes(size))
         keys = list(d)
-        if keys[0] != "timestamp" or keys[-4] != "data" or size > 255:
-            raise ValueError(f"cannot pre-pack a frame of {size} bytes")
+        if len(keys) != 11 or keys[0] != "timestamp" or keys[-4] != "data" or size > 255:
+            raise ValueError(f"cannot pre-pack a frame of {size} bytes with keys {keys}")
         pack = self._pack
         head = b"\x8b" + pack("timestamp") + b"\xcb"      # fixmap of 11, float 64
         middle = b"".join(pack(k) + pack(d[k]) for k in keys[1:-4]) + pack("data") + bytes(
             (0xC4, size))                                     # bin 8
         tail = b"".join(pack(k) + pack(d[k]) for k in keys[-3:])
-        if len(d) != 11:
-            raise ValueError("the message dict changed")
         pieces = (head, middle, tail)
         if len(self._pieces) < 256:
             self._pieces[(frame_id, size)] = pieces
