@@ -150,7 +150,7 @@ class FrameIO:
 
     @staticmethod
     def open(bus: can.BusABC) -> "FrameIO":
-        for cls in (UdpMulticastIO, SocketcanIO):
+        for cls in (UdpMulticastIO, SocketcanIO, VirtualIO):
             if cls.handles(bus):
                 try:
                     return cls(bus)
@@ -447,3 +447,73 @@ class SocketcanIO(_SocketIO):
             self._error("undecodable frame", f"undecodable frame of {len(raw)} bytes: {exc}",
                         read_failed=False)
             return None
+
+
+class VirtualIO(FrameIO):
+    """python-can's virtual bus read from its queue and written to its peers' queues, as
+    its own ``recv``/``send`` do, less their cost: ``send`` deep-copies the message for
+    every peer (~20 us a frame on the development VM), where a new message made for each
+    costs a sixth of that; ``recv`` goes through the bus's generic filtering and logging.
+    With filters set on the bus, reading is python-can's own."""
+
+    kind = "virtual"
+
+    @staticmethod
+    def handles(bus) -> bool:
+        return (type(bus).__name__ == "VirtualBus" and hasattr(bus, "queue")
+                and hasattr(bus, "channel") and hasattr(bus, "_check_if_open"))
+
+    def __init__(self, bus) -> None:
+        import queue
+
+        super().__init__(bus)
+        self._queue = bus.queue
+        self._peers = bus.channel           # the queues of every bus on this channel
+        self._empty = queue.Empty
+        self._full = queue.Full
+
+    def recv_batch(self, timeout: float, limit: int, out: list) -> None:
+        bus = self.bus
+        if getattr(bus, "_filters", None):
+            return FrameIO.recv_batch(self, timeout, limit, out)
+        try:
+            bus._check_if_open()
+            msg = (self._queue.get(timeout=timeout) if timeout > 0.0
+                   else self._queue.get_nowait())
+        except self._empty:
+            return
+        except Exception as exc:  # noqa: BLE001 - counted; the device serves on
+            self._error(type(exc).__name__, f"{exc}")
+            return
+        self._failing = 0
+        out.append(frame_of(msg))
+        get = self._queue.get_nowait
+        for _ in range(limit - 1):
+            try:
+                msg = get()
+            except self._empty:
+                return
+            out.append(frame_of(msg))
+
+    def send(self, frame_id: int, data: bytes, timeout: float) -> None:
+        bus = self.bus
+        bus._check_if_open()
+        own = bus.queue
+        echo = bool(bus.receive_own_messages)
+        # (python-can: the sent message's own timestamp, 0.0 here, with preserve_timestamps)
+        stamp = 0.0 if bus.preserve_timestamps else _time.time()
+        channel = bus.channel_id
+        all_sent = True
+        for peer in list(self._peers):
+            if peer is own and not echo:
+                continue
+            msg = can.Message(timestamp=stamp, arbitration_id=frame_id, data=data,
+                              is_extended_id=False, dlc=len(data), channel=channel,
+                              is_rx=peer is not own, check=False)
+            try:
+                peer.put(msg, block=True, timeout=timeout)
+            except self._full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+        return None
