@@ -84,6 +84,32 @@ def pilot_main_shots_per_second(seconds: float, device: bool = False) -> tuple[f
     return _rate(pair, seconds, shots_per_run=2)
 
 
+def device_against_injector(seconds: float) -> tuple[float, float, float]:
+    """CPU us per shot of ``Injector`` and of the device's ``DeviceInjector`` in the
+    device's pattern (4 injectors round robin at 1,000 shots/s, 800 us at 800 bar),
+    alternating in batches of 100 so that both see the same moments of the machine; and
+    the ratio of their totals."""
+    from vinjector import Injector, InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
+
+    params = InjectorParameters.preset(MODERN)
+    fleets = ([Injector(params) for _ in range(4)], [DeviceInjector(params) for _ in range(4)])
+    spent, shots, clock = [0.0, 0.0], 0, 0.0
+    for fleet in fleets:
+        fleet[0].fire(0.0, 800e-6, 800e5)
+        fleet[0].reset()
+    start = time.process_time()
+    while time.process_time() - start < 2 * seconds or shots < 200:
+        for k, fleet in enumerate(fleets):
+            t0 = time.process_time()
+            for i in range(100):
+                fleet[i % 4].fire(1.0 + clock + i / 1000.0, 800e-6, 800e5)
+            spent[k] += time.process_time() - t0
+        clock += 0.1
+        shots += 100
+    return spent[0] / shots * 1e6, spent[1] / shots * 1e6, spent[1] / spent[0]
+
+
 def warm_start_seconds() -> float:
     code = ("import time; t = time.perf_counter(); import vinjector; "
             "vinjector.simulate_shot(5e-3, 500e5); print(time.perf_counter() - t)")
@@ -105,6 +131,7 @@ def main() -> int:
     pair, n_pair = pilot_main_shots_per_second(args.seconds)
     device, n_device = device_shots_per_second(args.seconds)
     device_pair, n_device_pair = pilot_main_shots_per_second(args.seconds, device=True)
+    general_us, device_us, ratio = device_against_injector(args.seconds)
     warm = warm_start_seconds()
     print("one core, shots per CPU second")
     print(f"5 ms shot at 500 bar (paper)")
@@ -120,6 +147,9 @@ def main() -> int:
           f"{device / modern:.2f} x Injector")
     print(f"pilot + main     {device_pair:10.0f} shots/s   ({n_device_pair} shots)   "
           f"{device_pair / pair:.2f} x Injector")
+    print(f"the device's pattern (4 round robin at 1000/s, 800 us at 800 bar), alternating: "
+          f"Injector {general_us:.0f} us, DeviceInjector {device_us:.0f} us per shot: "
+          f"{ratio:.2f}")
     print(f"warm process start to first shot: {warm:.2f} s      target <= 3 s")
     return 0
 
