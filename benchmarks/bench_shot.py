@@ -8,6 +8,10 @@ Issue 10: >= 4,000 shots/s (fast solver, one core) for a 1 ms passenger-car shot
 and for a pilot (0.3 ms) followed by a main (1 ms, 0.3 ms dwell after the pilot's end) on one
 ``vinjector.Injector`` (a pair is two shots; the main continues from the pilot's state).
 
+Issue 15: the same two on the device's own injector (``vinjector.device.simulation.
+DeviceInjector``: the same numbers bit for bit, with the constants kept per engine state,
+the buffers per injector and the result built only when asked for), beside ``Injector``.
+
 Shots per second are counted against the process's CPU time, so that other load on the machine
 does not count against the solver.
 """
@@ -48,20 +52,62 @@ def modern_shots_per_second(seconds: float) -> tuple[float, int]:
     return _rate(lambda: simulate_shot(MODERN_ET_S, MODERN_RAIL_PA, params), seconds)
 
 
-def pilot_main_shots_per_second(seconds: float) -> tuple[float, int]:
-    from vinjector import Injector, InjectorParameters
+def device_shots_per_second(seconds: float) -> tuple[float, int]:
+    from vinjector import InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
 
-    injector = Injector(InjectorParameters.preset(MODERN))
+    injector = DeviceInjector(InjectorParameters.preset(MODERN))
+    clock = [0.0]
+
+    def shot():
+        clock[0] += 0.1                                     # each one from rest
+        injector.fire(clock[0], MODERN_ET_S, MODERN_RAIL_PA)
+
+    return _rate(shot, seconds)
+
+
+def pilot_main_shots_per_second(seconds: float, device: bool = False) -> tuple[float, int]:
+    from vinjector import Injector, InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
+
+    injector = (DeviceInjector if device else Injector)(InjectorParameters.preset(MODERN))
     clock = [0.0]
 
     def pair():
         start = clock[0]
         injector.fire(start, PILOT_ET_S, MODERN_RAIL_PA)
         main = injector.fire(start + PILOT_ET_S + DWELL_S, MAIN_ET_S, MODERN_RAIL_PA)
-        assert main.inputs["initial_state"] is not None     # really a continuation
+        if not device:      # (a DeviceShot builds its inputs only when asked)
+            assert main.inputs["initial_state"] is not None     # really a continuation
         clock[0] = start + 0.1                              # the next cycle starts at rest
 
     return _rate(pair, seconds, shots_per_run=2)
+
+
+def device_against_injector(seconds: float) -> tuple[float, float, float]:
+    """CPU us per shot of ``Injector`` and of the device's ``DeviceInjector`` in the
+    device's pattern (4 injectors round robin at 1,000 shots/s, 800 us at 800 bar),
+    alternating in batches of 100 so that both see the same moments of the machine; and
+    the ratio of their totals."""
+    from vinjector import Injector, InjectorParameters
+    from vinjector.device.simulation import DeviceInjector
+
+    params = InjectorParameters.preset(MODERN)
+    fleets = ([Injector(params) for _ in range(4)], [DeviceInjector(params) for _ in range(4)])
+    spent, shots, clock = [0.0, 0.0], 0, 0.0
+    for fleet in fleets:
+        fleet[0].fire(0.0, 800e-6, 800e5)
+        fleet[0].reset()
+    start = time.process_time()
+    while time.process_time() - start < 2 * seconds or shots < 200:
+        for k, fleet in enumerate(fleets):
+            t0 = time.process_time()
+            for i in range(100):
+                fleet[i % 4].fire(1.0 + clock + i / 1000.0, 800e-6, 800e5)
+            spent[k] += time.process_time() - t0
+        clock += 0.1
+        shots += 100
+    return spent[0] / shots * 1e6, spent[1] / shots * 1e6, spent[1] / spent[0]
 
 
 def warm_start_seconds() -> float:
@@ -83,6 +129,9 @@ def main() -> int:
     ref, n_ref = shots_per_second("reference", args.seconds)
     modern, n_modern = modern_shots_per_second(args.seconds)
     pair, n_pair = pilot_main_shots_per_second(args.seconds)
+    device, n_device = device_shots_per_second(args.seconds)
+    device_pair, n_device_pair = pilot_main_shots_per_second(args.seconds, device=True)
+    general_us, device_us, ratio = device_against_injector(args.seconds)
     warm = warm_start_seconds()
     print("one core, shots per CPU second")
     print(f"5 ms shot at 500 bar (paper)")
@@ -93,6 +142,14 @@ def main() -> int:
     print(f"fast solver      {modern:10.0f} shots/s   ({n_modern} shots)   target >= 4000")
     print(f"pilot 0.3 ms + main 1 ms after a 0.3 ms dwell, {MODERN}, 1600 bar (Injector)")
     print(f"fast solver      {pair:10.0f} shots/s   ({n_pair} shots)   target >= 4000")
+    print(f"the same on the device's injector (DeviceInjector, same numbers)")
+    print(f"1 ms shot        {device:10.0f} shots/s   ({n_device} shots)   "
+          f"{device / modern:.2f} x Injector")
+    print(f"pilot + main     {device_pair:10.0f} shots/s   ({n_device_pair} shots)   "
+          f"{device_pair / pair:.2f} x Injector")
+    print(f"the device's pattern (4 round robin at 1000/s, 800 us at 800 bar), alternating: "
+          f"Injector {general_us:.0f} us, DeviceInjector {device_us:.0f} us per shot: "
+          f"{ratio:.2f}")
     print(f"warm process start to first shot: {warm:.2f} s      target <= 3 s")
     return 0
 

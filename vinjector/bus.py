@@ -71,6 +71,7 @@ SO_TIMESTAMPNS = getattr(_socket, "SO_TIMESTAMPNS", 35)
 SO_RXQ_OVFL = getattr(_socket, "SO_RXQ_OVFL", 40)
 _TIMESPEC = _struct.Struct("@ll")
 _U32 = _struct.Struct("=I")
+_DOUBLE = _struct.Struct(">d")
 # Consecutive failing reads (no frame in between) after which the reader pauses 10 ms: a
 # bus that fails every read (an interface gone down) must not spin a CPU. A bad datagram
 # between good ones never pauses.
@@ -149,7 +150,7 @@ class FrameIO:
 
     @staticmethod
     def open(bus: can.BusABC) -> "FrameIO":
-        for cls in (UdpMulticastIO, SocketcanIO):
+        for cls in (UdpMulticastIO, SocketcanIO, VirtualIO):
             if cls.handles(bus):
                 try:
                     return cls(bus)
@@ -312,11 +313,16 @@ class UdpMulticastIO(_SocketIO):
         # datagram we sent (counted before it goes out, so the difference never
         # over-counts).
         self._own_sent = 0
+        # A sent frame is python-can's message dict, msgpack'ed: the same bytes as
+        # packb({"timestamp": t, "arbitration_id": id, ..., "dlc": n, "data": data, ...}),
+        # put together from pieces packed once per (id, length) (packing the dict cost
+        # more than the sendto).
         self._template = {
             "timestamp": 0.0, "arbitration_id": 0, "is_extended_id": False,
             "is_remote_frame": False, "is_error_frame": False, "channel": None, "dlc": 8,
             "data": b"", "is_fd": False, "bitrate_switch": False,
             "error_state_indicator": False}
+        self._pieces: dict[tuple[int, int], tuple[bytes, bytes]] = {}
 
     def _decode(self, raw: bytes, ts: float):
         try:
@@ -365,13 +371,33 @@ class UdpMulticastIO(_SocketIO):
     def close(self) -> None:
         self.tx.close()
 
+    def _pieces_for(self, frame_id: int, size: int) -> tuple[bytes, bytes]:
+        """The packed message before the timestamp's 8 bytes, and after them up to the
+        data (which ends it but for the fixed tail)."""
+        d = dict(self._template, arbitration_id=frame_id, dlc=size, data=bytes(size))
+        keys = list(d)
+        if len(keys) != 11 or keys[0] != "timestamp" or keys[-4] != "data" or size > 255:
+            raise ValueError(f"cannot pre-pack a frame of {size} bytes with keys {keys}")
+        pack = self._pack
+        head = b"\x8b" + pack("timestamp") + b"\xcb"      # fixmap of 11, float 64
+        middle = b"".join(pack(k) + pack(d[k]) for k in keys[1:-4]) + pack("data") + bytes(
+            (0xC4, size))                                     # bin 8
+        tail = b"".join(pack(k) + pack(d[k]) for k in keys[-3:])
+        pieces = (head, middle, tail)
+        if len(self._pieces) < 256:
+            self._pieces[(frame_id, size)] = pieces
+        return pieces
+
+    def packet(self, frame_id: int, data: bytes, timestamp: float) -> bytes:
+        """The datagram of one frame (python-can's udp_multicast format)."""
+        pieces = self._pieces.get((frame_id, len(data)))
+        if pieces is None:
+            pieces = self._pieces_for(frame_id, len(data))
+        head, middle, tail = pieces
+        return b"".join((head, _DOUBLE.pack(timestamp), middle, data, tail))
+
     def send(self, frame_id: int, data: bytes, timeout: float) -> None:
-        d = self._template
-        d["timestamp"] = _time.time()
-        d["arbitration_id"] = frame_id
-        d["data"] = data
-        d["dlc"] = len(data)
-        packet = self._pack(d, use_bin_type=True)
+        packet = self.packet(frame_id, data, _time.time())
         self._own_sent += 1
         try:
             self.tx.sendto(packet, self._dest)
@@ -421,3 +447,73 @@ class SocketcanIO(_SocketIO):
             self._error("undecodable frame", f"undecodable frame of {len(raw)} bytes: {exc}",
                         read_failed=False)
             return None
+
+
+class VirtualIO(FrameIO):
+    """python-can's virtual bus read from its queue and written to its peers' queues, as
+    its own ``recv``/``send`` do, less their cost: ``send`` deep-copies the message for
+    every peer (~20 us a frame on the development VM), where a new message made for each
+    costs a sixth of that; ``recv`` goes through the bus's generic filtering and logging.
+    With filters set on the bus, reading is python-can's own."""
+
+    kind = "virtual"
+
+    @staticmethod
+    def handles(bus) -> bool:
+        return (type(bus).__name__ == "VirtualBus" and hasattr(bus, "queue")
+                and hasattr(bus, "channel") and hasattr(bus, "_check_if_open"))
+
+    def __init__(self, bus) -> None:
+        import queue
+
+        super().__init__(bus)
+        self._queue = bus.queue
+        self._peers = bus.channel           # the queues of every bus on this channel
+        self._empty = queue.Empty
+        self._full = queue.Full
+
+    def recv_batch(self, timeout: float, limit: int, out: list) -> None:
+        bus = self.bus
+        if getattr(bus, "_filters", None):
+            return FrameIO.recv_batch(self, timeout, limit, out)
+        try:
+            bus._check_if_open()
+            msg = (self._queue.get(timeout=timeout) if timeout > 0.0
+                   else self._queue.get_nowait())
+        except self._empty:
+            return
+        except Exception as exc:  # noqa: BLE001 - counted; the device serves on
+            self._error(type(exc).__name__, f"{exc}")
+            return
+        self._failing = 0
+        out.append(frame_of(msg))
+        get = self._queue.get_nowait
+        for _ in range(limit - 1):
+            try:
+                msg = get()
+            except self._empty:
+                return
+            out.append(frame_of(msg))
+
+    def send(self, frame_id: int, data: bytes, timeout: float) -> None:
+        bus = self.bus
+        bus._check_if_open()
+        own = bus.queue
+        echo = bool(bus.receive_own_messages)
+        # (python-can: the sent message's own timestamp, 0.0 here, with preserve_timestamps)
+        stamp = 0.0 if bus.preserve_timestamps else _time.time()
+        channel = bus.channel_id
+        all_sent = True
+        for peer in list(self._peers):
+            if peer is own and not echo:
+                continue
+            msg = can.Message(timestamp=stamp, arbitration_id=frame_id, data=data,
+                              is_extended_id=False, dlc=len(data), channel=channel,
+                              is_rx=peer is not own, check=False)
+            try:
+                peer.put(msg, block=True, timeout=timeout)
+            except self._full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+        return None
