@@ -150,6 +150,9 @@ class FrameIO:
 
     @staticmethod
     def open(bus: can.BusABC) -> "FrameIO":
+        own = getattr(bus, "frame_io", None)    # a bus that brings its own (virtual time)
+        if own is not None:
+            return own()
         for cls in (UdpMulticastIO, SocketcanIO, VirtualIO):
             if cls.handles(bus):
                 try:

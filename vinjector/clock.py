@@ -121,7 +121,8 @@ class VirtualClock:
         self.wall_start_ns = time.time_ns()
         """The wall-clock time the clock was made (for the log's metadata)."""
         self._now_ns = 0
-        self._heap: list[Timer] = []
+        # (t_ns, seq, timer): compared as tuples, in C (seq is unique)
+        self._heap: list[tuple[int, int, Timer]] = []
         self._seq = itertools.count()
         self._owner: threading.Thread | None = None
         self._in_event = False
@@ -163,18 +164,18 @@ class VirtualClock:
     def call_at(self, t_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
         """Call ``fn(*args)`` at time ``t_s`` (now if that has passed)."""
         timer = Timer(max(self._now_ns, self._ns(t_s)), next(self._seq), fn, args)
-        heapq.heappush(self._heap, timer)
+        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
         return timer
 
     def call_soon(self, fn: Callable[..., Any], *args: Any) -> Timer:
         """Call ``fn(*args)`` now, after the events already due now."""
         timer = Timer(self._now_ns, next(self._seq), fn, args)
-        heapq.heappush(self._heap, timer)
+        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
         return timer
 
     def call_later(self, delay_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
         timer = Timer(self._now_ns + max(0, self._ns(delay_s)), next(self._seq), fn, args)
-        heapq.heappush(self._heap, timer)
+        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
         return timer
 
     def call_every(self, period_s: float, fn: Callable[[], Any],
@@ -186,18 +187,18 @@ class VirtualClock:
             raise ValueError(f"period {period_s!r} s is not > 0")
         start = self._now_ns if start_s is None else max(self._now_ns, self._ns(start_s))
         timer = Timer(start, next(self._seq), fn, (), period_ns)
-        heapq.heappush(self._heap, timer)
+        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
         return timer
 
     @property
     def next_event_s(self) -> float | None:
         """Time of the next scheduled event (None: nothing is scheduled)."""
         self._drop_cancelled()
-        return self._heap[0].t_s if self._heap else None
+        return self._heap[0][2].t_s if self._heap else None
 
     def _drop_cancelled(self) -> None:
         heap = self._heap
-        while heap and heap[0].cancelled:
+        while heap and heap[0][2].cancelled:
             heapq.heappop(heap)
 
     # ---- running ------------------------------------------------------------------------
@@ -228,15 +229,16 @@ class VirtualClock:
         while True:
             if predicate is not None and predicate():
                 return True
-            self._drop_cancelled()
-            if not heap or (end_ns is not None and heap[0].t_ns > end_ns):
+            while heap and heap[0][2].cancelled:
+                heapq.heappop(heap)
+            if not heap or (end_ns is not None and heap[0][0] > end_ns):
                 break
-            timer = heapq.heappop(heap)
-            self._now_ns = timer.t_ns
+            t_ns, _seq, timer = heapq.heappop(heap)
+            self._now_ns = t_ns
             if timer.period_ns:
                 timer.t_ns += timer.period_ns
                 timer.seq = next(self._seq)
-                heapq.heappush(heap, timer)
+                heapq.heappush(heap, (timer.t_ns, timer.seq, timer))
             self._in_event = True
             try:
                 timer.fn(*timer.args)

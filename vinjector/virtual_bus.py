@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import can
 
-from vinjector.bus import bus_config
+from vinjector.bus import FrameIO, bus_config
 from vinjector.clock import ClockError, VirtualClock, WallClock, make_clock
 
 _CHANNEL_CLOCKS: "weakref.WeakValueDictionary[Any, VirtualClock]" = weakref.WeakValueDictionary()
@@ -76,6 +76,26 @@ class VirtualTimeBus(can.BusABC):
                 bitrate_switch=msg.bitrate_switch,
                 error_state_indicator=msg.error_state_indicator, check=False)
             clock.call_soon(peer._deliver, copy)
+
+    def send_data(self, arbitration_id: int, data: bytes) -> None:
+        """Send a classic 11-bit data frame given as its ID and bytes: one message per
+        receiver and none in between (the device's path; its log makes its own)."""
+        if not self._open:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        clock = self.clock
+        stamp = clock.time_s()
+        for peer in self._peers:
+            if peer is self and not self.receive_own_messages:
+                continue
+            clock.call_soon(peer._deliver, can.Message(
+                timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=False,
+                channel=self.channel, dlc=len(data), data=data, is_rx=peer is not self,
+                check=False))
+
+    def frame_io(self) -> FrameIO:
+        """The device's frame I/O on this bus (``bus.FrameIO.open`` asks for it): sends
+        without an intermediate message; frames are pushed (``set_listener``), not read."""
+        return _VirtualTimeIO(self)
 
     def _deliver(self, msg: can.Message) -> None:
         if not self._open:
@@ -152,3 +172,12 @@ def bus_on_clock(bus: can.BusABC | None, interface: str | None, channel: Any,
     name = config.get("channel", "vinjector")
     shared = clock if isinstance(clock, VirtualClock) else channel_clock(name)
     return VirtualTimeBus(name, clock=shared), shared, True
+
+
+class _VirtualTimeIO(FrameIO):
+    """``FrameIO`` on a ``VirtualTimeBus``: ``send`` goes straight to the receivers."""
+
+    kind = "virtual time"
+
+    def send(self, frame_id: int, data: bytes, timeout: float) -> None:
+        self.bus.send_data(frame_id, data)

@@ -185,6 +185,8 @@ class EcuClient:
         spec = self.codec.spec
         self._rx_names = {spec(n).frame_id: n for n in device_tx}
         self._cmd_id = spec(INJECTION_CMD).frame_id
+        self._pack_command = spec(INJECTION_CMD).packer(
+            ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"))
         self._lock = threading.Condition()
         self._send_lock = threading.Lock()
         self._pending: collections.deque[PendingCommand] = collections.deque()
@@ -378,8 +380,31 @@ class EcuClient:
         ``counter``/``crc``/``check`` as for ``send_signals`` (for bad-input tests)."""
         signals = {"Cylinder": cylinder, "PulseType": pulse_type,
                    "EnergizingTime": energizing_time_us, "StartDelay": start_delay_us}
+        if counter is None and crc is None and check:
+            return self._send_command_checked(signals)
         return self._send_tracked(lambda: self.send_signals(
             INJECTION_CMD, signals, counter=counter, crc=crc, check=check), signals)
+
+    def _send_command_checked(self, signals: dict[str, Any]) -> PendingCommand:
+        """``send_command``'s usual case, packed straight from the four raw values (the
+        same bytes and the same refusals as ``Codec.encode``: the scenario runner's hot
+        path)."""
+        spec = self.codec.spec(INJECTION_CMD)
+        sigs = spec.signals
+        raws = [sigs[n].to_raw(INJECTION_CMD, v, True) for n, v in signals.items()]
+        with self._lock:
+            with self._send_lock:
+                alive = self._counters[INJECTION_CMD]
+                counter = sigs["Counter"].to_raw(INJECTION_CMD, alive.peek(), True)
+                data = self._pack_command(counter, *raws)
+                alive.next()
+                self._send_frame(can.Message(arbitration_id=spec.frame_id, data=data,
+                                             is_extended_id=False))
+            handle = PendingCommand(counter=counter, signals=signals,
+                                    sent_time=self.clock.now_s(), data=data,
+                                    cylinder=raws[0], pulse_type=raws[1])
+            self._pending.append(handle)
+        return handle
 
     def _send_tracked(self, send: Callable[[], bytes], signals: dict[str, Any]) -> PendingCommand:
         with self._lock:
