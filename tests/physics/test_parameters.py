@@ -79,3 +79,69 @@ def test_parameters_doc_is_current():
 
     assert DOCS.read_text() == parameters_markdown(), (
         "docs/parameters.md is stale: regenerate it as its header says")
+
+
+# --- the one parameter-file reader: each mistake with its line -------------------------
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[parameters]\ncoil_temperature_c = 90.0\n[sources]\ncoil_temperature_c = 5\n',
+     "p.toml:4: [sources] coil_temperature_c = 5 is not a string"),
+    ('[sources]\ncoil_temperature_c = ["a"]\n',
+     "p.toml:2: [sources] coil_temperature_c = ['a'] is not a string"),
+    ('[meta]\nx = "y"\n\n[parameters]\ncoil_temperature_c = "hot"\n',
+     "p.toml:5: parameter coil_temperature_c = 'hot' is not a number"),
+    ('[parameters]\ncoil_temperature_c = 20.0\narmature_mass_kg = -1.0\n',
+     "p.toml:3: parameter armature_mass_kg = -1 is outside the allowed range"),
+    ('[parameters]\n\n\nnozzle_hole_diamter_m = 0.0002\n',
+     "p.toml:4: [parameters] unknown parameter name 'nozzle_hole_diamter_m' (did you mean"),
+    ('\npreset = "nope"\n', "p.toml:2: unknown injector preset 'nope'"),
+])
+def test_a_parameter_file_mistake_names_its_line(tmp_path, text, words):
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as err:
+        InjectorParameters.from_toml(path)
+    assert words in str(err.value)
+
+
+def test_a_rule_between_parameters_names_the_file(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[parameters]\nneedle_seat_diameter_m = 5e-3\nneedle_guide_diameter_m = 4e-3\n")
+    with pytest.raises(ValueError, match=r"p\.toml: needle_seat_diameter_m = 0\.005 must be "
+                       "smaller"):
+        InjectorParameters.from_toml(path)
+
+
+def test_string_sources_are_read(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text('[parameters]\ncoil_temperature_c = 90.0\n'
+                    '[sources]\ncoil_temperature_c = "bench: hot coil"\n')
+    assert InjectorParameters.from_toml(path).coil_temperature_c == 90.0
+
+
+def test_one_loader_for_the_cli_and_the_device(tmp_path):
+    """``--injector``/``--params`` of every command and the device's ``injector``/``params``
+    are the same reader (``load_parameters``); only the default preset differs."""
+    from vinjector.cli._common import load_params
+    from vinjector.device import DEVICE_DEFAULT_INJECTOR
+    from vinjector.device.injectors import base_parameters
+    from vinjector.physics.parameters import load_parameters
+
+    path = tmp_path / "p.toml"
+    path.write_text("[parameters]\ncoil_temperature_c = 90.0\n")
+    for injector in ("paper", "heavy-duty"):
+        expected = InjectorParameters.preset(injector).replace(coil_temperature_c=90.0)
+        assert load_parameters(path, injector) == expected
+        assert load_params(str(path), injector) == expected
+        assert base_parameters(str(path), injector) == expected
+    assert load_params(None) == default_parameters() == load_parameters()
+    assert base_parameters() == InjectorParameters.preset(DEVICE_DEFAULT_INJECTOR)
+    assert DEVICE_DEFAULT_INJECTOR != "paper"
+    path.write_text('preset = "heavy-duty"\n[parameters]\ncoil_temperature_c = 90.0\n')
+    own = InjectorParameters.preset("heavy-duty").replace(coil_temperature_c=90.0)
+    assert load_params(str(path), "paper") == own == base_parameters(str(path), "paper")
+    path.write_text('[sources]\ncoil_temperature_c = 5\n')
+    for load in (load_params, base_parameters):
+        with pytest.raises(ValueError, match=r"p\.toml:2: \[sources\]"):
+            load(str(path), None)

@@ -6,7 +6,8 @@ import pytest
 
 from vinjector.cli import main
 from vinjector.physics import InjectorParameters, default_parameters
-from vinjector.physics.presets import preset_info, preset_names, preset_sources
+from vinjector.physics.parameters import preset_sources
+from vinjector.physics.presets import preset_info, preset_names
 
 
 def test_paper_preset_is_the_physics_default():

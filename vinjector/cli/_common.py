@@ -70,13 +70,11 @@ def add_params_argument(parser) -> None:
 
 
 def load_params(path: str | None, injector: str | None = None):
-    """The parameter set a command runs: ``--params`` over ``--injector`` (default paper)."""
-    from vinjector.physics import InjectorParameters, default_parameters
+    """The parameter set a command runs: ``--params`` over ``--injector`` (default: the
+    physics' default preset, paper)."""
+    from vinjector.physics.parameters import load_parameters
 
-    base = default_parameters() if injector is None else InjectorParameters.preset(injector)
-    if path is None:
-        return base
-    return InjectorParameters.from_toml(path, base=base)
+    return load_parameters(path, injector)
 
 
 def params_from_args(args):

@@ -3,17 +3,11 @@
 from __future__ import annotations
 
 import os
-import sys
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from vinjector.wire import FaultType
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 if TYPE_CHECKING:  # pragma: no cover
     from vinjector.physics import InjectorFault, InjectorParameters
@@ -43,13 +37,9 @@ DEVICE_DEFAULT_INJECTOR = "passenger-car"
 def injector_name(injector: str | None = None) -> str:
     """The preset name the device uses for ``injector`` (None = ``DEVICE_DEFAULT_INJECTOR``);
     an unknown name raises ``ValueError`` naming the presets."""
-    from vinjector.physics.presets import preset
+    from vinjector.physics.presets import check_preset_name
 
-    name = DEVICE_DEFAULT_INJECTOR if injector is None else injector
-    if not isinstance(name, str):
-        raise ValueError(f"injector = {name!r} is not a preset name")
-    preset(name)                  # raises the error naming the presets
-    return name
+    return check_preset_name(DEVICE_DEFAULT_INJECTOR if injector is None else injector)
 
 
 def base_parameters(params: Any = None, injector: str | None = None) -> "InjectorParameters":
@@ -57,15 +47,14 @@ def base_parameters(params: Any = None, injector: str | None = None) -> "Injecto
     ``DEVICE_DEFAULT_INJECTOR``), a path = a TOML file (``[parameters]`` over that preset,
     or over its own ``preset = "NAME"``), or an ``InjectorParameters`` (used as it is)."""
     from vinjector.physics import InjectorParameters
+    from vinjector.physics.parameters import load_parameters
 
     if isinstance(params, InjectorParameters):
         return params
-    base = InjectorParameters.preset(injector_name(injector))
-    if params is None:
-        return base
-    if isinstance(params, (str, os.PathLike)):
-        return InjectorParameters.from_toml(params, base=base)
-    raise ValueError(f"params = {params!r} is not None, a TOML path or an InjectorParameters")
+    if params is not None and not isinstance(params, (str, os.PathLike)):
+        raise ValueError(f"params = {params!r} is not None, a TOML path or an "
+                         "InjectorParameters")
+    return load_parameters(params, injector_name(injector))
 
 
 def parameter_origin(params: Any = None, injector: str | None = None) -> dict[str, str]:
@@ -73,21 +62,17 @@ def parameter_origin(params: Any = None, injector: str | None = None) -> dict[st
     the set starts from; for an ``InjectorParameters`` the preset it equals, else "") and
     ``params_file`` (the TOML read over it, else "")."""
     from vinjector.physics import InjectorParameters
-    from vinjector.physics.presets import preset, preset_names
+    from vinjector.physics.parameters import preset_parameters, read_parameter_file
+    from vinjector.physics.presets import preset_names
 
     if isinstance(params, InjectorParameters):
-        same = [n for n in preset_names() if preset(n) == params]
+        same = [n for n in preset_names() if preset_parameters(n) == params]
         return {"preset": same[0] if same else "", "params_file": ""}
     name = injector_name(injector)
     if params is None:
         return {"preset": name, "params_file": ""}
     path = os.fspath(params)
-    try:
-        with open(path, "rb") as fh:
-            own = tomllib.loads(fh.read().decode("utf-8")).get("preset")
-    except (OSError, ValueError):         # base_parameters has already refused a bad file
-        own = None
-    return {"preset": own if isinstance(own, str) else name, "params_file": path}
+    return {"preset": read_parameter_file(path).preset or name, "params_file": path}
 
 
 def scattered(base: "InjectorParameters", cylinder: int, tolerance: float,

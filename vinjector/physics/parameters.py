@@ -27,6 +27,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from vinjector.physics.presets import check_preset_name, preset_file, preset_info, preset_names
+from vinjector.tomlcheck import LineMap
 
 
 def _p(value: float, source: str, description: str, low: float, high: float) -> Any:
@@ -273,59 +275,16 @@ class InjectorParameters:
     def from_toml(cls, path: str | Path, base: "InjectorParameters | None" = None
                   ) -> "InjectorParameters":
         """Read ``[parameters]`` (``name = value``) over ``base``; ``[sources]`` is read and
-        checked too. A top-level ``preset = "NAME"`` starts from that preset instead of
-        ``base``; ``[injector]`` (a preset's description) and ``[meta]`` are free text."""
-        path = Path(path)
-        with path.open("rb") as fh:
-            # A parameter file is a few kB; a huge one is a mistake (and slow to parse).
-            # Read no more than that: /dev/zero has size 0 and no end.
-            data = fh.read(MAX_TOML_BYTES + 1)
-            if len(data) > MAX_TOML_BYTES:
-                size = max(len(data), os.fstat(fh.fileno()).st_size)
-                raise ValueError(f"{path}: {size} bytes or more, more than the "
-                                 f"{MAX_TOML_BYTES} a parameter file may have")
-            try:
-                doc = tomllib.loads(data.decode("utf-8"))
-            except RecursionError:  # tomllib recurses once per level of nesting
-                raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"{path}: not valid TOML: {exc}") from None
-            except UnicodeDecodeError:
-                raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
-        unknown_keys = sorted(set(doc) - set(TOML_TABLES) - {"preset"})
-        if unknown_keys:
-            raise ValueError(
-                f"{path}: unknown table(s) {', '.join(unknown_keys)}; expected "
-                "preset = \"NAME\", [meta], [injector], [parameters], [sources]")
-        for table in TOML_TABLES:
-            if not isinstance(doc.get(table, {}), dict):
-                raise ValueError(f"{path}: {table} = {doc[table]!r} is not a table; expected "
-                                 f"[{table}] with name = value lines")
-        if "preset" in doc:
-            from vinjector.physics.presets import preset
-
-            if not isinstance(doc["preset"], str):
-                raise ValueError(f"{path}: preset = {doc['preset']!r} is not a preset name")
-            try:
-                base = preset(doc["preset"])
-            except ValueError as exc:
-                raise ValueError(f"{path}: {exc}") from None
-        values = doc.get("parameters", {})
-        for table in ("parameters", "sources"):
-            unknown = sorted(set(doc.get(table, {})) - set(parameter_names()))
-            if unknown:
-                raise ValueError(f"{path}: [{table}] {_unknown_message(unknown)}")
-        try:
-            return cls.from_dict(values, base=base)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        checked too (``name = "where the value comes from"``). A top-level
+        ``preset = "NAME"`` starts from that preset instead of ``base``; ``[injector]`` (a
+        preset's description) and ``[meta]`` are free text. A mistake is refused with the
+        file's name and the line of the key."""
+        return read_parameter_file(path).parameters(base if base is not None else cls())
 
     @classmethod
     def preset(cls, name: str) -> "InjectorParameters":
         """A named injector preset (``vinjector injectors`` lists them)."""
-        from vinjector.physics.presets import preset
-
-        return preset(name)
+        return preset_parameters(name)
 
     def to_toml(self, path: str | Path, sources: dict[str, str] | None = None,
                 meta: dict[str, str] | None = None,
@@ -376,23 +335,166 @@ def _unknown_message(names: list[str]) -> str:
     return f"unknown parameter name {', '.join(parts)}; see docs/parameters.md for the names"
 
 
+def _value_problem(name: str, value: Any) -> str | None:
+    """What is wrong with ``value`` for parameter ``name`` on its own (None: nothing)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"parameter {name} = {value!r} is not a number"
+    if not math.isfinite(value):
+        return f"parameter {name} = {value!r} is not a finite number"
+    low, high = _RANGES[name]
+    if not low <= value <= high:
+        return f"parameter {name} = {value:g} is outside the allowed range [{low:g}, {high:g}]"
+    return None
+
+
 TOML_TABLES = ("meta", "injector", "parameters", "sources")
 MAX_TOML_BYTES = 1_000_000  # of a parameter file
 DEFAULT_PRESET = "paper"
+_RANGES = {f.name: f.metadata["range"] for f in dataclasses.fields(InjectorParameters)}
+
+
+# --- parameter files: the one reader ----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ParameterFile:
+    """A parameter file read and checked: ``where`` names it in messages (its path, or the
+    preset it is), ``doc`` is its TOML document, ``text`` the text (for line numbers)."""
+
+    where: str
+    doc: dict[str, Any]
+    text: str
+
+    @property
+    def preset(self) -> str | None:
+        """The preset the file starts from (its ``preset = "NAME"``), or None."""
+        return self.doc.get("preset")
+
+    def parameters(self, base: InjectorParameters) -> InjectorParameters:
+        """Its ``[parameters]`` over its own preset, or over ``base`` if it names none."""
+        if self.preset is not None:
+            base = preset_parameters(self.preset)
+        values = self.doc.get("parameters", {})
+        try:
+            return InjectorParameters.from_dict(values, base=base)
+        except ValueError as exc:   # a rule between parameters (each value is checked)
+            raise ValueError(f"{self.where}: {exc}") from None
+
+    def _error(self, key_path: tuple, message: str) -> ValueError:
+        line = LineMap(self.text).line_of(key_path)
+        return ValueError(f"{self.where}:{line}: {message}" if line
+                          else f"{self.where}: {message}")
+
+    def _check(self, may_name_preset: bool = True) -> "ParameterFile":
+        doc = self.doc
+        unknown_keys = sorted(set(doc) - set(TOML_TABLES) - {"preset"})
+        if unknown_keys:
+            raise self._error(
+                (unknown_keys[0],),
+                f"unknown table(s) {', '.join(unknown_keys)}; expected preset = \"NAME\", "
+                "[meta], [injector], [parameters], [sources]")
+        for table in TOML_TABLES:
+            if not isinstance(doc.get(table, {}), dict):
+                raise self._error((table,), f"{table} = {doc[table]!r} is not a table; "
+                                  f"expected [{table}] with name = value lines")
+        if "preset" in doc:
+            if not may_name_preset:
+                raise self._error(("preset",), "a preset does not start from another preset")
+            if not isinstance(doc["preset"], str):
+                raise self._error(("preset",),
+                                  f"preset = {doc['preset']!r} is not a preset name")
+            try:
+                check_preset_name(doc["preset"])
+            except ValueError as exc:
+                raise self._error(("preset",), str(exc)) from None
+        for table in ("parameters", "sources"):
+            unknown = sorted(set(doc.get(table, {})) - set(parameter_names()))
+            if unknown:
+                raise self._error((table, unknown[0]),
+                                  f"[{table}] {_unknown_message(unknown)}")
+        for name, value in doc.get("parameters", {}).items():
+            problem = _value_problem(name, value)
+            if problem:
+                raise self._error(("parameters", name), problem)
+        for name, value in doc.get("sources", {}).items():
+            if not isinstance(value, str):
+                raise self._error(("sources", name), f"[sources] {name} = {value!r} is not "
+                                  "a string; a source says where the value comes from, e.g. "
+                                  "\"literature: 0.2-0.4 mH\"")
+        return self
+
+
+def read_parameter_file(path: str | os.PathLike) -> ParameterFile:
+    """Read and check the parameter file ``path``: at most ``MAX_TOML_BYTES``, UTF-8 TOML,
+    only the known tables, known names, numbers within their ranges, sources as strings, a
+    ``preset`` that exists. Each mistake is a ``ValueError`` naming the file and its line."""
+    path = Path(path)
+    with path.open("rb") as fh:
+        # A parameter file is a few kB; a huge one is a mistake (and slow to parse).
+        # Read no more than that: /dev/zero has size 0 and no end.
+        data = fh.read(MAX_TOML_BYTES + 1)
+        if len(data) > MAX_TOML_BYTES:
+            size = max(len(data), os.fstat(fh.fileno()).st_size)
+            raise ValueError(f"{path}: {size} bytes or more, more than the "
+                             f"{MAX_TOML_BYTES} a parameter file may have")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
+    return _parse(str(path), text)._check()
+
+
+def _parse(where: str, text: str) -> ParameterFile:
+    try:
+        doc = tomllib.loads(text)
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise ValueError(f"{where}: not valid TOML: nested too deeply") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{where}: not valid TOML: {exc}") from None
+    return ParameterFile(where, doc, text)
+
+
+def load_parameters(path: str | os.PathLike | None = None, injector: str | None = None,
+                    *, default: str = DEFAULT_PRESET) -> InjectorParameters:
+    """The parameter set a run uses: the preset ``injector`` (None: the preset ``default``)
+    with the parameter file ``path`` read over it (over its own ``preset = "NAME"`` if it
+    names one). What the CLI's ``--injector``/``--params`` and the device's
+    ``injector``/``params`` mean; the one place that reads them."""
+    base = preset_parameters(default if injector is None else injector)
+    if path is None:
+        return base
+    return read_parameter_file(path).parameters(base)
+
+
+_PRESETS: dict[str, InjectorParameters] = {}
+
+
+def preset_parameters(name: str) -> InjectorParameters:
+    """The named preset's parameter set (cached: parameter sets are immutable); an unknown
+    name is a ``ValueError`` naming the presets."""
+    if name not in _PRESETS:
+        where, text = preset_file(name)
+        _PRESETS[name] = _parse(where, text)._check(may_name_preset=False).parameters(
+            InjectorParameters())
+    return _PRESETS[name]
+
+
+def preset_sources(name: str) -> dict[str, str]:
+    """Where each of the preset's values comes from (its ``[sources]`` over the defaults')."""
+    sources = parameter_sources()
+    where, text = preset_file(name)
+    sources.update(_parse(where, text).doc.get("sources", {}))
+    return sources
 
 
 def default_parameters() -> InjectorParameters:
     """The physics' default set: the ``paper`` preset, calibrated to the paper's Table 1
     (``vinjector/data/presets/paper.toml``)."""
-    from vinjector.physics.presets import preset
-
-    return preset(DEFAULT_PRESET)
+    return preset_parameters(DEFAULT_PRESET)
 
 
 def default_sources() -> dict[str, str]:
     """Sources of the default set, calibrated entries included."""
-    from vinjector.physics.presets import preset_sources
-
     return preset_sources(DEFAULT_PRESET)
 
 PARAMETERS_DOC_HEADER = """# Parameters
@@ -434,11 +536,9 @@ the top of a parameter file.
 
 
 def _preset_table(name: str) -> str:
-    from vinjector.physics.presets import preset, preset_info, preset_sources
-
     info = preset_info(name)
-    params, sources = preset(name), preset_sources(name)
-    paper, paper_sources = preset("paper"), preset_sources("paper")
+    params, sources = preset_parameters(name), preset_sources(name)
+    paper, paper_sources = preset_parameters("paper"), preset_sources("paper")
     low, high = info.rail_pressure_range_bar
     lines = [f"### `{name}`", "",
              f"{info.description}. Drive: {info.drive}. Used at {low:g}-{high:g} bar, "
@@ -455,8 +555,6 @@ def _preset_table(name: str) -> str:
 
 def parameters_markdown() -> str:
     """docs/parameters.md (a test keeps the file equal to this)."""
-    from vinjector.physics.presets import preset_names
-
     params = default_parameters()
     sources = default_sources()
     rows = []

@@ -5,8 +5,11 @@ what the injector is (name, description, the rail-pressure and energizing-time r
 used in, its drive, how it is validated), and a complete ``[parameters]`` table with a
 ``[sources]`` entry for every value. Adding a preset is adding a file.
 
-A user's parameter file may start from a preset: ``preset = "passenger-car"`` at the top,
-then ``[parameters]`` with only the values that differ.
+This module is the catalogue of those files (names, descriptions, texts) and imports
+nothing of the physics: ``vinjector.physics.parameters`` reads a preset's text as a
+parameter file (``InjectorParameters.preset(name)``), the one way round. A user's parameter
+file may start from a preset: ``preset = "passenger-car"`` at the top, then ``[parameters]``
+with only the values that differ.
 """
 
 from __future__ import annotations
@@ -14,15 +17,12 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-if TYPE_CHECKING:  # pragma: no cover
-    from vinjector.physics.parameters import InjectorParameters
 
 PAPER = "paper"
 INFO_KEYS = ("name", "description", "rail_pressure_range_bar", "energizing_time_range_us",
@@ -57,13 +57,26 @@ def preset_names() -> list[str]:
     return sorted(names, key=lambda n: (n != PAPER, n))
 
 
-def _document(name: str) -> dict[str, Any]:
+def check_preset_name(name: Any) -> str:
+    """``name`` if it names a shipped preset, else ``ValueError`` naming the presets."""
+    if not isinstance(name, str):
+        raise ValueError(f"injector = {name!r} is not a preset name")
     names = preset_names()
     if name not in names:
         raise ValueError(f"unknown injector preset {name!r}; the presets are: "
                          f"{', '.join(names)} (vinjector injectors lists them)")
-    with resources.as_file(_preset_dir() / f"{name}.toml") as path, open(path, "rb") as fh:
-        return tomllib.load(fh)
+    return name
+
+
+def preset_file(name: str) -> tuple[str, str]:
+    """``(label, text)`` of the preset's TOML file: the label names it in error messages."""
+    check_preset_name(name)
+    text = (_preset_dir() / f"{name}.toml").read_text(encoding="utf-8")
+    return f"preset {name} (vinjector/data/presets/{name}.toml)", text
+
+
+def _document(name: str) -> dict[str, Any]:
+    return tomllib.loads(preset_file(name)[1])
 
 
 def preset_info(name: str) -> PresetInfo:
@@ -73,27 +86,3 @@ def preset_info(name: str) -> PresetInfo:
         rail_pressure_range_bar=tuple(float(v) for v in info["rail_pressure_range_bar"]),
         energizing_time_range_us=tuple(float(v) for v in info["energizing_time_range_us"]),
         drive=str(info["drive"]), validation=str(info["validation"]))
-
-
-def preset_sources(name: str) -> dict[str, str]:
-    """Where each of the preset's values comes from."""
-    from vinjector.physics.parameters import parameter_sources
-
-    sources = parameter_sources()
-    sources.update(_document(name).get("sources", {}))
-    return sources
-
-
-_CACHE: dict[str, "InjectorParameters"] = {}
-
-
-def preset(name: str) -> "InjectorParameters":
-    """The named preset's parameter set (cached: parameter sets are immutable)."""
-    if name not in _CACHE:
-        from vinjector.physics.parameters import InjectorParameters
-
-        with resources.as_file(_preset_dir() / f"{name}.toml") as path:
-            if name not in preset_names():
-                _document(name)           # raises the error naming the presets
-            _CACHE[name] = InjectorParameters.from_toml(path, base=InjectorParameters())
-    return _CACHE[name]
