@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 from vinjector.units import parse_duration_s, parse_pressure_pa
 
@@ -23,6 +24,45 @@ def pressure_arg(text: str) -> float:
         return parse_pressure_pa(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+class OwnerChoices(Sequence[str]):
+    """An option's choices, read from the module that owns them (``SOLVERS``, ``TIMINGS``,
+    ...) when argparse first needs them: to check a value given, or for ``--help``. Building
+    the parser then imports nothing of the physics or the device (``vinjector --help`` and
+    every command's start stay quick). Give the option a ``metavar``: argparse formats the
+    choices into the usage at ``add_argument`` otherwise."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self.module, self.name = module, name
+        self._choices: tuple[str, ...] | None = None
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        if self._choices is None:
+            self._choices = tuple(getattr(importlib.import_module(self.module), self.name))
+        return self._choices
+
+    def __getitem__(self, index):
+        return self.choices[index]
+
+    def __len__(self) -> int:
+        return len(self.choices)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.choices)
+
+    def __contains__(self, value: object) -> bool:
+        return value in self.choices
+
+    def __repr__(self) -> str:
+        return f"OwnerChoices({self.module}.{self.name})"
+
+
+#: The choice lists of the options, each from its owner.
+SOLVER_CHOICES = OwnerChoices("vinjector.physics.solvers", "SOLVERS")
+TIMING_CHOICES = OwnerChoices("vinjector.device.device", "TIMINGS")
+SIMULATION_CHOICES = OwnerChoices("vinjector.device.simulation", "BACKENDS")
 
 
 def fmt(value: Any, digits: int = 3) -> str:
@@ -75,6 +115,14 @@ def load_params(path: str | None, injector: str | None = None):
     from vinjector.physics.parameters import load_parameters
 
     return load_parameters(path, injector)
+
+
+def injector_of(args) -> str:
+    """The preset a command's parameter set starts from: ``--injector``, else the physics'
+    default preset."""
+    from vinjector.physics.parameters import DEFAULT_PRESET
+
+    return getattr(args, "injector", None) or DEFAULT_PRESET
 
 
 def params_from_args(args):

@@ -6,7 +6,8 @@ from __future__ import annotations
 import datetime
 from pathlib import Path
 
-from vinjector.cli._common import add_params_argument, params_from_args, print_json, table
+from vinjector.cli._common import (add_params_argument, injector_of, params_from_args,
+                                   print_json, table)
 
 
 def add_subparser(subparsers) -> None:
@@ -72,7 +73,7 @@ def run(args) -> int:
 # --- to a map --------------------------------------------------------------------------
 
 def _start_name(args) -> str:
-    name = args.injector or "paper"
+    name = injector_of(args)
     return f"{name} + {args.params}" if args.params else name
 
 

@@ -10,7 +10,7 @@ import csv
 import math
 import sys
 
-from vinjector.cli._common import add_params_argument, params_from_args, print_json
+from vinjector.cli._common import add_params_argument, injector_of, params_from_args, print_json
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
 
 DEFAULT_ET = "0.2ms:10ms:0.2ms"
@@ -86,7 +86,7 @@ def run(args) -> int:
         raise ValueError(f"--workers {args.workers} must be at least 1")
     params = params_from_args(args)
     log_failed = False
-    study = grid_study(params, ets, rails, injector=args.injector or "paper")
+    study = grid_study(params, ets, rails, injector=injector_of(args))
     sink = MemorySink()
     with dask_client(None, args.workers, args.scheduler) as client, \
             tqdm(total=study.shots, unit="shot", desc="map", disable=None) as bar:
@@ -124,7 +124,7 @@ def run(args) -> int:
         from vinjector.sweep.plots import save_map_plot
 
         save_map_plot(ets, rails, q, args.plot,
-                      title=f"Injector characteristic ({args.injector or 'paper'})")
+                      title=f"Injector characteristic ({injector_of(args)})")
     if args.json:
         print_json({"energizing_time_s": ets, "rail_pressure_pa": rails, "quantity_mg": q})
     else:

@@ -18,6 +18,7 @@ import time
 import uuid
 from typing import Any
 
+from vinjector.cli._common import SIMULATION_CHOICES, TIMING_CHOICES
 from vinjector.errors import UsageError
 from vinjector.units import parse_duration_s, parse_fraction
 
@@ -63,14 +64,17 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--tolerance", type=parse_fraction, default=0.0,
                    help="seeded scatter of the manufacturing parameters per injector, e.g. 2%%")
     p.add_argument("--seed", type=int, default=0, help="seed of the tolerance scatter (default 0)")
-    p.add_argument("--timing", choices=("realtime", "immediate"), default="realtime",
+    p.add_argument("--timing", choices=TIMING_CHOICES, default="realtime", metavar="TIMING",
                    help="realtime: answer when the simulated injection has ended (default); "
                         "immediate: as soon as computed")
     p.add_argument("--queue-limit", type=int, default=128,
                    help="commands waiting for simulation before OVERLOAD (default 128)")
-    p.add_argument("--queue-wait", type=parse_duration_s, default=0.1, metavar="DURATION",
+    # 50 ms, not the Device's 100 ms: measured at 5,000 commands/s from another process
+    # (bench_device.py --mode udp --rate 5000), the worst answer stays within issue 14's
+    # 100 ms beyond the machine's freezes, with fewer OVERLOAD answers.
+    p.add_argument("--queue-wait", type=parse_duration_s, default=0.05, metavar="DURATION",
                    help="longest a command may wait for its simulation before it is answered "
-                        "OVERLOAD (default 100ms)")
+                        "OVERLOAD (default 50ms)")
     p.add_argument("--exclusive", action="store_true",
                    help="exit with status 2 when another device answers on the bus (frames "
                         "on this device's own result or status IDs that it did not send); "
@@ -82,9 +86,10 @@ def add_subparser(subparsers) -> None:
                    help="with one worker: the receiving thread simulates every command "
                         "itself (default: it hands queued commands to the worker thread, so "
                         "receiving and simulating overlap on two cores)")
-    p.add_argument("--simulation", choices=("thread", "process"), default="thread",
-                   help="compute shots in the device's threads (default) or in child "
-                        "processes (no GIL contention, several cores; slower start)")
+    p.add_argument("--simulation", choices=SIMULATION_CHOICES, default="thread",
+                   metavar="WHERE",
+                   help="thread: compute shots in the device's threads (default); process: in "
+                        "child processes (no GIL contention, several cores; slower start)")
     p.add_argument("--log", default=None, metavar="RUN.mcap", help="record the run to MCAP")
     p.add_argument("--trace-interval", type=_trace_interval, default=None, metavar="DURATION",
                    help="sample interval of the shot traces in the log (default 10us with "
@@ -137,11 +142,15 @@ def run(args) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.json and not args.demo:
         raise UsageError("--json goes with --demo")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration {args.duration:g} s: expected a duration > 0 (e.g. 30s; "
+                         "without --duration the device serves until SIGINT/SIGTERM)")
     from vinjector.device.injectors import base_parameters
 
     base_parameters(args.params, args.injector)   # a bad name or file: exit 2 before any log
     if args.demo:
         return _run_demo(args)
+    _check_bus_config(args)
     from vinjector.device import Device
 
     recorder = _make_recorder(args)
@@ -156,7 +165,7 @@ def run(args) -> int:
     try:
         device = Device(interface=args.interface, channel=args.channel,
                         bus_kwargs=dict(args.bus_option), **_device_kwargs(args, recorder))
-        device.start()
+        _start(device)
         print(f"vinjector serve: {device.describe()}; stop with Ctrl-C", file=sys.stderr,
               flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
@@ -191,6 +200,58 @@ def run(args) -> int:
         print(failures.line(), file=sys.stderr, flush=True)
         return 1
     return 0
+
+
+def _check_bus_config(args) -> None:
+    """python-can's own checks of the bus configuration (a port out of range, ...) as one
+    error that names the interface and channel."""
+    from vinjector.bus import bus_config
+
+    try:
+        bus_config(args.interface, args.channel, **dict(args.bus_option))
+    except ValueError as exc:
+        if str(exc).startswith("CAN interface "):   # an unknown interface: names them all
+            raise
+        name = lambda v: "(python-can's configuration)" if v is None else repr(v)  # noqa: E731
+        raise UsageError(f"cannot open CAN interface {name(args.interface)} channel "
+                         f"{name(args.channel)}: {exc}") from None
+
+
+class _NeverOpened(logging.Filter):
+    """python-can's bus whose constructor failed still warns, when it is collected, that it
+    "was not properly shut down": it never opened, and the error says why."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "not properly shut down" not in record.getMessage()
+
+
+def _start(device) -> None:
+    """``device.start()``; a bus that will not open is one ``UsageError`` naming the
+    interface, the channel and python-can's reason (for a configuration it refuses,
+    python-can raises its CanError, OSError, ValueError, TypeError or struct.error)."""
+    import gc
+    import struct
+
+    import can
+
+    bus_log, quiet = logging.getLogger("can.bus"), _NeverOpened()
+    bus_log.addFilter(quiet)
+    try:
+        try:
+            device.start()
+            return
+        except (can.CanError, OSError, ValueError, TypeError, struct.error) as exc:
+            if device.bus is not None:      # the bus opened: something else failed
+                raise
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+        if not reason.startswith("cannot open CAN interface"):
+            cfg = device.bus_config
+            reason = (f"cannot open CAN interface {cfg.get('interface')!r} channel "
+                      f"{cfg.get('channel')!r}: {reason}")
+        gc.collect()                        # the half-made bus goes now, quietly
+    finally:
+        bus_log.removeFilter(quiet)
+    raise UsageError(reason)
 
 
 def _run_demo(args) -> int:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import csv
 import sys
 
-from vinjector.cli._common import (add_params_argument, duration_arg, params_from_args,
-                                   pressure_arg, print_json, table)
+from vinjector.cli._common import (SOLVER_CHOICES, add_params_argument, duration_arg,
+                                   params_from_args, pressure_arg, print_json, table)
 
 
 #: The longest trace drawn or written: a million samples take about 300 MB and 10 s.
@@ -22,7 +22,8 @@ def add_subparser(subparsers) -> None:
                         help="energizing time, with unit: 5ms, 5000us")
     parser.add_argument("--rail", required=True, type=pressure_arg, metavar="PRESSURE",
                         help="rail pressure, with unit: 500bar, 50MPa")
-    parser.add_argument("--solver", choices=("fast", "reference"), default="fast")
+    parser.add_argument("--solver", choices=SOLVER_CHOICES, default="fast",
+                        metavar="NAME", help="%(choices)s (default %(default)s)")
     parser.add_argument("--supply", type=float, metavar="VOLTS",
                         help="drive voltage in V (default: the parameter set's, 15 V)")
     parser.add_argument("--fuel-temp", type=float, metavar="DEGC",

@@ -3,7 +3,8 @@ user's map (``--map MAP.csv``)."""
 
 from __future__ import annotations
 
-from vinjector.cli._common import add_params_argument, params_from_args, print_json, table
+from vinjector.cli._common import (SOLVER_CHOICES, add_params_argument, params_from_args,
+                                   print_json, table)
 
 DEFAULT_TOLERANCE_PCT = 5.0
 
@@ -22,7 +23,8 @@ def add_subparser(subparsers) -> None:
                         f"percent a row may have (default {DEFAULT_TOLERANCE_PCT:g})")
     parser.add_argument("--workers", type=int, help="with --map: processes (default: all "
                         "cores)")
-    parser.add_argument("--solver", choices=("fast", "reference"), default="fast")
+    parser.add_argument("--solver", choices=SOLVER_CHOICES, default="fast",
+                        metavar="NAME", help="%(choices)s (default %(default)s)")
     parser.add_argument("--no-loo", action="store_true", help="skip the leave-one-out check")
     add_params_argument(parser)
     parser.add_argument("--json", action="store_true", help="machine-readable output")
