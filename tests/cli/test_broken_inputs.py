@@ -77,6 +77,17 @@ def mcap_bytes(messages=(), metadata=(), raw: dict[str, bytes] | None = None) ->
     return buf.getvalue()
 
 
+def hostile_chunk(data: bytes, length: int = 2**62) -> bytes:
+    """``data`` (an MCAP file) cut short inside its first chunk, whose length field then
+    claims ``length`` bytes: no killed writer leaves that."""
+    pos = 8
+    while data[pos] != 0x06:  # the Chunk opcode
+        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+    cut = bytearray(data[:pos + 30])
+    cut[pos + 1:pos + 9] = length.to_bytes(8, "little")
+    return bytes(cut)
+
+
 PARAMS_META = [("injector.1.parameters", {"nozzle_hole_diameter_m": "0.0002"})]
 
 
@@ -137,6 +148,10 @@ PARAMETER_FILES = {
     "preset-5": ("preset = 5\n", "not a preset name"),
     "not-toml": ("this is = not = toml\n", "not valid TOML"),
     "binary": (bytes(range(256)) * 4, "not valid TOML"),
+    "source-number": ("[parameters]\nnozzle_hole_count = 6\n[sources]\nnozzle_hole_count = 5\n",
+                      "p.toml:4: [sources] nozzle_hole_count = 5 is not a string"),
+    "value-line": ('[meta]\nnote = "x"\n[parameters]\nnozzle_hole_count = "six"\n',
+                   "p.toml:4: parameter nozzle_hole_count = 'six' is not a number"),
 }
 # One command each, so that every command that takes --params meets bad parameter files.
 _PARAM_COMMANDS = ["shot --et 1ms --rail 500bar", "validate", "sensitivity", "calibrate",
@@ -306,13 +321,15 @@ LOGS = {
     "list-shot": (shot_log([1, 2]), "expected a JSON object"),
     "not-json": (shot_log(b"{not json"), "not JSON"),
     "deep-json": (shot_log(b"[" * 100_000 + b"]" * 100_000), "not JSON"),
+    "hostile-chunk-length": (lambda: hostile_chunk(GOOD_LOG()),
+                             "the Chunk record at byte 39 claims 4611686018427387904 bytes"),
 }
 for name, (data, expect) in LOGS.items():
     heavy = name == "deep-json"
     case(f"report-{name}", "report run.mcap", {"run.mcap": data}, expect=expect, sub=heavy)
     case(f"verify-{name}", "replay run.mcap --verify", {"run.mcap": data}, expect=expect,
          sub=heavy)
-for name in ("truncated-7", "random", "null-shot"):
+for name in ("truncated-7", "random", "null-shot", "hostile-chunk-length"):
     data, expect = LOGS[name]
     case(f"to-bus-{name}", "replay run.mcap --to-bus --as-fast-as-possible",
          {"run.mcap": data}, expect=expect if name != "null-shot" else "",
@@ -463,6 +480,18 @@ ARGUMENTS = {
     "serve-interface": ("serve --interface nope --duration 1s", "is not one of"),
     "serve-bus-option": ("serve --bus-option x --duration 1s", "KEY=VALUE"),
     "serve-duration-unit": ("serve --duration 5", "has no unit"),
+    "serve-duration-negative": ("serve --duration=-1s", "--duration -1 s: expected a duration > 0"),
+    "serve-duration-0": ("serve --duration 0s", "expected a duration > 0"),
+    "serve-bus-port": ("serve --interface udp_multicast --channel 239.74.163.2 --bus-option "
+                       "port=99999 --duration 1s", "cannot open CAN interface 'udp_multicast' "
+                       "channel '239.74.163.2': Port config must be inside 0-65535"),
+    "serve-bus-option-type": ("serve --interface udp_multicast --channel 239.74.163.2 "
+                              "--bus-option hop_limit=x --duration 1s",
+                              "cannot open CAN interface 'udp_multicast' channel "
+                              "'239.74.163.2': "),
+    "serve-bus-unreachable": ("serve --interface udp_multicast --channel no-such-host.invalid "
+                              "--duration 1s", "cannot open CAN interface 'udp_multicast' "
+                              "channel 'no-such-host.invalid': "),
     "serve-bad-dbc": ("serve --dbc bad.dbc --duration 1s", "not a readable DBC"),
     "serve-log-nowhere": ("serve --log /nonexistent-dir/x.mcap --duration 1s", "cannot write"),
     "replay-rtol-nan": ("replay run.mcap --verify --rtol nan", "between 0 and 1"),

@@ -89,7 +89,10 @@ def _verify(args) -> int:
         raise UsageError(f"--rtol {args.rtol} must be between 0 and 1")
     with byte_progress(os.path.getsize(args.file), "verify", args.progress) as progress:
         report = verify(args.file, rtol=args.rtol, traces=not args.no_traces, progress=progress)
-    for note in report.notes:
+    from vinjector.cli.report import damage_note
+
+    damage = damage_note(args.file)
+    for note in report.notes + ([damage] if damage else []):
         print(f"note: {note}")
     for m in report.mismatches[: max(0, args.max_print)]:
         print(f"MISMATCH {m.describe()}")
@@ -123,6 +126,12 @@ def _to_bus(args) -> int:
 
         device_sent_ids(args.dbc)  # a --dbc that is not a DBC is refused, used or not
     frames = recorded_frames(args.file, dbc=args.dbc, all_frames=args.all_frames, ids=args.ids)
+    if args.file.lower().endswith(".mcap"):
+        from vinjector.cli.report import damage_note
+
+        damage = damage_note(args.file)
+        if damage:
+            print(f"note: {damage}")
     if not frames:
         print(f"{args.file}: no frames to play", file=sys.stderr)
         return 1

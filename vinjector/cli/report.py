@@ -30,6 +30,13 @@ def add_subparser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def damage_note(path) -> str | None:
+    """Where a log without its summary stops being readable, and why (None: it does not)."""
+    from vinjector.log.reader import LogFile
+
+    return LogFile(path).damage
+
+
 def run(args) -> int:
     import json
 
@@ -38,10 +45,14 @@ def run(args) -> int:
 
     with byte_progress(os.path.getsize(args.file), "report", args.progress) as progress:
         rep = analyse(args.file, progress=progress)
+    damage = None if rep.complete else damage_note(args.file)
     if args.json:
-        print(json.dumps(rep.to_dict(), indent=2, allow_nan=False, default=str))
+        print(json.dumps(dict(rep.to_dict(), damage=damage), indent=2, allow_nan=False,
+                         default=str))
     else:
         print(format_text(rep))
+        if damage:
+            print(f"note: {damage}")
     if args.html:
         page = format_html(rep)
         with open(args.html, "w", encoding="utf-8") as f:

@@ -3,7 +3,10 @@
 A cleanly closed file has a summary with chunk and message indexes, which ``LogFile`` uses
 for time-ordered reading. A file whose writer was killed has none (and may end in a partial
 record); then ``LogFile`` scans the data section linearly and stops at the first record that
-is incomplete or fails its CRC, so everything that reached the disk before the crash is read.
+is incomplete or fails its CRC, so everything that reached the disk before the crash is read;
+``LogFile.damage`` says where the readable part ends and why. A record no writer leaves (one
+claiming more bytes than any record may have, past the end of the file) is refused with its
+offset: the file is damaged or hostile, not cut short.
 
 >>> log = LogFile("run.mcap")
 >>> log.complete                    # summary present?
@@ -44,6 +47,10 @@ from vinjector.errors import UsageError
 #: The largest chunk (uncompressed) read: vinjector writes 256 KiB chunks; a chunk claiming
 #: more than this is damaged or hostile (decompressing it would take that much memory).
 MAX_CHUNK_BYTES = 64 * 1024 * 1024
+#: The longest record a cut-short file may end inside: a chunk of ``MAX_CHUNK_BYTES`` and
+#: its header. A record claiming more, past the end of the file, was not left by a writer
+#: that was killed: the length itself is damaged.
+MAX_RECORD_BYTES = MAX_CHUNK_BYTES + 1024 * 1024
 
 
 class LogRecordError(UsageError):
@@ -92,7 +99,8 @@ class _Scan:
     footer: Footer | None = None
     data_end: bool = False
     truncated_at: int | None = None  # byte offset where the readable data ends
-    error: str | None = None
+    error: str | None = None         # why it ends there (None: at a record boundary)
+    size: int = 0                    # of the file
 
 
 class LogFile:
@@ -150,6 +158,21 @@ class LogFile:
     def truncated(self) -> bool:
         """True when the file ends before its footer (the writer did not finish)."""
         return self.scan().footer is None
+
+    @property
+    def damage(self) -> str | None:
+        """Where the readable part of a file without its footer ends, and why, in one line
+        (None: the file is complete, or was read to its footer)."""
+        if self._summary_or_none() is not None:
+            return None
+        scan = self.scan()
+        if scan.truncated_at is None:
+            return None
+        unread = scan.size - scan.truncated_at
+        what = scan.error or "the writer did not finish (no footer)"
+        return (f"{self.path} is cut short: read up to byte {scan.truncated_at} of "
+                f"{scan.size}; {what}" + (f"; the {unread} bytes from there are not read"
+                                          if unread else ""))
 
     @property
     def metadata(self) -> dict[str, dict[str, str]]:
@@ -268,8 +291,10 @@ class LogFile:
         keep: Callable[[str], bool] = lambda t: True,
         progress: Callable[[int], None] | None = None,
     ) -> Iterator[LogMessage]:
-        """Walk the records; stop quietly at the first incomplete or corrupt one."""
+        """Walk the records; stop at the first incomplete or corrupt one (``scan`` says
+        where and why), or refuse a record length no writer leaves."""
         size = os.path.getsize(self.path)
+        scan.size = size
         with open(self.path, "rb") as f:
             stream = ReadDataStream(f)
             if size < MAGIC_SIZE:
@@ -283,22 +308,40 @@ class LogFile:
             while True:
                 head = f.read(9)
                 if len(head) < 9:
-                    scan.truncated_at = pos if scan.footer is None else None
+                    if scan.footer is None:
+                        scan.truncated_at = pos
+                        if head:
+                            scan.error = (f"the file ends inside the header of a record at "
+                                          f"byte {pos}")
                     return
                 opcode = head[0]
                 length = int.from_bytes(head[1:], "little")
-                if pos + 9 + length > size:
+                kind = _record_kind(opcode)
+                left = size - pos - 9
+                if length > left:
+                    if length > MAX_RECORD_BYTES:
+                        raise UsageError(
+                            f"{self.path}: damaged MCAP file: the {kind} record at byte {pos} "
+                            f"claims {length} bytes, more than the {MAX_RECORD_BYTES} a "
+                            f"record may have (and the {left} left in the file)")
                     scan.truncated_at = pos
+                    scan.error = (f"the file ends inside the {kind} record at byte {pos} "
+                                  f"({length} bytes, {left} of them in the file)")
                     return
                 body = f.read(length)
-                if len(body) < length:
+                if len(body) < length:    # the file shrank while being read
                     scan.truncated_at = pos
+                    scan.error = f"the file ends inside the {kind} record at byte {pos}"
                     return
                 try:
                     records = self._records(opcode, body, length)
+                except _Refused as exc:
+                    raise UsageError(f"{self.path}: damaged MCAP file: the {kind} record at "
+                                     f"byte {pos}: {exc}") from None
                 except Exception as exc:  # noqa: BLE001 - a damaged tail ends the scan
                     scan.truncated_at = pos
-                    scan.error = f"{type(exc).__name__}: {exc}"
+                    scan.error = (f"the {kind} record at byte {pos} cannot be read "
+                                  f"({type(exc).__name__}: {' '.join(str(exc).split())[:120]})")
                     return
                 pos += 9 + length
                 for record in records:
@@ -336,8 +379,8 @@ class LogFile:
         if opcode == Opcode.CHUNK:
             chunk = Chunk.read(stream)
             if chunk.uncompressed_size > MAX_CHUNK_BYTES:
-                raise ValueError(f"chunk of {chunk.uncompressed_size} bytes uncompressed, more "
-                                 f"than the {MAX_CHUNK_BYTES} read")
+                raise _Refused(f"a chunk of {chunk.uncompressed_size} bytes (uncompressed), "
+                               f"more than the {MAX_CHUNK_BYTES} bytes read")
             return breakup_chunk(chunk, validate_crc=self.validate_crcs)
         if opcode == Opcode.MESSAGE:
             return [Message.read(stream, length)]
@@ -360,6 +403,17 @@ class LogFile:
         except (ValueError, RecursionError) as exc:  # not JSON, or nested past the parser
             raise bad_record(self.path, m, f"not JSON ({type(exc).__name__}: "
                              f"{str(exc)[:80]})") from None
+
+
+class _Refused(ValueError):
+    """A record whose own fields ask for more than is read (not a crash's leftover)."""
+
+
+def _record_kind(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.title().replace("_", "")   # e.g. Chunk, MessageIndex
+    except ValueError:
+        return f"opcode {opcode:#04x}"
 
 
 def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = None) -> list[LogMessage]:
