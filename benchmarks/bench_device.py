@@ -730,6 +730,11 @@ def main_udp(args) -> int:
               f"{'yes' if once else 'NO'}; p99 <= 1 ms with nothing lost: "
               f"{'met' if main_run['p99_ms'] <= 1.0 and main_run['lost'] == 0 else 'NOT met'}",
               flush=True)
+        if args.mode == "udp":   # issue 14's overload target, and how busy the machine was
+            beyond = main_run["worst_answer_beyond_freezes_ms"]
+            print(f"overload target (nothing lost, worst answer <= 100 ms beyond the "
+                  f"freezes): {'met' if once and beyond <= 100.0 else 'NOT met'}; load "
+                  f"average now {os.getloadavg()[0]:.1f}", flush=True)
         if not args.no_ceiling:
             key = "p99_ms" if args.ceiling_by == "all" else "freeze_free_p99_ms"
             best, report["steps"] = ceiling_search(args, None, None, key, run=run)
