@@ -69,9 +69,10 @@ def add_subparser(subparsers) -> None:
                         "immediate: as soon as computed")
     p.add_argument("--queue-limit", type=int, default=128,
                    help="commands waiting for simulation before OVERLOAD (default 128)")
-    # 50 ms, not the Device's 100 ms: measured at 5,000 commands/s from another process
-    # (bench_device.py --mode udp --rate 5000), the worst answer stays within issue 14's
-    # 100 ms beyond the machine's freezes, with fewer OVERLOAD answers.
+    # 50 ms, not the Device's 100 ms: at 5,000 commands/s from another process
+    # (bench_device.py --mode udp --rate 5000) a queued command's wait is most of the worst
+    # answer: 110 ms with 100 ms, 77-101 ms (89 beyond the freezes) with 50 ms, within
+    # issue 14's 100 ms beyond the machine's freezes, and fewer OVERLOAD answers.
     p.add_argument("--queue-wait", type=parse_duration_s, default=0.05, metavar="DURATION",
                    help="longest a command may wait for its simulation before it is answered "
                         "OVERLOAD (default 50ms)")
