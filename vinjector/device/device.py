@@ -503,20 +503,26 @@ class Device:
         return self._t0_wall_ns + int(round(device_time_s * 1e9))
 
     def start(self) -> "Device":
-        """Compile the physics (first use), open the bus, start the threads."""
+        """Open the bus, compile the physics (first use), start the threads. The bus
+        first: one that will not open is said at once, not after the first compilation
+        (10-25 s on a fresh machine)."""
         if self._started:
             raise RuntimeError("device already started")
-        if self.simulation == "thread":
-            self._warm_up()
-        self._backends = make_backends(self.simulation, self.parameters, self.solver,
-                                       self.workers, self.trace_interval_s)
+        opened = False
         if self.bus is None:
             interface, channel, kwargs = self._bus_args
-            try:
-                self.bus = open_bus(interface, channel, **kwargs)
-            except BaseException:
-                self._backends.close()
-                raise
+            self.bus = open_bus(interface, channel, **kwargs)
+            opened = True
+        try:
+            if self.simulation == "thread":
+                self._warm_up()
+            self._backends = make_backends(self.simulation, self.parameters, self.solver,
+                                           self.workers, self.trace_interval_s)
+        except BaseException:
+            if opened:
+                self.bus.shutdown()
+                self.bus = None
+            raise
         if self.kernel_filters and supports_kernel_filters(self.bus):
             # Our own IDs too: another device's frames there are how we notice it.
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
