@@ -61,6 +61,16 @@ class VirtualTimeBus(can.BusABC):
         self._listener = listener
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        data = bytes(msg.data)
+        self._fan_out(lambda stamp, is_rx: can.Message(
+            timestamp=stamp, arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
+            data=data, is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator, check=False))
+
+    def _fan_out(self, make: Callable[[float, bool], can.Message]) -> None:
+        """Schedule ``make(timestamp, is_rx)`` for delivery, now, to every receiver."""
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         clock = self.clock
@@ -68,29 +78,14 @@ class VirtualTimeBus(can.BusABC):
         for peer in self._peers:
             if peer is self and not self.receive_own_messages:
                 continue
-            copy = can.Message(
-                timestamp=stamp, arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
-                data=bytes(msg.data), is_fd=msg.is_fd, is_rx=peer is not self,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator, check=False)
-            clock.call_soon(peer._deliver, copy)
+            clock.call_soon(peer._deliver, make(stamp, peer is not self))
 
     def send_data(self, arbitration_id: int, data: bytes) -> None:
         """Send a classic 11-bit data frame given as its ID and bytes: one message per
         receiver and none in between (the device's path; its log makes its own)."""
-        if not self._open:
-            raise can.CanOperationError(f"{self.channel_info} is shut down")
-        clock = self.clock
-        stamp = clock.time_s()
-        for peer in self._peers:
-            if peer is self and not self.receive_own_messages:
-                continue
-            clock.call_soon(peer._deliver, can.Message(
-                timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=False,
-                channel=self.channel, dlc=len(data), data=data, is_rx=peer is not self,
-                check=False))
+        self._fan_out(lambda stamp, is_rx: can.Message(
+            timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=False,
+            channel=self.channel, dlc=len(data), data=data, is_rx=is_rx, check=False))
 
     def frame_io(self) -> FrameIO:
         """The device's frame I/O on this bus (``bus.FrameIO.open`` asks for it): sends

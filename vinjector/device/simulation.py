@@ -24,6 +24,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from vinjector.physics.result import InjectionTimes
+
 BACKENDS = ("thread", "process")
 
 # How many engine states (rail pressure, supply voltage, fuel temperature) an injector keeps
@@ -32,7 +34,7 @@ BACKENDS = ("thread", "process")
 SETUP_CACHE_SIZE = 64
 
 
-class DeviceShot:
+class DeviceShot(InjectionTimes):
     """One shot of a ``DeviceInjector``: what the device answers with (quantity, hydraulic
     delay, injection duration, end of injection), read straight from the solver's buffers;
     everything else of the ``ShotResult`` ``simulate_shot`` gives for the same inputs
@@ -71,20 +73,6 @@ class DeviceShot:
                              self.end_of_injection_s, self.peak_rate_mg_per_ms,
                              self.end_time_s, self.at_rest, self.steps, self._state,
                              self._modes, self._args, self._initial, self.solver))
-
-    @property
-    def injected(self) -> bool:
-        return self.start_of_injection_s is not None
-
-    @property
-    def hydraulic_delay_s(self) -> float | None:
-        return self.start_of_injection_s
-
-    @property
-    def injection_duration_s(self) -> float | None:
-        if self.start_of_injection_s is None or self.end_of_injection_s is None:
-            return None
-        return self.end_of_injection_s - self.start_of_injection_s
 
     def final_state_fields(self) -> tuple:
         """The final state as ``InjectorState``'s fields (as ``from_arrays`` reads them)."""

@@ -149,8 +149,32 @@ def _none_if_nan(x: float) -> float | None:
     return None if x is None or math.isnan(x) else float(x)
 
 
+class InjectionTimes:
+    """What follows from a shot's ``start_of_injection_s`` / ``end_of_injection_s`` (``None``
+    when the needle never opened), for ``ShotResult`` and the device's slim shot alike."""
+
+    __slots__ = ()
+    start_of_injection_s: float | None
+    end_of_injection_s: float | None
+
+    @property
+    def injected(self) -> bool:
+        return self.start_of_injection_s is not None
+
+    @property
+    def hydraulic_delay_s(self) -> float | None:
+        """Start of energizing to needle opening."""
+        return self.start_of_injection_s
+
+    @property
+    def injection_duration_s(self) -> float | None:
+        if self.start_of_injection_s is None or self.end_of_injection_s is None:
+            return None
+        return self.end_of_injection_s - self.start_of_injection_s
+
+
 @dataclass(frozen=True)
-class ShotResult:
+class ShotResult(InjectionTimes):
     """What one shot delivered. Times are from the start of energizing."""
 
     quantity_mg: float
@@ -167,21 +191,6 @@ class ShotResult:
     # Rows of (t, state, modes) from which this shot can be continued (``simulate_shot(...,
     # restart_points=True)``, fast solver); not part of the result's summary.
     restart_points: np.ndarray | None = field(default=None, repr=False, compare=False)
-
-    @property
-    def injected(self) -> bool:
-        return self.start_of_injection_s is not None
-
-    @property
-    def hydraulic_delay_s(self) -> float | None:
-        """Start of energizing to needle opening."""
-        return self.start_of_injection_s
-
-    @property
-    def injection_duration_s(self) -> float | None:
-        if self.start_of_injection_s is None or self.end_of_injection_s is None:
-            return None
-        return self.end_of_injection_s - self.start_of_injection_s
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary (no trace)."""
