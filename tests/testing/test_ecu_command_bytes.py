@@ -53,3 +53,47 @@ def test_the_same_refusals_as_the_codec(ecu, bad):
         ecu.send_command(**args)
     assert str(ecu_error.value) == str(codec_error.value)
     assert ecu.next_counter(INJECTION_CMD) == before        # nothing sent, nothing used up
+
+
+def test_cyclic_engine_state_is_the_codecs_bytes():
+    """The cyclic ECU_EngineState is packed from raw values kept per change: frame for frame
+    the bytes ``Codec.encode`` gives for the values in force, counters in sequence."""
+    from vinjector.wire import ENGINE_STATE, AliveCounter
+
+    clock = VirtualClock()
+    bus = VirtualTimeBus("ecu-engine-bytes", clock=clock)
+    probe = VirtualTimeBus("ecu-engine-bytes", clock=clock)
+    client = EcuClient(bus=bus, codec=CODEC).start()
+    engine_id = CODEC.frame_id(ENGINE_STATE)
+    try:
+        rng = random.Random(3)
+        expected_counter = AliveCounter()
+        client.start_engine_state(1234.5, 2100.0, 35.0, None, period_s=0.01)
+        values = {"RailPressure": 1234.5, "EngineSpeed": 2100.0, "FuelTemperature": 35.0,
+                  "SupplyVoltage": "DEFAULT"}
+        seen = 0
+        for _ in range(20):
+            clock.sleep(0.055)
+            while (msg := probe.recv(0)) is not None:
+                assert msg.arbitration_id == engine_id
+                expected = CODEC.encode(ENGINE_STATE, values, expected_counter.next())
+                assert bytes(msg.data) == expected
+                seen += 1
+            values = {"RailPressure": rng.uniform(0, 2500), "EngineSpeed": rng.randint(0, 8000),
+                      "FuelTemperature": rng.choice([rng.uniform(-40, 150), "NOT_AVAILABLE"]),
+                      "SupplyVoltage": rng.choice([rng.uniform(6, 32), "DEFAULT"])}
+            client.update_engine_state(values["RailPressure"], values["EngineSpeed"],
+                                       values["FuelTemperature"]
+                                       if values["FuelTemperature"] != "NOT_AVAILABLE" else None,
+                                       values["SupplyVoltage"]
+                                       if values["SupplyVoltage"] != "DEFAULT" else None)
+        assert seen >= 20 * 5
+        with pytest.raises(SignalError):
+            client.update_engine_state(rail_pressure_bar=99999.0)   # refused, nothing changed
+        before = client._engine_signals
+        clock.sleep(0.02)
+        assert client._engine_signals is before
+    finally:
+        client.close()
+        probe.shutdown()
+        bus.shutdown()

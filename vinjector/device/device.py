@@ -146,6 +146,9 @@ class DeviceStats:
     """Longest time from reception to the start of simulation of a command."""
 
 
+_ENGINE_SIGNALS = ("RailPressure", "EngineSpeed", "FuelTemperature", "SupplyVoltage")
+
+
 @dataclass
 class EngineState:
     rail_pressure_pa: float
@@ -401,6 +404,12 @@ class Device:
         self._id_cmd = spec(INJECTION_CMD).frame_id
         self._id_engine = spec(ENGINE_STATE).frame_id
         self._id_fault = spec(FAULT_CONTROL).frame_id
+        # ECU_EngineState every 10 ms, mostly the same values: the raw values read without
+        # a dict, the engine state made anew only when they change
+        self._engine_unpack = spec(ENGINE_STATE).checked_unpacker(_ENGINE_SIGNALS)
+        self._engine_raws: tuple[int, ...] | None = None
+        self._engine_physical: tuple[float, float, float | None, float | None] = (
+            0.0, 0.0, None, None)
         self._status3 = STATUS3 in self.codec.specs
         self._tx_ids = frozenset(self.codec.specs[n].frame_id for n in DEVICE_TX_MESSAGES
                                  if n in self.codec.specs)
@@ -1010,23 +1019,33 @@ class Device:
 
     def _on_engine_state(self, frame: tuple, now: float) -> None:
         problem = check_frame(self.codec, self._checkers[self._id_engine], frame, ENGINE_STATE)
+        raws = None
         if problem is None:
-            try:
-                values = self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
-            except WireError as exc:
-                problem = (exc.status, str(exc))
+            raws = self._engine_unpack(frame[1])
+            if raws is None:        # a value out of range: the codec says which
+                try:
+                    self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
+                    problem = (Status.OUT_OF_RANGE, "ECU_EngineState: a value out of range")
+                except WireError as exc:
+                    problem = (exc.status, str(exc))
         if problem is not None:
             self._ignore(f"ECU_EngineState {problem[0].name}")
             log.debug("ECU_EngineState discarded: %s", problem[1])
             return
-        fuel = values["FuelTemperature"]
-        volts = values["SupplyVoltage"]
-        self._engine = EngineState(
-            rail_pressure_pa=float(values["RailPressure"]) * 1e5,
-            engine_speed_rpm=float(values["EngineSpeed"]),
-            fuel_temperature_c=None if isinstance(fuel, str) else float(fuel),
-            supply_voltage_v=None if isinstance(volts, str) else float(volts),
-            time_s=now)
+        raws = raws[:-1]            # the counter last
+        if raws != self._engine_raws:
+            sigs = self.codec.spec(ENGINE_STATE).signals
+            rail, speed, fuel, volts = (sigs[n].to_physical(v)
+                                        for n, v in zip(_ENGINE_SIGNALS, raws))
+            self._engine_physical = (
+                float(rail) * 1e5, float(speed),
+                None if isinstance(fuel, str) else float(fuel),
+                None if isinstance(volts, str) else float(volts))
+            self._engine_raws = raws
+        rail_pa, speed_rpm, fuel_c, volts_v = self._engine_physical
+        self._engine = EngineState(rail_pressure_pa=rail_pa, engine_speed_rpm=speed_rpm,
+                                   fuel_temperature_c=fuel_c, supply_voltage_v=volts_v,
+                                   time_s=now)
         if self._state == DeviceState.NO_ENGINE_STATE:
             self._state = DeviceState.READY
 

@@ -56,6 +56,7 @@ from vinjector.wire import (
 )
 
 ENGINE_STATE_PERIOD_S = 0.010
+ENGINE_STATE_SIGNALS = ("RailPressure", "EngineSpeed", "FuelTemperature", "SupplyVoltage")
 
 
 @dataclass
@@ -142,11 +143,26 @@ class PendingCommand:
     """Raw Cylinder and PulseType of the frame sent (what the device echoes)."""
     pulse_type: int = 0
     result: InjectionResult | None = None
-    event: threading.Event = field(default_factory=threading.Event, repr=False)
+    _event: threading.Event | None = field(default=None, repr=False)
+
+    @property
+    def event(self) -> threading.Event:
+        """Set when the result came. Made by the client on the wall clock; in virtual time
+        (one thread, nothing waits on it) only when asked for."""
+        if self._event is None:
+            self._event = threading.Event()
+            if self.result is not None:
+                self._event.set()
+        return self._event
 
     @property
     def done(self) -> bool:
-        return self.event.is_set()
+        return self.result is not None
+
+    def _complete(self, result: InjectionResult) -> None:
+        self.result = result
+        if self._event is not None:
+            self._event.set()
 
 
 class EcuClient:
@@ -187,6 +203,12 @@ class EcuClient:
         self._cmd_id = spec(INJECTION_CMD).frame_id
         self._pack_command = spec(INJECTION_CMD).packer(
             ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"))
+        result_signals = spec(RESULT).signals
+        self._cylinder_raw = result_signals["Cylinder"].raw_by_name
+        self._pulse_raw = result_signals["PulseType"].raw_by_name
+        self._engine_id = spec(ENGINE_STATE).frame_id
+        self._pack_engine = spec(ENGINE_STATE).packer(ENGINE_STATE_SIGNALS)
+        self._engine_raws: tuple[int, ...] = ()
         self._lock = threading.Condition()
         self._send_lock = threading.Lock()
         self._pending: collections.deque[PendingCommand] = collections.deque()
@@ -306,15 +328,14 @@ class EcuClient:
         """Send ``ECU_EngineState`` now and then every ``period_s`` (10 ms, the DBC's cycle
         time) from a thread, until ``stop_engine_state()``; ``update_engine_state(...)``
         changes the values sent. The first frame is sent before this returns."""
-        self._engine_signals = self._engine_state_signals(
-            rail_pressure_bar, engine_speed_rpm, fuel_temperature_c, supply_voltage_v)
+        self._set_engine_signals(self._engine_state_signals(
+            rail_pressure_bar, engine_speed_rpm, fuel_temperature_c, supply_voltage_v))
         self.send_signals(ENGINE_STATE, self._engine_signals)
         if self._engine_thread is not None or self._engine_timer is not None:
             return
         if self.virtual:
             self._engine_timer = self.clock.call_every(
-                period_s, lambda: self.send_signals(ENGINE_STATE, dict(self._engine_signals)),
-                start_s=self.clock.now_s() + period_s)
+                period_s, self._send_engine_cyclic, start_s=self.clock.now_s() + period_s)
             return
         self._engine_stop.clear()
 
@@ -323,7 +344,7 @@ class EcuClient:
             while not self._engine_stop.wait(max(0.0, next_t - time.perf_counter())):
                 next_t += period_s
                 try:
-                    self.send_signals(ENGINE_STATE, dict(self._engine_signals))
+                    self._send_engine_cyclic()
                 except Exception:  # noqa: BLE001 - bus closing
                     if self._engine_stop.is_set():
                         return
@@ -350,9 +371,28 @@ class EcuClient:
                                     else fuel_temperature_c)
         if supply_voltage_v is not ...:
             s["SupplyVoltage"] = "DEFAULT" if supply_voltage_v is None else supply_voltage_v
-        self.codec.encode(ENGINE_STATE, s, 0)   # check before the thread sends it
-        self._engine_signals = s
+        self._set_engine_signals(s)   # checked before the cyclic send uses it
         self.send_signals(ENGINE_STATE, s)
+
+    def _set_engine_signals(self, signals: dict[str, Any]) -> None:
+        """What the cyclic engine state sends: checked (``SignalError``) and turned into
+        raw values once here, so each period only packs the counter and the CRC."""
+        sigs = self.codec.spec(ENGINE_STATE).signals
+        if signals.keys() != set(ENGINE_STATE_SIGNALS):
+            self.codec.encode(ENGINE_STATE, signals, 0)     # says which signal is wrong
+        raws = tuple(sigs[n].to_raw(ENGINE_STATE, signals[n], True)
+                     for n in ENGINE_STATE_SIGNALS)
+        self._engine_signals, self._engine_raws = signals, raws
+
+    def _send_engine_cyclic(self) -> None:
+        """One cyclic ``ECU_EngineState``: the same bytes as ``send_signals`` would send
+        for ``_engine_signals`` (tested), packed from the raw values kept."""
+        with self._send_lock:
+            alive = self._counters[ENGINE_STATE]
+            data = self._pack_engine(alive.peek(), *self._engine_raws)
+            alive.next()
+            self._send_frame(can.Message(arbitration_id=self._engine_id, data=data,
+                                         is_extended_id=False))
 
     @property
     def engine_state_running(self) -> bool:
@@ -402,7 +442,8 @@ class EcuClient:
                                              is_extended_id=False))
             handle = PendingCommand(counter=counter, signals=signals,
                                     sent_time=self.clock.now_s(), data=data,
-                                    cylinder=raws[0], pulse_type=raws[1])
+                                    cylinder=raws[0], pulse_type=raws[1],
+                                    _event=None if self.virtual else threading.Event())
             self._pending.append(handle)
         return handle
 
@@ -412,7 +453,8 @@ class EcuClient:
             raw = self.codec.raw(INJECTION_CMD, data)
             handle = PendingCommand(counter=raw["Counter"], signals=signals,
                                     sent_time=self.clock.now_s(), data=data,
-                                    cylinder=raw["Cylinder"], pulse_type=raw["PulseType"])
+                                    cylinder=raw["Cylinder"], pulse_type=raw["PulseType"],
+                                    _event=None if self.virtual else threading.Event())
             self._pending.append(handle)
         return handle
 
@@ -483,7 +525,7 @@ class EcuClient:
                 raise ValueError(f"no command with counter {handle} is waiting")
             handle = matches[0]
         if self.virtual:
-            arrived = self.clock.wait_for(handle.event.is_set, timeout)
+            arrived = self.clock.wait_for(lambda: handle.result is not None, timeout)
         else:
             arrived = handle.event.wait(timeout)
         if not arrived:
@@ -576,7 +618,8 @@ class EcuClient:
                 self._on_result_part(name, values, now)
             else:
                 self._on_status_part(name, values, now)
-            self._lock.notify_all()
+            if not self.virtual:        # in virtual time nobody waits on another thread
+                self._lock.notify_all()
 
     def _on_result_part(self, name: str, values: dict[str, Any], now: float) -> None:
         other = RESULT2 if name == RESULT else RESULT
@@ -601,24 +644,25 @@ class EcuClient:
             signals=merged, received_time=now)
         self.results.append(result)
         self.results_received += 1
-        cyl_raw = self.codec.spec(RESULT).signals["Cylinder"].raw_by_name.get(
-            result.cylinder, result.cylinder)
-        pulse_raw = self.codec.spec(RESULT).signals["PulseType"].raw_by_name.get(
-            result.pulse_type, result.pulse_type)
+        cyl_raw = self._cylinder_raw.get(result.cylinder, result.cylinder)
+        pulse_raw = self._pulse_raw.get(result.pulse_type, result.pulse_type)
         # The oldest command with the same echo (counter, cylinder, pulse type); failing
         # that, the oldest with the same counter.
-        match = next((h for h in self._pending if h.counter == key and h.cylinder == cyl_raw
-                      and h.pulse_type == pulse_raw), None)
-        if match is None:
-            match = next((h for h in self._pending if h.counter == key), None)
-        for handle in ([match] if match is not None else []):
+        same_counter = None
+        for handle in self._pending:
             if handle.counter == key:
-                self._pending.remove(handle)
-                result.latency_s = now - handle.sent_time
-                handle.result = result
-                handle.event.set()
-                return
-        self.unmatched.append(result)
+                if handle.cylinder == cyl_raw and handle.pulse_type == pulse_raw:
+                    break
+                if same_counter is None:
+                    same_counter = handle
+        else:
+            handle = same_counter
+        if handle is None:
+            self.unmatched.append(result)
+            return
+        self._pending.remove(handle)
+        result.latency_s = now - handle.sent_time
+        handle._complete(result)
 
     def _on_status_part(self, name: str, values: dict[str, Any], now: float) -> None:
         if name == STATUS3:
