@@ -312,3 +312,44 @@ def test_python_can_user_code_against_a_virtual_time_device(timing):
         device.stop()
         bus.shutdown()
         device_bus.shutdown()
+
+
+def test_frame_listener_gets_tuples_and_keeps_what_a_tuple_cannot_say():
+    """A frame listener (the device's path) gets ``(id, data, flags, timestamp, msg)``
+    tuples: no message for a classic data frame, the whole message for anything a tuple
+    does not say (FD with bit rate switch, a DLC other than the data's length)."""
+    from vinjector.bus import EXTENDED, FD, REMOTE, message_of
+
+    clock = VirtualClock()
+    tx = VirtualTimeBus("frames", clock=clock)
+    rx = VirtualTimeBus("frames", clock=clock)
+    other = VirtualTimeBus("frames", clock=clock)
+    got: list[tuple] = []
+    rx.set_frame_listener(got.append)
+    clock.sleep(0.001)
+    tx.send(msg(0x100, 1, 2, 3))
+    tx.send_data(0x101, b"\x04\x05")
+    tx.send(can.Message(arbitration_id=0x1ABCDE, data=b"\x06", is_extended_id=True))
+    tx.send(can.Message(arbitration_id=0x102, is_remote_frame=True, dlc=4, data=b"",
+                        is_extended_id=False))
+    tx.send(can.Message(arbitration_id=0x103, data=bytes(12), is_fd=True, bitrate_switch=True,
+                        is_extended_id=False))
+    clock.run_due()
+    assert [f[:4] for f in got] == [(0x100, b"\x01\x02\x03", 0, 0.001),
+                                    (0x101, b"\x04\x05", 0, 0.001),
+                                    (0x1ABCDE, b"\x06", EXTENDED, 0.001),
+                                    (0x102, b"", REMOTE, 0.001),
+                                    (0x103, bytes(12), FD, 0.001)]
+    assert [f[4] is None for f in got] == [True, True, True, False, False]  # remote, FD+BRS
+    assert got[3][4].dlc == 4 and got[4][4].bitrate_switch
+    # the message a receiver without a frame listener gets is the one made from the tuple
+    queued = drain(other)
+    for frame, m in zip(got[:3], queued[:3]):
+        made = message_of(frame, rx.channel)
+        assert made.equals(m, timestamp_delta=0) and made.channel == m.channel
+    rx.set_frame_listener(None)
+    tx.send(msg(0x104, 7))
+    clock.run_due()
+    assert len(got) == 5 and [m.arbitration_id for m in drain(rx)] == [0x104]
+    for bus in (tx, rx, other):
+        bus.shutdown()

@@ -109,14 +109,18 @@ def _grow_receive_buffer(sock: _socket.socket, size: int = 4 << 20) -> None:
         pass
 
 
+def frame_flags(msg: can.Message) -> int:
+    return ((EXTENDED if msg.is_extended_id else 0) | (REMOTE if msg.is_remote_frame else 0)
+            | (ERROR if msg.is_error_frame else 0) | (FD if msg.is_fd else 0))
+
+
 def frame_of(msg: can.Message) -> tuple:
-    flags = ((EXTENDED if msg.is_extended_id else 0) | (REMOTE if msg.is_remote_frame else 0)
-             | (ERROR if msg.is_error_frame else 0) | (FD if msg.is_fd else 0))
-    return (msg.arbitration_id, bytes(msg.data), flags, msg.timestamp, msg)
+    return (msg.arbitration_id, bytes(msg.data), frame_flags(msg), msg.timestamp, msg)
 
 
-def message_of(frame: tuple) -> can.Message:
-    """The can.Message of a frame tuple (made now if the reader did not make one)."""
+def message_of(frame: tuple, channel: Any = None) -> can.Message:
+    """The can.Message of a frame tuple (made now, on ``channel``, if the reader did not
+    make one)."""
     msg = frame[4]
     if msg is not None:
         return msg
@@ -125,7 +129,7 @@ def message_of(frame: tuple) -> can.Message:
                        is_extended_id=bool(flags & EXTENDED),
                        is_remote_frame=bool(flags & REMOTE),
                        is_error_frame=bool(flags & ERROR), is_fd=bool(flags & FD),
-                       dlc=len(data), check=False)
+                       dlc=len(data), channel=channel, check=False)
 
 
 class FrameIO:

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import can
 
-from vinjector.bus import FrameIO, bus_config
+from vinjector.bus import EXTENDED, FrameIO, bus_config, frame_flags
 from vinjector.clock import ClockError, VirtualClock, WallClock, make_clock
 
 _CHANNEL_CLOCKS: "weakref.WeakValueDictionary[Any, VirtualClock]" = weakref.WeakValueDictionary()
@@ -50,6 +50,7 @@ class VirtualTimeBus(can.BusABC):
         self.receive_own_messages = bool(receive_own_messages)
         self._queue: collections.deque[can.Message] = collections.deque()
         self._listener: Callable[[can.Message], None] | None = None
+        self._frame_listener: Callable[[tuple], None] | None = None
         self._open = True
         self._peers = self.clock.channels.setdefault(channel, [])
         self._peers.append(self)
@@ -60,17 +61,30 @@ class VirtualTimeBus(can.BusABC):
         instead of queueing it for ``recv``; None: queue again."""
         self._listener = listener
 
+    def set_frame_listener(self, listener: Callable[[tuple], None] | None) -> None:
+        """Like ``set_listener``, with frames as ``vinjector.bus`` frame tuples
+        ``(id, data, flags, timestamp, None)``: no ``can.Message`` is made for this
+        endpoint (the device's receive path). None: queue again."""
+        self._frame_listener = listener
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         data = bytes(msg.data)
-        self._fan_out(lambda stamp, is_rx: can.Message(
+        flags = frame_flags(msg)
+        # A frame tuple says all of a classic data frame; anything more rides along whole.
+        plain = not (flags & ~EXTENDED or msg.bitrate_switch or msg.error_state_indicator
+                     or msg.dlc != len(data))
+        self._fan_out(msg.arbitration_id, data, flags, plain, lambda stamp, is_rx: can.Message(
             timestamp=stamp, arbitration_id=msg.arbitration_id,
             is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
             is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
             data=data, is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
             error_state_indicator=msg.error_state_indicator, check=False))
 
-    def _fan_out(self, make: Callable[[float, bool], can.Message]) -> None:
-        """Schedule ``make(timestamp, is_rx)`` for delivery, now, to every receiver."""
+    def _fan_out(self, frame_id: int, data: bytes, flags: int, plain: bool,
+                 make: Callable[[float, bool], can.Message]) -> None:
+        """Schedule the frame for delivery, now, to every receiver: as a frame tuple to a
+        frame listener (with the message ``make(timestamp, is_rx)`` in it unless the frame
+        is ``plain``), as that message to the others."""
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         clock = self.clock
@@ -78,12 +92,17 @@ class VirtualTimeBus(can.BusABC):
         for peer in self._peers:
             if peer is self and not self.receive_own_messages:
                 continue
-            clock.call_soon(peer._deliver, make(stamp, peer is not self))
+            is_rx = peer is not self
+            if peer._frame_listener is not None:
+                clock.call_soon(peer._deliver_frame, (
+                    frame_id, data, flags, stamp, None if plain and is_rx else make(stamp, is_rx)))
+            else:
+                clock.call_soon(peer._deliver, make(stamp, is_rx))
 
     def send_data(self, arbitration_id: int, data: bytes) -> None:
         """Send a classic 11-bit data frame given as its ID and bytes: one message per
         receiver and none in between (the device's path; its log makes its own)."""
-        self._fan_out(lambda stamp, is_rx: can.Message(
+        self._fan_out(arbitration_id, data, 0, True, lambda stamp, is_rx: can.Message(
             timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=False,
             channel=self.channel, dlc=len(data), data=data, is_rx=is_rx, check=False))
 
@@ -91,6 +110,11 @@ class VirtualTimeBus(can.BusABC):
         """The device's frame I/O on this bus (``bus.FrameIO.open`` asks for it): sends
         without an intermediate message; frames are pushed (``set_listener``), not read."""
         return _VirtualTimeIO(self)
+
+    def _deliver_frame(self, frame: tuple) -> None:
+        listener = self._frame_listener
+        if self._open and listener is not None:
+            listener(frame)
 
     def _deliver(self, msg: can.Message) -> None:
         if not self._open:

@@ -51,15 +51,21 @@ import can
 from vinjector.bus import (
     ERROR,
     EXTENDED,
+    FD,
+    REMOTE,
     FrameIO,
     bus_config,
-    frame_of,
     message_of,
     open_bus,
     supports_kernel_filters,
 )
 from vinjector.clock import WallScheduler
-from vinjector.device.admission import CommandAdmission, check_frame, queue_problem
+from vinjector.device.admission import (
+    CommandAdmission,
+    check_counter,
+    check_frame,
+    queue_problem,
+)
 from vinjector.device.injectors import (
     fault_is_reported,
     injector_fault,
@@ -408,6 +414,7 @@ class Device:
         # a dict, the engine state made anew only when they change
         self._engine_unpack = spec(ENGINE_STATE).checked_unpacker(_ENGINE_SIGNALS)
         self._engine_raws: tuple[int, ...] | None = None
+        self._rx_channel: Any = None
         self._engine_physical: tuple[float, float, float | None, float | None] = (
             0.0, 0.0, None, None)
         self._status3 = STATUS3 in self.codec.specs
@@ -959,7 +966,7 @@ class Device:
         now = self.now_s()
         try:
             if self._recording:
-                self._rec.frame("rx", message_of(frame))
+                self._rec.frame("rx", message_of(frame, self._rx_channel))
             if flags & (ERROR | EXTENDED):
                 if flags & ERROR:
                     self._error_frames += 1
@@ -1018,11 +1025,13 @@ class Device:
             log.exception("cannot send status")
 
     def _on_engine_state(self, frame: tuple, now: float) -> None:
-        problem = check_frame(self.codec, self._checkers[self._id_engine], frame, ENGINE_STATE)
-        raws = None
-        if problem is None:
-            raws = self._engine_unpack(frame[1])
-            if raws is None:        # a value out of range: the codec says which
+        checker = self._checkers[self._id_engine]
+        raws = None if frame[2] & (REMOTE | FD) else self._engine_unpack(frame[1])
+        if raws is not None:        # length, CRC and values fine: the counter is left
+            problem = check_counter(checker, ENGINE_STATE, raws[-1])
+        else:                       # something is wrong: the codec's checks say what
+            problem = check_frame(self.codec, checker, frame, ENGINE_STATE)
+            if problem is None:
                 try:
                     self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
                     problem = (Status.OUT_OF_RANGE, "ECU_EngineState: a value out of range")
@@ -1325,14 +1334,12 @@ class Device:
     def _start_virtual(self) -> None:
         """No threads: frames arrive as events of the clock, completions and answers are
         scheduled on it, and the status cycle is a periodic event from now."""
-        self.bus.set_listener(self._on_virtual_frame)
+        self._rx_channel = self.bus.channel       # for the log's messages of rx frames
+        self.bus.set_frame_listener(self._handle)
         self._scheduler = self.clock
         self._status_timer = self.clock.call_every(self.status_period_s, self._status_cycle,
                                                    start_s=self.clock.now_s())
         log.info("device started: %s", self.describe())
-
-    def _on_virtual_frame(self, msg: can.Message) -> None:
-        self._handle(frame_of(msg))
 
     def _complete_virtual(self, w: int) -> None:
         """The modelled service of worker ``w``'s oldest command ends: simulate it (the
@@ -1349,7 +1356,7 @@ class Device:
         self._stopped = True
         self._state = DeviceState.STOPPING
         self._accepting = False
-        self.bus.set_listener(None)
+        self.bus.set_frame_listener(None)
         if self._status_timer is not None:
             self._status_timer.cancel()
         # Queued commands simulated and pending results sent now, in their order.
