@@ -109,3 +109,16 @@ def test_preset_grid_covers_the_ballistic_region(name):
             ballistic += r.injected and lift < 0.99 * p.needle_stroke_m
             full += lift >= 0.99 * p.needle_stroke_m
     assert ballistic >= 6 and full >= 4, (ballistic, full)
+
+
+def test_fast_solvers_tableau_is_scipys_rk45():
+    """The fast solver writes Dormand-Prince 5(4) out (no scipy.integrate import at
+    start-up); it must be scipy's RK45 to the last bit."""
+    from scipy.integrate._ivp.rk import RK45
+
+    from vinjector.physics.solvers import fast
+
+    for name in ("A", "B", "C", "E", "P"):
+        ours, scipys = getattr(fast, f"_{name}"), np.asarray(getattr(RK45, name), dtype=float)
+        assert ours.shape == scipys.shape and np.array_equal(ours, scipys), name
+        assert ours.flags.c_contiguous

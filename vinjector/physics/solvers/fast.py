@@ -15,19 +15,35 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate._ivp.rk import RK45
 
 from vinjector.physics import model
 from vinjector.physics._jit import jit
 from vinjector.physics.solvers import base
 from vinjector.physics.solvers.base import N_TRACE, SolverOutput
 
-# Butcher tableau and dense-output matrix of Dormand-Prince 5(4), as scipy defines them.
-_A = np.ascontiguousarray(RK45.A, dtype=np.float64)
-_B = np.ascontiguousarray(RK45.B, dtype=np.float64)
-_C = np.ascontiguousarray(RK45.C, dtype=np.float64)
-_E = np.ascontiguousarray(RK45.E, dtype=np.float64)
-_P = np.ascontiguousarray(RK45.P, dtype=np.float64)
+# Butcher tableau and dense-output matrix of Dormand-Prince 5(4) (Dormand & Prince 1980;
+# dense output with Shampine's optimum c6, 1986), written as scipy's RK45 writes them (a
+# test keeps them equal): importing scipy.integrate for them cost every process start-up
+# about a third of a second.
+_C = np.array([0, 1/5, 3/10, 4/5, 8/9, 1], dtype=np.float64)
+_A = np.array([
+    [0, 0, 0, 0, 0],
+    [1/5, 0, 0, 0, 0],
+    [3/40, 9/40, 0, 0, 0],
+    [44/45, -56/15, 32/9, 0, 0],
+    [19372/6561, -25360/2187, 64448/6561, -212/729, 0],
+    [9017/3168, -355/33, 46732/5247, 49/176, -5103/18656]], dtype=np.float64)
+_B = np.array([35/384, 0, 500/1113, 125/192, -2187/6784, 11/84], dtype=np.float64)
+_E = np.array([-71/57600, 0, 71/16695, -71/1920, 17253/339200, -22/525, 1/40],
+              dtype=np.float64)
+_P = np.array([
+    [1, -8048581381/2820520608, 8663915743/2820520608, -12715105075/11282082432],
+    [0, 0, 0, 0],
+    [0, 131558114200/32700410799, -68118460800/10900136933, 87487479700/32700410799],
+    [0, -1754552775/470086768, 14199869525/1410260304, -10690763975/1880347072],
+    [0, 127303824393/49829197408, -318862633887/49829197408, 701980252875/199316789632],
+    [0, -282668133/205662961, 2019193451/616988883, -1453857185/822651844],
+    [0, 40617522/29380423, -110615467/29380423, 69997945/29380423]], dtype=np.float64)
 
 RTOL = 1e-5          # the default of fast_solver_relative_tolerance_fraction
 MAX_STEPS = 200_000
