@@ -5,7 +5,8 @@ python-can ``virtual`` channel unless an interface is given) or uses one already
 (``external``), runs the steps in order and returns a ``ScenarioReport`` with one outcome
 per expectation. Commands within a step may overlap (engine cycles, streams); a step's
 replies are all in (or lost) before the next step starts. Every run also checks that each
-command was answered exactly once and that no result came that nobody asked for.
+command was answered exactly once and that no result came that nobody asked for. What each
+kind of step does is in its module of ``vinjector.scenario.steps``.
 """
 
 from __future__ import annotations
@@ -24,26 +25,19 @@ from vinjector.virtual_bus import VirtualTimeBus
 
 from vinjector.scenario import dbc as names
 from vinjector.scenario.link import Link, Pending, Wire
-from vinjector.scenario.model import (
-    CountFramesStep,
-    EngineCycleStep,
-    EngineStateStep,
-    ExpectMessageStep,
-    FaultStep,
-    InjectStep,
+from vinjector.scenario.model import Scenario
+from vinjector.scenario.report import Outcome, ScenarioReport
+from vinjector.scenario.steps import KINDS
+from vinjector.scenario.steps.base import (
     Matcher,
-    RawStep,
     Ref,
     ReplyExpect,
-    Scenario,
     Step,
-    StreamStep,
-    SweepStep,
-    WaitStep,
-    _fmt,
+    fmt_ms,
+    fmt_value,
+    signals_text,
 )
-from vinjector.scenario.parse import physical_choices
-from vinjector.scenario.report import Outcome, ScenarioReport
+from vinjector.scenario.steps.checks import physical_choices
 
 _channel_ids = itertools.count()
 # In-process runs default to virtual time: what CI needs is the same verdict on every run,
@@ -174,6 +168,13 @@ class _Tally:
 
 
 class Runner:
+    """One run of a scenario: the steps in order, each played by its kind's ``run``
+    (``steps.KINDS``), which uses what this class offers it: ``link``, ``wire``, ``clock``,
+    ``s`` (the scenario), ``command`` and ``wait`` (commands and their replies),
+    ``check_replies``, ``tally``/``settle``/``report_tally`` (overlapping commands),
+    ``resolve`` (references), ``replies`` (a step's single reply by its label) and ``add``
+    (an outcome)."""
+
     def __init__(self, scenario: Scenario, link: Link, wire: Wire, progress: _Progress,
                  interface: str | None = None):
         self.s = scenario
@@ -209,7 +210,9 @@ class Runner:
     def pulse_name(self, signals) -> str:
         pt = signals.get("PulseType")
         sig = self.result_sigs.get("PulseType")
-        return _fmt(pt, physical_choices(sig)) if sig is not None and pt is not None else ""
+        if sig is None or pt is None:
+            return ""
+        return fmt_value(pt, physical_choices(sig))
 
     def tally(self, expect: ReplyExpect) -> "_Tally":
         """A tally of replies against ``expect`` (its references resolved now)."""
@@ -236,15 +239,15 @@ class Runner:
         if tally.missing:
             tag, lost_after = tally.first_missing
             detail = (f"{tally.missing} of {n} not answered within "
-                      f"{_ms(lost_after)} (first: {tag or 'command'})")
+                      f"{fmt_ms(lost_after)} (first: {tag or 'command'})")
         if expect.deadline_s is not None:
             ok = not tally.missing and not tally.late
             if tally.late:
                 latency, tag = tally.worst_late
                 detail += (f"{'; ' if detail else ''}{tally.late} late, worst "
                            f"{latency * 1e3:.2f} ms ({tag or 'command'})")
-            self.add(step, prefix + f"reply within {_ms(expect.deadline_s)}",
-                     f"{n}/{n} in {_ms(expect.deadline_s)}", got, ok, expect.line, detail,
+            self.add(step, prefix + f"reply within {fmt_ms(expect.deadline_s)}",
+                     f"{n}/{n} in {fmt_ms(expect.deadline_s)}", got, ok, expect.line, detail,
                      elapsed)
         else:
             self.add(step, prefix + "answered", f"{n}/{n}", got, not tally.missing,
@@ -272,7 +275,7 @@ class Runner:
                 if c.nums and not c.nums_differ:
                     got = f"{answered}× {m.format(c.num_first)}"
                 else:
-                    got = f"{answered}× in {_fmt(c.num_min)}..{_fmt(c.num_max)}"
+                    got = f"{answered}× in {fmt_value(c.num_min)}..{fmt_value(c.num_max)}"
                 ok = True
             if m.at_least is not None and answered:
                 ok = share_ok  # lost commands count against the share too
@@ -340,8 +343,7 @@ class Runner:
         t0 = self.clock.now_s()
         wall0 = time.perf_counter()
         # The frame log must reach back over the longest window a step looks at.
-        windows = [getattr(st, name, 0.0) or 0.0 for st in self.s.steps
-                   for name in ("during_s", "within_s")]
+        windows = [KINDS[st.kind].window_s(st) or 0.0 for st in self.s.steps]
         self.link.frames_keep_s = max([120.0] + [w + 10.0 for w in windows])
         try:
             for step in self.s.steps:
@@ -357,7 +359,7 @@ class Runner:
                         f"skipped on the {self.clock.name} clock", True, step.line,
                         skipped=True))
                 else:
-                    getattr(self, "do_" + step.kind)(step)
+                    KINDS[step.kind].run(self, step)
                 self.progress.update()
             self.final_checks()
         except (can.CanError, RuntimeError, OSError, ValueError) as exc:
@@ -377,7 +379,7 @@ class Runner:
         self.clock.sleep(0.05)
         stray = list(self.link.unmatched)
         got = f"{len(stray)} results" if stray else "none"
-        detail = f"first: {_signals_text(stray[0].signals)}" if stray else ""
+        detail = f"first: {signals_text(stray[0].signals)}" if stray else ""
         self.report.outcomes.append(Outcome("end", "no unrequested results", "none", got,
                                             not stray, None, detail))
         errors = list(self.link.e2e_errors)
@@ -385,199 +387,6 @@ class Runner:
             "end", "device frames pass E2E/range checks", "no errors",
             f"{len(errors)} errors" if errors else "no errors", not errors, None,
             "; ".join(errors[:5])))
-
-    def do_engine_state(self, step: EngineStateStep) -> None:
-        self.link.set_engine_state(step.signals, step.cycle_s, step.cyclic)
-        self.clock.sleep(step.settle_s)
-
-    def do_inject(self, step: InjectStep) -> None:
-        t = self.clock.now_s()
-        pend = []
-        for k in range(step.repeat):
-            if k and step.interval_s:
-                self.sleep_until(t + k * step.interval_s)
-            tag = f"#{k + 1}" if step.repeat > 1 else ""
-            pend.append(self.command(step.signals, tag))
-        self.wait(pend)
-        if step.repeat == 1:
-            self.replies[step.label] = pend[0]
-        self.check_replies(step, pend, step.expect, t_step=t)
-
-    def do_engine_cycle(self, step: EngineCycleStep) -> None:
-        if step.set_engine_speed and self.link.engine_running:
-            self.link.set_engine_state({"EngineSpeed": step.speed_rpm}, None)
-            self.clock.sleep(self.s.defaults.settle_s)
-        slot_s = 120.0 / step.speed_rpm / len(step.firing_order)
-        t0 = self.clock.now_s()
-        tallies = [self.tally(step.expect.merged(pulse.expect)) for pulse in step.pattern]
-        inflight: collections.deque[Pending] = collections.deque()
-        k = 0
-        for cycle in range(step.cycles):
-            for cyl in step.firing_order:
-                self.sleep_until(t0 + k * slot_s)
-                k += 1
-                start = step.start_delay_us
-                prev_end = None
-                for j, pulse in enumerate(step.pattern):
-                    if prev_end is not None:
-                        start = prev_end + pulse.dwell_us
-                    else:
-                        start += pulse.dwell_us
-                    sig = dict(pulse.signals)
-                    sig["Cylinder"] = cyl
-                    sig["StartDelay"] = round(start)
-                    prev_end = start + sig.get("EnergizingTime", 0.0)
-                    tag = f"cycle {cycle + 1} cyl {cyl} {self.pulse_name(sig)}"
-                    inflight.append(self.command(sig, tag, group=j))
-                self.settle(inflight, tallies)
-        self.settle(inflight, tallies, everything=True)
-        for pulse, tally in zip(step.pattern, tallies):
-            self.report_tally(step, tally, self.pulse_name(pulse.signals), t0)
-
-    def do_sweep(self, step: SweepStep) -> None:
-        t0 = self.clock.now_s()
-        pend = []
-        unit = {s.name: s for s in self.wire.by_name[step.message].signals}[step.signal].unit
-        for k, value in enumerate(step.values):
-            sig = dict(step.command)
-            if step.message == names.ENGINE_STATE:
-                if not self.link.engine_running:
-                    raise RuntimeError("a sweep over an engine-state signal needs an "
-                                       "engine_state step before it")
-                self.link.set_engine_state({step.signal: value}, None)
-                self.clock.sleep(step.settle_s)
-            else:
-                if k:
-                    # each point from an injector at rest (back to back, the next pulse
-                    # would start while the needle of the last one still settles)
-                    self.clock.sleep(step.settle_s)
-                sig[step.signal] = value
-            p = self.command(sig, f"{step.signal} = {_fmt(value)} {unit or ''}".strip(), k)
-            self.wait([p])
-            pend.append(p)
-        self.check_replies(step, pend, step.expect, t_step=t0)
-        for field, direction in step.trend.items():
-            vals = [p.signals.get(field) if p.answered else None for p in pend]
-            ok = None not in vals and _trend_ok(vals, direction)
-            got = ", ".join("—" if v is None else _fmt(v) for v in vals)
-            detail = "" if ok else (f"{field} over {step.signal} "
-                                    f"{', '.join(_fmt(v) for v in step.values)}: {got}")
-            self.add(step, f"{field} {direction}", direction, got, ok,
-                     step.trend_lines.get(field), detail)
-
-    def do_wait(self, step: WaitStep) -> None:
-        self.clock.sleep(step.duration_s)
-
-    def do_fault(self, step: FaultStep) -> None:
-        self.link.send_message(names.FAULT, step.signals)
-        self.clock.sleep(step.settle_s)
-
-    def do_raw(self, step: RawStep) -> None:
-        t = self.clock.now_s()
-        if step.expect.reply:
-            p = self.link.send_spoilt(step, True, step.label, self.lost_after(step.signals))
-            if p is None:
-                raise RuntimeError(f"step {step.title}: the frame cannot be paired with a "
-                                   "reply (only frames on the command ID can)")
-            self.commands_sent += 1
-            self.progress.update()
-            self.wait([p])
-            self.replies[step.label] = p
-            self.check_replies(step, [p], step.expect, t_step=t)
-        else:
-            before = self.link.results_count
-            self.link.send_spoilt(step, False, step.label, 0.0)
-            self.progress.update()
-            window = step.expect.deadline_s if step.expect.deadline_s is not None else 0.1
-            self.clock.sleep(window)
-            # Nothing else is outstanding between steps, so any result now is a reply.
-            new = self.link.results_since(before)
-            detail = f"first: {_signals_text(new[0].signals)}" if new else ""
-            self.add(step, f"no reply in {_ms(window)}", "none",
-                     f"{len(new)} results" if new else "none", not new, step.expect.line,
-                     detail)
-            del self.link.unmatched[:]  # accounted for here
-
-    def do_stream(self, step: StreamStep) -> None:
-        t0 = self.clock.now_s()
-        tallies = [self.tally(step.expect)]
-        inflight: collections.deque[Pending] = collections.deque()
-        first_sent = last_sent = 0.0
-        period = 1.0 / step.rate_hz
-        cyls = step.cylinders
-        late_sends = 0
-        for k in range(step.count):
-            target = t0 + k * period
-            now = self.clock.now_s()
-            if now < target:
-                self.sleep_until(target)
-            elif now - target > 0.005:
-                late_sends += 1
-            sig = dict(step.signals)
-            sig["Cylinder"] = cyls[k % len(cyls)]
-            p = self.command(sig, f"#{k + 1} cyl {sig['Cylinder']}")
-            first_sent = p.t_sent if k == 0 else first_sent
-            last_sent = p.t_sent
-            inflight.append(p)
-            self.settle(inflight, tallies)
-        self.settle(inflight, tallies, everything=True)
-        span = last_sent - first_sent if step.count > 1 else 0.0
-        achieved = (step.count - 1) / span if span > 0 else step.rate_hz
-        self.report_tally(step, tallies[0], t_step=t0)
-        ok = achieved >= 0.95 * step.rate_hz
-        self.add(step, "rate sent", f">= {_fmt(0.95 * step.rate_hz)}/s",
-                 f"{achieved:.0f}/s", ok, None,
-                 "" if ok else f"the runner could not keep up ({late_sends} sends >5 ms late)")
-
-    def do_expect_message(self, step: ExpectMessageStep) -> None:
-        frame_id = self.wire.by_name[step.message].frame_id
-        t = self.clock.now_s()
-        f = self.link.next_frame(frame_id, t, step.within_s)
-        if f is None:
-            self.add(step, f"{step.message} within {_ms(step.within_s)}", "a frame", "none",
-                     False, None, f"no {step.message} frame in {_ms(step.within_s)}")
-            return
-        sigs = self.wire.decode(frame_id, f[2])
-        crc_ok = self.wire.good_crc(step.message, f[2]) == f[2][
-            self.wire.codec.spec(step.message).crc_index] and len(f[2]) == 8
-        self.add(step, f"{step.message} E2E CRC", "valid", "valid" if crc_ok else "invalid",
-                 crc_ok)
-        for e in step.expectations:
-            v = sigs.get(e.signal)
-            m = self.resolve(step, e)
-            if m is not None:
-                self.add(step, f"{step.message}.{e.signal}", e.matcher.describe(),
-                         m.format(v), m.check(v), e.line)
-
-    def do_count_frames(self, step: CountFramesStep) -> None:
-        t = self.clock.now_s()
-        self.clock.sleep(step.during_s)
-        frames = self.link.frames_since(t, step.frame_id)
-        frames = [f for f in frames if f[0] <= t + step.during_s]
-        what = step.message or f"ID {step.frame_id:#x}"
-        self.add(step, f"{what} frames in {_ms(step.during_s)}", step.count.describe(),
-                 str(len(frames)), step.count.check(len(frames)))
-
-
-def _signals_text(sigs: dict) -> str:
-    return ", ".join(f"{k}={v if isinstance(v, str) else _fmt(v)}" for k, v in sigs.items()
-                     if k not in names.E2E_SIGNALS)
-
-
-def _ms(seconds: float) -> str:
-    if seconds >= 1:
-        return f"{seconds:g} s"
-    return f"{seconds * 1e3:g} ms"
-
-
-def _trend_ok(vals: list[float], direction: str) -> bool:
-    pairs = list(zip(vals, vals[1:]))
-    return {
-        "increasing": all(b > a for a, b in pairs),
-        "decreasing": all(b < a for a, b in pairs),
-        "non-decreasing": all(b >= a for a, b in pairs),
-        "non-increasing": all(b <= a for a, b in pairs),
-    }[direction]
 
 
 def scenario_clock(scenario: Scenario, clock: str | None = None,
