@@ -327,6 +327,27 @@ MISTAKES = {
         [[steps]]
         kind = "wait
         """, 2, ["not valid TOML"]),
+    # Found by mutating the shipped scenarios: these raised TypeError instead.
+    "raw expect not a table": ("""\
+        [[steps]]
+        kind = "raw"
+        id = 0x7FF
+        expect = 3
+        """, 4, ["`expect` must be a table, got an integer"]),
+    "sweep values not an array": ("""\
+        [[steps]]
+        kind = "sweep"
+        signal = "EnergizingTime"
+        values = 3
+        command = { Cylinder = 1, PulseType = "MAIN" }
+        """, 4, ["'values' must be an array, got an integer 3"]),
+    "sweep range not a table": ("""\
+        [[steps]]
+        kind = "sweep"
+        signal = "EnergizingTime"
+        range = "1ms..2ms"
+        command = { Cylinder = 1, PulseType = "MAIN" }
+        """, 4, ["'range' must be a table, got a string '1ms..2ms'"]),
 }
 
 

@@ -88,8 +88,9 @@ def parse(chk, i, line, label, raw, path) -> RawStep:
                     "at most 8 bytes (64 with `fd = true`)")
     is_cmd = step.message == names.COMMAND or (
         step.frame_id is not None and step.frame_id == chk.command_id())
-    step.expect = chk.reply_expect(raw.get("expect", {}), path + ("expect",))
-    if "expect" not in raw or "reply" not in raw.get("expect", {}):
+    expect = raw.get("expect", {})
+    step.expect = chk.reply_expect(expect, path + ("expect",))
+    if not isinstance(expect, dict) or "reply" not in expect:  # not a table: said already
         # By default a frame sent as a command is answered; anything else is not.
         step.expect.reply = bool(is_cmd) and not (step.remote or step.error_frame)
     if not step.expect.reply and step.expect.expectations:

@@ -56,6 +56,8 @@ def parse(chk, i, line, label, raw, path) -> SweepStep:
         raise Skip
     if "values" in raw:
         vals = chk.get(raw, path, "values", list)
+        if vals is None:  # not an array: said already
+            raise Skip
         if len(vals) > MAX_SWEEP_VALUES:
             chk.mistake(path + ("values",), f"{len(vals)} values; at most "
                         f"{MAX_SWEEP_VALUES} are allowed", "")
@@ -68,6 +70,8 @@ def parse(chk, i, line, label, raw, path) -> SweepStep:
             chk.mistake(path + ("values",), "no values", "")
     else:
         rng = chk.get(raw, path, "range", dict)
+        if rng is None:  # not a table: said already
+            raise Skip
         rp = path + ("range",)
         chk.check_keys(rng, rp, ("from", "to", "step"), "a sweep range")
         if not {"from", "to", "step"} <= set(rng):
