@@ -50,6 +50,9 @@ class FakeResult:
         default_factory=lambda: {"energizing_time_s": 1e-3, "rail_pressure_pa": 800e5}
     )
     trace: FakeTrace | None = None
+    # A result that carries its parameter set (``params``, the one name the sink looks
+    # for) gets it written on ``/injector/N/parameters``; the device's ``ShotResult``
+    # carries none (the device writes its parameters as metadata when it starts).
     params: FakeParams | None = None
 
     def to_dict(self) -> dict[str, Any]:

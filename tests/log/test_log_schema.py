@@ -1,4 +1,5 @@
-"""The writer's one-pass record conversion equals the three passes it replaces."""
+"""The writer's one-pass record conversion (``schema.plain``) equals the three plain passes
+it replaced; the log's record schemas are the device's record declarations."""
 
 import enum
 import math
@@ -13,8 +14,62 @@ class _Kind(enum.Enum):
     A = 1
 
 
+# The three passes the writer once made over every record, kept here as the reference
+# ``plain`` must agree with (written for clarity, not speed).
+
+def _jsonable(value):
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return _jsonable(float(value))
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return list(bytes(value))
+    if isinstance(value, enum.Enum):
+        return value.name
+    return str(value)
+
+
+def _drop_none(value):
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none(v) for v in value]
+    return value
+
+
+def _conform(value, schema):
+    if not isinstance(value, dict):
+        return value
+    props = schema.get("properties") or {}
+    out = {}
+    for key, v in value.items():
+        sub = props.get(key)
+        if sub is not None:
+            t = sub.get("type")
+            if t == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = str(v)
+            elif t == "object" and isinstance(v, dict):
+                v = _conform(v, sub)
+        out[key] = v
+    return out
+
+
 def _three_passes(value, schema):
-    return S.conform(S.drop_none(S.jsonable(value)), schema)
+    return _conform(_drop_none(_jsonable(value)), schema)
 
 
 def test_record_equals_jsonable_drop_none_conform():
@@ -35,8 +90,10 @@ def test_record_equals_jsonable_drop_none_conform():
         ({"DeviceState": 2, "ShotsSimulated": np.uint32(9), "TimingMode": 0}, S.STATUS_SCHEMA),
     ]
     for value, schema in samples:
-        assert S.record(value, schema) == _three_passes(value, schema)
-    assert S.record([1.0, math.inf, {"a": None}], None) == [1.0, None, {}]
+        assert S.plain(value, schema) == _three_passes(value, schema)
+    assert S.plain([1.0, math.inf, {"a": None}]) == [1.0, None, {}]
+    assert S.plain({"a": np.array([1.0, math.nan]), "b": np.array([[1, 2]])}) == \
+        {"a": [1.0, None], "b": [[1, 2]]}
 
 
 def test_trace_signals_are_the_physics_trace_columns():

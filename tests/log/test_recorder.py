@@ -77,7 +77,7 @@ def test_round_trip(tmp_path, writer):
 
     commands = [m.data for m in log.messages(topic_filter=lambda t: t.endswith("/command"))]
     # JSON null is never written: None-valued fields come back absent
-    assert sorted(map(json.dumps, commands)) == sorted(json.dumps(S.drop_none(c)) for c in sent["commands"])
+    assert sorted(map(json.dumps, commands)) == sorted(json.dumps(S.plain(c)) for c in sent["commands"])
     unassigned = [m.data for m in log.messages(S.TOPIC_COMMAND_UNASSIGNED)]
     assert unassigned == [{"status": "BAD_DLC", "reason": "dlc 3"}]
     results = [m.data for m in log.messages(topic_filter=lambda t: t.endswith("/result"))]
@@ -93,8 +93,8 @@ def test_round_trip(tmp_path, writer):
         m = shots[(inj, start)]
         assert m.topic == f"/injector/{inj}/shot"
         assert m.log_time_ns == start
-        assert m.data["result"] == S.drop_none(result.to_dict())
-        assert m.data["inputs"] == S.drop_none(result.inputs)
+        assert m.data["result"] == S.plain(result.to_dict())
+        assert m.data["inputs"] == S.plain(result.inputs)
         assert m.data["quantity_mg"] == result.quantity_mg
         assert m.data["parameters_id"] == 1
         if result.trace is None:

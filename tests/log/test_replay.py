@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import threading
 import time
 
@@ -68,6 +70,45 @@ def test_verify_fails_on_altered_result(device_log, tmp_path):
     assert not report.ok and report.mismatching_shots == 1
     assert report.mismatches[0].what == "quantity_mg" and report.mismatches[0].injector == 3
     assert verify(dst, rtol=1e-6).ok
+
+
+def test_parameter_metadata_is_json_and_old_repr_logs_still_verify(device_log, tmp_path):
+    """The device writes each parameter as its JSON text; a log written before that has
+    ``repr(float)`` text (the old encoding, rewritten here from the same values): both
+    verify, from the same values."""
+    from vinjector.log.replay import logged_parameters
+
+    data = LogFile(device_log).metadata["injector.1.parameters"]
+    values = {k: json.loads(v) for k, v in data.items()}     # JSON, every one of them
+    assert values and all(isinstance(v, float) for v in values.values())
+
+    def old_encoding(name, data):
+        if name.endswith(".parameters"):
+            return {k: repr(float(json.loads(v))) for k, v in data.items()}
+        return data
+
+    old = tmp_path / "old-repr.mcap"
+    sink = McapSink(old)
+    copy_log(device_log, sink, metadata=old_encoding)
+    sink.finish()
+    assert logged_parameters(LogFile(old))[1][0] == values
+    report = verify(old)
+    assert report.ok and report.shots == 16
+
+
+def test_parameter_values_reads_the_legacy_repr_text_json_cannot():
+    """``repr`` wrote ``nan``/``inf`` where JSON has none; only the legacy reader takes
+    them. Neither: an error naming the field and its text."""
+    from vinjector.log.replay import legacy_repr_value, parameter_values
+
+    got = parameter_values({"a": "0.00022", "b": "1e-05", "c": "inf", "d": "-inf", "e": "nan"})
+    assert got["a"] == 0.00022 and got["b"] == 1e-05
+    assert got["c"] == math.inf and got["d"] == -math.inf and math.isnan(got["e"])
+    with pytest.raises(ValueError):
+        json.loads("inf")
+    assert legacy_repr_value("inf") == math.inf
+    with pytest.raises(ValueError, match=r"coil_resistance_ohm = 'None' is not a number"):
+        parameter_values({"a": "1.5", "coil_resistance_ohm": "None"})
 
 
 def test_verify_without_parameters_fails(device_log, tmp_path):

@@ -69,6 +69,7 @@ from vinjector.device.injectors import (
 )
 from vinjector.device.simulation import BACKENDS, full_result, make_backends
 from vinjector.device.recorder import Recorder
+from vinjector.device.records import CommandRecord, parameters_metadata
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
@@ -163,7 +164,7 @@ class _Job:
 
     def __init__(self, seq: int, cylinder: int, pulse_raw: int, counter: int,
                  energizing_time_s: float, start_delay_s: float, rx_time_s: float,
-                 engine: EngineState, fault: Any, record: dict[str, Any] | None) -> None:
+                 engine: EngineState, fault: Any, record: CommandRecord | None) -> None:
         self.seq = seq
         self.cylinder = cylinder
         self.pulse_raw = pulse_raw
@@ -304,7 +305,8 @@ class Device:
     SECOND_DEVICE for ``SECOND_DEVICE_HOLD_S`` after the last such frame, a status pair and
     ``recorder.event`` record it).
 
-    Record formats handed to the recorder (JSON-able dicts, ``time_ns`` is wall-clock ns):
+    Record formats handed to the recorder (JSON-able dicts declared in
+    ``vinjector.device.records``; ``time_ns`` is wall-clock ns):
 
     - ``command``: ``time_ns, frame_id, data (hex), cylinder, pulse_type, counter,
       energizing_time_us, start_delay_us, rail_pressure_bar, fuel_temperature_c,
@@ -671,8 +673,7 @@ class Device:
             rec.metadata(f"injector.{number}.preset", {
                 "preset": origin["preset"], "params_file": origin["params_file"],
                 "tolerance": repr(self.tolerance), "seed": str(self.seed)})
-            rec.metadata(f"injector.{number}.parameters",
-                         {k: repr(v) for k, v in params.to_dict().items()})
+            rec.metadata(f"injector.{number}.parameters", parameters_metadata(params.to_dict()))
         path = self.dbc_path
         if path is None:
             from vinjector.wire import default_dbc_path
@@ -1068,7 +1069,7 @@ class Device:
         engine = self._engine
         problem, values, echo = self._admission.admit(frame, engine)
         cyl_raw, pulse_raw, counter = echo[0], echo[1], echo[2]
-        record = None
+        record: CommandRecord | None = None
         if self._recording:
             fid, data = frame[0], frame[1]
             record = {

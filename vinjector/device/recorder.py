@@ -1,9 +1,10 @@
 """The device's reporting interface to a log.
 
 The device calls these methods on its command-to-result path, so an implementation must do
-no more than hand the data to a background writer. A record (dict) handed in belongs to
-the recorder from then on: the caller makes a new one per event and does not change it
-after the call (``McapRecorder`` does not copy it). `Recorder` itself records nothing: it
+no more than hand the data to a background writer. A record (a dict whose fields
+``vinjector.device.records`` declares) handed in belongs to the recorder from then on: the
+caller makes a new one per event and does not change it after the call (``McapRecorder``
+does not copy it). Metadata values are text (``records.metadata_text``). `Recorder` itself records nothing: it
 is what the device uses when no log is asked for.
 """
 
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # pragma: no cover
     import can
 
+    from vinjector.device.records import CommandRecord, ResultRecord, StatusRecord
     from vinjector.physics.result import ShotResult
 
 
@@ -23,16 +25,16 @@ class Recorder:
     def frame(self, direction: str, msg: "can.Message") -> None:
         """A raw frame received (``"rx"``) or sent (``"tx"``)."""
 
-    def command(self, record: dict[str, Any]) -> None:
+    def command(self, record: "CommandRecord") -> None:
         """A decoded command (accepted or rejected, with the reason)."""
 
-    def result(self, record: dict[str, Any]) -> None:
+    def result(self, record: "ResultRecord") -> None:
         """A decoded ``VINJ_InjectionResult`` as sent."""
 
     def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
         """The full result, with traces, of one simulated shot."""
 
-    def status(self, record: dict[str, Any]) -> None:
+    def status(self, record: "StatusRecord") -> None:
         """A decoded ``VINJ_Status`` as sent."""
 
     def event(self, record: dict[str, Any]) -> None:

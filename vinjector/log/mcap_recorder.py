@@ -45,6 +45,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from vinjector.device.records import parameters_metadata
 from vinjector.log import schema as S
 from vinjector.log.recorder import Recorder
 from vinjector.log.sink import (
@@ -205,7 +206,7 @@ class McapRecorder(Recorder):
             "python_can_version": dist_version("python-can"),
             "mcap_version": dist_version("mcap"),
             "command_line": shlex.join(sys.argv),
-            "argv": json.dumps(sys.argv),
+            "argv": metadata_value(sys.argv),
             "pid": str(os.getpid()),
             "start_time_ns": str(started_ns),
             "start_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started_ns / 1e9)),
@@ -302,10 +303,11 @@ class McapRecorder(Recorder):
 
     def injector_parameters(self, injector: int, params: Any) -> None:
         """Record an injector's full parameter set as the device does (metadata
-        ``injector.N.parameters``, each value ``repr(float)``), which ``replay --verify``
-        uses. For logs written without a device (e.g. ``vinjector shot --log``)."""
+        ``injector.N.parameters``, each value its JSON text: ``parameters_metadata``),
+        which ``replay --verify`` uses. For logs written without a device (e.g.
+        ``vinjector shot --log``)."""
         values = params.to_dict() if hasattr(params, "to_dict") else dict(params)
-        self.metadata(S.parameters_metadata_name(injector), {k: repr(v) for k, v in values.items()})
+        self.metadata(S.parameters_metadata_name(injector), parameters_metadata(values))
 
     def attach_file(self, path: str | os.PathLike, media_type: str | None = None) -> None:
         """Attach a file (e.g. the DBC) under its base name."""

@@ -59,12 +59,30 @@ class VerifyReport:
         return self.shots > 0 and self.mismatching_shots == 0
 
 
-def parse_metadata_number(text: str) -> Any:
-    """Parameter metadata values: ``repr(float)`` (the device) or JSON (the recorder)."""
-    try:
-        return float(text)
-    except ValueError:
-        return json.loads(text)
+def parameter_values(data: dict[str, str]) -> dict[str, Any]:
+    """The values of a parameter metadata record (``injector.N.parameters``): JSON text
+    each (``vinjector.device.records.parameters_metadata``); a log written before vinjector
+    wrote JSON has ``repr`` text, read by ``legacy_repr_value``. ValueError names the
+    first value that is neither."""
+    values = {}
+    for k, v in data.items():
+        try:
+            values[k] = json.loads(v)
+        except ValueError:
+            try:
+                values[k] = legacy_repr_value(v)
+            except ValueError:
+                raise ValueError(f"{k} = {v[:40]!r} is not a number (or JSON)") from None
+        except RecursionError:
+            raise ValueError(f"{k} = {v[:40]!r} is not a number (or JSON)") from None
+    return values
+
+
+def legacy_repr_value(text: str) -> float:
+    """A parameter value as logs written before JSON metadata have it: ``repr(float)``
+    (the device's ``injector.N.parameters`` until 2026-12). On finite numbers that is the
+    same text as JSON; what JSON cannot read is ``nan``, ``inf`` and ``-inf``."""
+    return float(text)
 
 
 def logged_parameters(log: LogFile) -> dict[int, tuple[dict[str, Any], str]]:
@@ -74,13 +92,10 @@ def logged_parameters(log: LogFile) -> dict[int, tuple[dict[str, Any], str]]:
     for name, data in log.metadata_records:
         parts = name.split(".")
         if len(parts) == 3 and parts[0] == "injector" and parts[2] == "parameters" and parts[1].isdigit():
-            values = {}
-            for k, v in data.items():
-                try:
-                    values[k] = parse_metadata_number(v)
-                except (ValueError, RecursionError):
-                    raise UsageError(f"{log.path}: metadata {name}: {k} = {v[:40]!r} is not a "
-                                     "number (or JSON)") from None
+            try:
+                values = parameter_values(data)
+            except ValueError as exc:
+                raise UsageError(f"{log.path}: metadata {name}: {exc}") from None
             found[int(parts[1])] = (values, f"metadata {name}")
     return found
 
@@ -206,7 +221,7 @@ def verify(
                 bad_keys.add(key)
         if rerun is not None:
             diffs: list[tuple[str, Any, Any]] = []
-            _compare(S.drop_none(m.data["result"]), S.drop_none(S.jsonable(rerun.to_dict())), "",
+            _compare(S.plain(m.data["result"]), S.plain(rerun.to_dict()), "",
                      rtol, diffs)
             for what, a, b in diffs:
                 fail(Mismatch(injector, m.log_time_ns, index, what, a, b))

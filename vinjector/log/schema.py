@@ -31,9 +31,13 @@ from __future__ import annotations
 import enum
 import json
 import math
+import types
+import typing
 from typing import Any
 
 import numpy as np
+
+from vinjector.device import records as R
 
 TOPIC_RX = "/can/rx"
 TOPIC_TX = "/can/tx"
@@ -112,34 +116,91 @@ def parse_injector_topic(topic: str) -> tuple[int, str] | None:
 
 
 # --------------------------------------------------------------------------------------
-# JSON encoding
+# JSON encoding: ``plain`` is the one conversion of what the device hands in to JSON
 
 
-def jsonable(value: Any) -> Any:
-    """Turn what the device hands us into plain JSON types.
+def plain(value: Any, schema: dict[str, Any] | None = None) -> Any:
+    """``value`` as plain JSON types, as the log writes it: numpy scalars and arrays,
+    enums and cantools' ``NamedSignalValue`` (-> its name), bytes (-> list of ints),
+    tuples and sets become JSON types; non-finite floats become None (JSON has no NaN and
+    Foxglove's JSON parser rejects it), and dict entries whose value is None are left out
+    (the log never writes JSON null, see below).
 
-    numpy scalars and arrays, enums, cantools' ``NamedSignalValue`` (-> its name), bytes
-    (-> list of ints), tuples, sets; non-finite floats become ``None`` (JSON has no NaN and
-    Foxglove's JSON parser rejects it).
-    """
-    if value is None or isinstance(value, (bool, str)):
+    With ``schema`` (a record's, ``value`` a dict): a field the schema declares a string
+    that holds a number (e.g. a raw pulse type that has no choice name) becomes its text,
+    in declared objects too. One pass, exact-type dispatch first: the writer does this to
+    every record."""
+    if schema is None or type(value) is not dict:
+        if schema is not None and isinstance(value, dict):
+            return plain(dict(value), schema)
+        return _plain(value)
+    strings, objects = _field_types(schema)
+    out = {}
+    for key, v in value.items():
+        t = type(v)
+        if t is str or t is bool:
+            pass
+        elif t is int:
+            if key in strings:
+                v = str(v)
+        elif t is float:
+            if v - v != 0.0:
+                continue
+            if key in strings:
+                v = str(v)
+        elif v is None:
+            continue
+        elif t is dict and key in objects:
+            v = plain(v, objects[key])
+        else:
+            v = _plain(v)
+            if v is None:
+                continue
+            if key in strings and isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = str(v)
+        out[key if type(key) is str else str(key)] = v
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """``plain`` without a schema (recursive)."""
+    t = type(value)
+    if t is str or t is int or t is bool or value is None:
+        return value
+    if t is float:
+        return value if value - value == 0.0 else None   # NaN and inf: None
+    if t is dict:
+        out = {}
+        for k, v in value.items():
+            v = _plain(v)
+            if v is not None:
+                out[k if type(k) is str else str(k)] = v
+        return out
+    if t is list or t is tuple:
+        return [_plain(v) for v in value]
+    return _plain_other(value)
+
+
+def _plain_other(value: Any) -> Any:
+    """``_plain`` of what is not exactly a JSON type (subclasses, numpy, enums...)."""
+    if isinstance(value, (bool, str)):
         return value
     if isinstance(value, int):
         return int(value)
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
+        return _plain(dict(value))
     if isinstance(value, (list, tuple, set, frozenset)):
-        return [jsonable(v) for v in value]
+        return [_plain(v) for v in value]
     if isinstance(value, np.ndarray):
-        return array_list(value)
+        return _plain(value.tolist())
     if isinstance(value, np.bool_):
         return bool(value)
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.floating):
-        return jsonable(float(value))
+        return _plain(float(value))
     if isinstance(value, (bytes, bytearray, memoryview)):
         return list(bytes(value))
     if isinstance(value, enum.Enum):
@@ -150,22 +211,27 @@ def jsonable(value: Any) -> Any:
         return name
     to_dict = getattr(value, "to_dict", None)
     if callable(to_dict):
-        return jsonable(to_dict())
+        return _plain(to_dict())
     return str(value)
 
 
-def array_list(array: Any) -> list:
-    """A numeric array as a JSON-able list (non-finite -> None)."""
-    a = np.asarray(array)
-    if a.dtype.kind == "f":
-        if not np.isfinite(a).all():
-            return [v if math.isfinite(v) else None for v in a.tolist()]
-        return a.tolist()
-    return jsonable(a.tolist())
+_FIELD_TYPES: dict[int, tuple[dict, frozenset, dict]] = {}
+
+
+def _field_types(schema: dict[str, Any]) -> tuple[frozenset, dict]:
+    """(fields declared string, {field declared object: its schema}) of a schema."""
+    cached = _FIELD_TYPES.get(id(schema))
+    if cached is not None and cached[0] is schema:
+        return cached[1], cached[2]
+    props = schema.get("properties") or {}
+    strings = frozenset(k for k, sub in props.items() if sub.get("type") == "string")
+    objects = {k: sub for k, sub in props.items() if sub.get("type") == "object"}
+    _FIELD_TYPES[id(schema)] = (schema, strings, objects)
+    return strings, objects
 
 
 def dumps(obj: Any) -> bytes:
-    """Compact JSON (the message payload); ``obj`` must already be JSON-able."""
+    """Compact JSON (the message payload); ``obj`` must already be plain (``plain``)."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
@@ -178,7 +244,7 @@ def dumps(obj: Any) -> bytes:
 # string, number, integer, object or array, and array items one type too -- a type list
 # such as ``["number", "null"]`` makes the whole topic unreadable. So the schemas below use
 # single types only, and the writer never writes JSON null: a field whose value is None is
-# left out (``drop_none``). ``vinjector.log.validate.foxglove_schema_errors`` checks this.
+# left out (``plain``). ``vinjector.log.validate.foxglove_schema_errors`` checks this.
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -250,54 +316,48 @@ TRACE_SAMPLE_SCHEMA: dict[str, Any] = _obj(
     closed=True,
 )
 
-_INPUTS = _obj({
-    "energizing_time_s": _NUM,
-    "rail_pressure_pa": _NUM,
-    "supply_voltage_v": _NUM,
-    "fuel_temperature_c": _NUM,
-    "duration_s": _NUM,
-    "sample_interval_s": _NUM,
-    "solver": _STRING,
-    "fault": _FREE,
-    "initial_state": _FREE,
-}, description="simulate_shot() keyword arguments (absent = None)")
+def json_schema(record_type: type, title: str | None = None, *,
+                closed: bool = False) -> dict[str, Any]:
+    """The JSON schema of one of the device's records (``vinjector.device.records``),
+    derived from its declaration: its fields in their order, each with the one type its
+    annotation names (see that module), nested records as nested objects; description =
+    the record's docstring; required = the fields the record requires (``TypedDict``)."""
+    hints = typing.get_type_hints(record_type, include_extras=True)
+    properties = {name: _field_schema(hints[name], f"{record_type.__name__}.{name}")
+                  for name in record_type.__annotations__}
+    required = tuple(n for n in record_type.__annotations__
+                     if n in record_type.__required_keys__)
+    return _obj(properties, title, " ".join((record_type.__doc__ or "").split()) or None,
+                required=required, closed=closed)
 
-_RESULT = _obj({
-    "quantity_mg": _NUM,
-    "hydraulic_delay_s": _NUM,
-    "injection_duration_s": _NUM,
-    "start_of_injection_s": _NUM,
-    "end_of_injection_s": _NUM,
-    "peak_rate_mg_per_ms": _NUM,
-    "end_time_s": _NUM,
-    "at_rest": _BOOL,
-    "injected": _BOOL,
-    "solver": _STRING,
-    "inputs": _INPUTS,
-    "final_state": _FREE,
-}, description="ShotResult.to_dict() (absent = None)")
 
-SHOT_SCHEMA: dict[str, Any] = _obj(
-    {
-        "injector": _INT,
-        "start_time_ns": _INT,
-        "result": _RESULT,
-        "inputs": _INPUTS,
-        "parameters_id": _INT,
-        "quantity_mg": _NUM,
-        "hydraulic_delay_us": _NUM,
-        "injection_duration_us": _NUM,
-        "energizing_time_us": _NUM,
-        "rail_pressure_bar": _NUM,
-        "injected": _BOOL,
-        "has_trace": _BOOL,
-    },
-    "vinjector.Shot",
-    "Summary of one simulated shot (ShotResult.to_dict()) and the exact simulate_shot() "
-    "keyword arguments that reproduce it; fields whose value is None are absent.",
-    required=("injector", "start_time_ns", "result", "inputs"),
-    closed=True,
-)
+def _field_schema(annotation: Any, where: str) -> dict[str, Any]:
+    description = None
+    if typing.get_origin(annotation) is typing.Annotated:
+        annotation, description = annotation.__origin__, annotation.__metadata__[0]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(annotation) if a is not type(None)]
+        annotation = str if str in options else options[0]
+        if len(options) > 1 and annotation is not str:
+            raise TypeError(f"{where}: {options} is more than one JSON type (a union may "
+                            "only add None, or be a string)")
+    if typing.is_typeddict(annotation):
+        schema = json_schema(annotation)
+    else:
+        base = typing.get_origin(annotation) or annotation
+        kind = _JSON_TYPES.get(base)
+        if kind is None:
+            raise TypeError(f"{where}: {annotation!r} has no JSON type (expected one of "
+                            "int, float, str, bool, dict or a record)")
+        schema = _FREE if kind == "object" else {"type": kind}
+    return dict(schema, description=description) if description else schema
+
+
+_JSON_TYPES = {bool: "boolean", int: "integer", float: "number", str: "string", dict: "object"}
+
+_INPUTS = json_schema(R.ShotInputs)
+_RESULT = json_schema(R.ShotSummary)
+SHOT_SCHEMA: dict[str, Any] = json_schema(R.ShotRecord, "vinjector.Shot", closed=True)
 
 PARAMETERS_SCHEMA: dict[str, Any] = _obj(
     {"injector": _INT, "parameters_id": _INT, "parameters": _FREE},
@@ -327,178 +387,11 @@ LOG_STATS_SCHEMA: dict[str, Any] = _obj(
 )
 
 
-def record_schema(title: str, description: str, properties: dict[str, Any]) -> dict[str, Any]:
-    """A schema for the device's decoded records (command/result/status).
-
-    The device owns their fields: the schema names the documented ones (so Foxglove offers
-    them in message paths), requires none, and allows others.
-    """
-    return _obj(properties, title, description)
-
-
-COMMAND_SCHEMA = record_schema(
-    "vinjector.Command",
-    "A decoded ECU_InjectionCmd, accepted (status ACCEPTED) or rejected (status and reason).",
-    {
-        "time_ns": _INT,
-        "frame_id": _INT,
-        "data": _STRING,
-        "cylinder": _INT,
-        "pulse_type": _STRING,
-        "counter": _INT,
-        "energizing_time_us": _NUM,
-        "start_delay_us": _NUM,
-        "rail_pressure_bar": _NUM,
-        "fuel_temperature_c": _NUM,
-        "supply_voltage_v": _NUM,
-        "fault": _FREE,
-        "status": _STRING,
-        "reason": _STRING,
-    },
-)
-RESULT_SCHEMA = record_schema(
-    "vinjector.InjectionResult",
-    "A VINJ_InjectionResult as sent, with the command-to-result latency and the shot summary.",
-    {
-        "time_ns": _INT,
-        "rx_time_ns": _INT,
-        "cylinder": _INT,
-        "pulse_type": _STRING,
-        "cmd_counter": _INT,
-        "status": _STRING,
-        "quantity_mg": _NUM,
-        "hydraulic_delay_us": _NUM,
-        "injection_duration_us": _NUM,
-        "latency_us": _NUM,
-        "reason": _STRING,
-        "shot": _RESULT,
-    },
-)
-STATUS_SCHEMA = record_schema(
-    "vinjector.Status",
-    "A VINJ_Status / VINJ_Status2 pair as sent, every signal by name.",
-    {
-        "time_ns": _INT,
-        "DeviceState": _STRING,
-        "ShotsSimulated": _NUM,
-        "CommandsRejected": _NUM,
-        "TimingMode": _STRING,
-        "Overruns": _NUM,
-        "WorstLatency": _NUM,
-        "FramesIgnored": _NUM,
-    },
-)
-
-
-def drop_none(value: Any) -> Any:
-    """``value`` without the dict entries whose value is None (recursively): the log
-    never writes JSON null (see above); an absent field means None."""
-    if isinstance(value, dict):
-        return {k: drop_none(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list):
-        return [drop_none(v) for v in value]
-    return value
-
-
-def _plain(value: Any) -> Any:
-    """``drop_none(jsonable(value))`` in one pass."""
-    t = type(value)
-    if t is str or t is int or t is bool or value is None:
-        return value
-    if t is float:
-        return value if value - value == 0.0 else None   # NaN and inf: None
-    if t is dict:
-        out = {}
-        for k, v in value.items():
-            v = _plain(v)
-            if v is not None:
-                out[k if type(k) is str else str(k)] = v
-        return out
-    if t is list or t is tuple:
-        return [_plain(v) for v in value]
-    if isinstance(value, (bool, str)):
-        return value
-    if isinstance(value, int):
-        return int(value)
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return _plain(dict(value))
-    if isinstance(value, (list, tuple, set, frozenset)):
-        return [_plain(v) for v in value]
-    return drop_none(jsonable(value))
-
-
-_FIELD_TYPES: dict[int, tuple[dict, frozenset, dict]] = {}
-
-
-def _field_types(schema: dict[str, Any] | None) -> tuple[frozenset, dict]:
-    """(fields declared string, {field declared object: its schema}) of a schema."""
-    if not schema:
-        return frozenset(), {}
-    cached = _FIELD_TYPES.get(id(schema))
-    if cached is not None and cached[0] is schema:
-        return cached[1], cached[2]
-    props = schema.get("properties") or {}
-    strings = frozenset(k for k, sub in props.items() if sub.get("type") == "string")
-    objects = {k: sub for k, sub in props.items() if sub.get("type") == "object"}
-    _FIELD_TYPES[id(schema)] = (schema, strings, objects)
-    return strings, objects
-
-
-def record(value: Any, schema: dict[str, Any] | None = None) -> Any:
-    """``conform(drop_none(jsonable(value)), schema)`` in one pass: what the writer does to
-    every record (three walks over each nested shot summary cost more than its JSON)."""
-    if type(value) is not dict:
-        if not isinstance(value, dict):
-            return _plain(value)
-        value = dict(value)
-    strings, objects = _field_types(schema)
-    out = {}
-    for key, v in value.items():
-        t = type(v)
-        if t is str or t is bool:
-            pass
-        elif t is int:
-            if key in strings:
-                v = str(v)
-        elif t is float:
-            if v - v != 0.0:
-                continue
-            if key in strings:
-                v = str(v)
-        elif v is None:
-            continue
-        elif t is dict and key in objects:
-            v = record(v, objects[key])
-        else:
-            v = _plain(v)
-            if v is None:
-                continue
-            if key in strings and isinstance(v, (int, float)) and not isinstance(v, bool):
-                v = str(v)
-        out[key if type(key) is str else str(key)] = v
-    return out
-
-
-def conform(value: Any, schema: dict[str, Any]) -> Any:
-    """Fit a (JSON-able, None-free) record to its schema where a declared string field
-    holds a number (e.g. a raw pulse type that has no choice name): it becomes its text."""
-    if not isinstance(value, dict):
-        return value
-    props = schema.get("properties") or {}
-    out = {}
-    for key, v in value.items():
-        sub = props.get(key)
-        if sub is not None:
-            t = sub.get("type")
-            if t == "string" and isinstance(v, (int, float)) and not isinstance(v, bool):
-                v = str(v)
-            elif t == "object" and isinstance(v, dict):
-                v = conform(v, sub)
-        out[key] = v
-    return out
-
+# The device's decoded records (command/result/status): the schema names the declared
+# fields (so Foxglove offers them in message paths), requires none, and allows others.
+COMMAND_SCHEMA: dict[str, Any] = json_schema(R.CommandRecord, "vinjector.Command")
+RESULT_SCHEMA: dict[str, Any] = json_schema(R.ResultRecord, "vinjector.InjectionResult")
+STATUS_SCHEMA: dict[str, Any] = json_schema(R.StatusRecord, "vinjector.Status")
 
 
 def frame_dict(msg: Any, is_rx: bool | None = None) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from vinjector.device.records import metadata_text, parameters_metadata
 from vinjector.log import schema as S
 from vinjector.log.trace_codec import trace_messages
 
@@ -312,10 +313,10 @@ class McapSink:
             self.add(topic, S.FRAME_SCHEMA, t, frame)
         elif kind in ("command", "result"):
             schema = S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA
-            rec = S.record(item[2], schema)
+            rec = S.plain(item[2], schema)
             self.add(record_topic(rec, kind), schema, record_time(rec, t), rec)
         elif kind == "status":
-            rec = S.record(item[2], S.STATUS_SCHEMA)
+            rec = S.plain(item[2], S.STATUS_SCHEMA)
             self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
         elif kind == "shot":
             self._shot(*item[1:])
@@ -335,12 +336,12 @@ class McapSink:
         parts = str(name).split(".")
         if len(parts) == 3 and parts[0] == "injector" and parts[2] == "parameters" \
                 and parts[1].isdigit():
-            from vinjector.log.replay import parse_metadata_number
+            from vinjector.log.replay import parameter_values
             from vinjector.physics import InjectorParameters
 
             try:
                 self._injector_params[int(parts[1])] = InjectorParameters.from_dict(
-                    {k: parse_metadata_number(v) for k, v in data.items()})
+                    parameter_values(data))
             except (ValueError, TypeError):
                 self._injector_params.pop(int(parts[1]), None)
 
@@ -374,10 +375,10 @@ class McapSink:
                 S.injector_topic(injector, "parameters"),
                 S.PARAMETERS_SCHEMA,
                 log_time,
-                {"injector": injector, "parameters_id": pid, "parameters": S.drop_none(values)},
+                {"injector": injector, "parameters_id": pid, "parameters": values},
             )
             name = S.parameters_metadata_name(injector) + ("" if pid == 1 else f".{pid}")
-            self.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+            self.add_metadata(name, parameters_metadata(values))
             try:
                 from vinjector.physics import InjectorParameters
 
@@ -400,9 +401,9 @@ class McapSink:
                 if isinstance(shot.get("result"), dict) and "inputs" in shot["result"]:
                     shot["result"] = dict(shot["result"], inputs=shot["inputs"])
         inputs = shot.get("inputs") or {}
-        shot["energizing_time_us"] = _scaled(S.jsonable(inputs.get("energizing_time_s")), 1e6)
-        shot["rail_pressure_bar"] = _scaled(S.jsonable(inputs.get("rail_pressure_pa")), 1e-5)
-        shot = S.record(shot, S.SHOT_SCHEMA)
+        shot["energizing_time_us"] = _scaled(inputs.get("energizing_time_s"), 1e6)
+        shot["rail_pressure_bar"] = _scaled(inputs.get("rail_pressure_pa"), 1e-5)
+        shot = S.plain(shot, S.SHOT_SCHEMA)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
         if trace is None or isinstance(trace, tuple):
             return
@@ -429,7 +430,7 @@ class ParamsTracker:
         seen = self._seen.get(injector)
         if seen is not None and seen[0] is params:
             return seen[1], None
-        values = S.jsonable(params.to_dict() if hasattr(params, "to_dict") else params)
+        values = S.plain(params.to_dict() if hasattr(params, "to_dict") else params)
         if seen is not None and seen[2] == values:
             self._seen[injector] = (params, seen[1], values)
             return seen[1], None
@@ -522,10 +523,7 @@ def shot_item(
     ``recompute_trace_s``, asks the sink to recompute the trace at that interval."""
     injector = int(injector)
     start_time_ns = int(start_time_ns)
-    p = getattr(result, "params", None)
-    if p is None:
-        p = getattr(result, "parameters", None)
-    pid, new_params = params.check(injector, p)
+    pid, new_params = params.check(injector, getattr(result, "params", None))
     trace_obj = getattr(result, "trace", None)
     shot = _shot_dict(injector, start_time_ns, result, pid,
                       trace_obj is not None or bool(recompute_trace_s))
@@ -575,11 +573,11 @@ def make_picklable(item: tuple) -> tuple:
     """``item`` with its payload made JSON-able (when pickling it raw failed)."""
     kind = item[0]
     if kind in ("command", "result", "status"):
-        return (kind, item[1], S.jsonable(item[2]))
+        return (kind, item[1], S.plain(item[2]))
     if kind == "shotc":
         return make_picklable(expand_shot(item))
     if kind == "shot":
-        return item[:4] + (S.jsonable(item[4]),) + item[5:]
+        return item[:4] + (S.plain(item[4]),) + item[5:]
     return item
 
 
@@ -606,7 +604,9 @@ def _bool_or_none(value: Any) -> bool | None:
 
 
 def metadata_value(value: Any) -> str:
-    return value if isinstance(value, str) else json.dumps(S.jsonable(value))
+    """A metadata value as the log writes it: a string as it is, anything else as the
+    JSON of its ``plain`` form (``vinjector.device.records.metadata_text``)."""
+    return value if isinstance(value, str) else metadata_text(S.plain(value))
 
 
 def copy_log(

@@ -37,6 +37,7 @@ from vinjector.log.framing import read_frame
 def write_stats(sink, stats: dict[str, Any]) -> None:
     """The ``/log/stats`` message and ``vinjector.log.stats`` metadata (at close)."""
     from vinjector.log import schema as S
+    from vinjector.log.sink import metadata_value
 
     stats = dict(stats)
     stats["written"] = dict(sink.written + sink._pending)  # these stats go out with them
@@ -49,7 +50,7 @@ def write_stats(sink, stats: dict[str, Any]) -> None:
     sink.add(S.TOPIC_LOG_STATS, S.LOG_STATS_SCHEMA, log_time, msg)
     sink.add_metadata(
         S.METADATA_STATS,
-        {k: (v if isinstance(v, str) else json.dumps(v)) for k, v in stats.items()}
+        {k: metadata_value(v) for k, v in stats.items()}
         | {"stop_time_ns": str(time.time_ns())},
     )
 
