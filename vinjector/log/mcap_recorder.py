@@ -47,9 +47,25 @@ from typing import TYPE_CHECKING, Any
 
 from vinjector.device.records import parameters_metadata
 from vinjector.log import schema as S
+from vinjector.log.items import (
+    ATTACHMENT,
+    COMMAND,
+    CONTROL,
+    FINISH,
+    FLUSH,
+    FRAME,
+    LOSSLESS,
+    METADATA,
+    RESULT,
+    SHOT,
+    SHOT_COMPACT,
+    STATUS,
+    STOP,
+)
 from vinjector.log.recorder import Recorder
 from vinjector.log.sink import (
     COMPRESSIONS,
+    FlushTimer,
     McapSink,
     ParamsTracker,
     compact_shot,
@@ -66,9 +82,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger(__name__)
 
-# queue item kinds (index into _KIND_NAMES)
-_FRAME, _COMMAND, _RESULT, _SHOT, _STATUS, _METADATA, _ATTACHMENT, _FLUSH, _STOP, _LOSSLESS = range(10)
-_KIND_NAMES = ("frame", "command", "result", "shot", "status", "metadata", "attachment")
 _BATCH_COST = 64  # feeder batch size (a shot with trace costs 8, anything else 1)
 _GATHER_S = 0.005  # the feeder wakes at most ~200 times/s: fewer GIL hand-overs on the hot path
 
@@ -253,7 +266,7 @@ class McapRecorder(Recorder):
         self._now_ns = clock.time_ns
         if getattr(clock, "virtual", False) and not self._lossless:
             self._lossless = True
-            self._queue.put((_LOSSLESS,))
+            self._queue.put((LOSSLESS,))
 
     def _put(self, item: tuple) -> None:
         depth = self._queue.qsize()
@@ -263,7 +276,7 @@ class McapRecorder(Recorder):
                 time.sleep(0.001)
                 depth = self._queue.qsize()
         if self._closed or depth >= self.queue_size:
-            self._count_drop(_KIND_NAMES[item[0]])
+            self._count_drop(item[0])
             return
         if depth > self._max_depth:
             self._max_depth = depth
@@ -281,25 +294,25 @@ class McapRecorder(Recorder):
     # device builds a new one per event).
 
     def frame(self, direction: str, msg: "can.Message") -> None:
-        self._put((_FRAME, self._now_ns(), direction, msg))
+        self._put((FRAME, self._now_ns(), direction, msg))
 
     def command(self, record: dict[str, Any]) -> None:
-        self._put((_COMMAND, self._now_ns(), record))
+        self._put((COMMAND, self._now_ns(), record))
 
     def result(self, record: dict[str, Any]) -> None:
-        self._put((_RESULT, self._now_ns(), record))
+        self._put((RESULT, self._now_ns(), record))
 
     def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
-        self._put((_SHOT, self._now_ns(), injector, start_time_ns, result))
+        self._put((SHOT, self._now_ns(), injector, start_time_ns, result))
 
     def status(self, record: dict[str, Any]) -> None:
-        self._put((_STATUS, self._now_ns(), record))
+        self._put((STATUS, self._now_ns(), record))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
-        self._put((_METADATA, self._now_ns(), str(name), dict(data)))
+        self._put((METADATA, self._now_ns(), str(name), dict(data)))
 
     def attachment(self, name: str, data: bytes, media_type: str) -> None:
-        self._put((_ATTACHMENT, self._now_ns(), str(name), bytes(data), str(media_type)))
+        self._put((ATTACHMENT, self._now_ns(), str(name), bytes(data), str(media_type)))
 
     def injector_parameters(self, injector: int, params: Any) -> None:
         """Record an injector's full parameter set as the device does (metadata
@@ -324,7 +337,7 @@ class McapRecorder(Recorder):
         if self._closed:
             return True
         done = threading.Event()
-        self._queue.put((_FLUSH, done))
+        self._queue.put((FLUSH, done))
         return done.wait(timeout)
 
     def stats(self) -> dict[str, Any]:
@@ -362,7 +375,7 @@ class McapRecorder(Recorder):
                 return self._failures
             self._closed = True
             atexit.unregister(self.close)
-            self._queue.put((_STOP,))
+            self._queue.put((STOP,))
             self._thread.join()
             self._failures = self._account()
         return self._failures   # the commands print its line (the writer's first failure
@@ -404,21 +417,21 @@ class McapRecorder(Recorder):
 
     def _plain(self, item: tuple) -> tuple:
         kind, t = item[0], item[1]
-        if kind == _FRAME:
-            return ("frame", t, item[2], S.frame_tuple(item[3], item[2] == "rx"))
-        if kind == _SHOT:
+        if kind == FRAME:
+            return (FRAME, t, item[2], S.frame_tuple(item[3], item[2] == "rx"))
+        if kind == SHOT:
             recompute = self.trace_interval_s if self.computes_traces else None
             compact = compact_shot(t, item[2], item[3], item[4], self._params, recompute)
             if compact is not None:
                 return compact
             return shot_item(t, item[2], item[3], item[4], self._params,
                              recompute_trace_s=recompute)
-        if kind in (_COMMAND, _RESULT, _STATUS):
-            return (_KIND_NAMES[kind], t, item[2])  # made JSON-able by the writer
-        if kind == _METADATA:
-            return ("metadata", t, item[2], {str(k): metadata_value(v) for k, v in item[3].items()})
-        if kind == _ATTACHMENT:
-            return ("attachment", t, item[2], item[3], item[4])
+        if kind == COMMAND or kind == RESULT or kind == STATUS:
+            return item  # made plain by the writer
+        if kind == METADATA:
+            return (METADATA, t, item[2], {str(k): metadata_value(v) for k, v in item[3].items()})
+        if kind == ATTACHMENT:
+            return item
         raise AssertionError(kind)
 
     def _drain_after_failure(self, exc: BaseException, pending: list[tuple] = ()) -> None:
@@ -426,19 +439,19 @@ class McapRecorder(Recorder):
         self._error = exc
         log.error("McapRecorder(%s): writer failed: %r", self.path, exc)
         for item in pending:
-            kind = "shot" if item[0] == "shotc" else item[0]
+            kind = SHOT if item[0] == SHOT_COMPACT else item[0]
             self._sent[kind] -= 1   # counted as dropped instead
             self._count_drop(kind)
         while True:
             item = self._queue.get()
-            if item[0] == _STOP:
+            if item[0] == STOP:
                 return
-            if item[0] == _FLUSH:
+            if item[0] == FLUSH:
                 item[1].set()
                 continue
-            if item[0] == _LOSSLESS:
+            if item[0] == LOSSLESS:
                 continue
-            self._count_drop(_KIND_NAMES[item[0]])
+            self._count_drop(item[0])
 
     def _note_failure(self, message: str) -> None:
         if self._writer_error is None:
@@ -450,39 +463,32 @@ class McapRecorder(Recorder):
 
     def _run_thread(self) -> None:
         q, sink = self._queue, self._sink
-        interval = self.flush_interval_s
-        last_flush = time.monotonic()
-        dirty = False
+        timer = FlushTimer(self.flush_interval_s)
 
         def flush() -> None:
             sink.flush()
             self._written = dict(sink.written)
             if sink.failed:
                 self._note_failure(sink.first_error)
+            timer.done()
 
         try:
             while True:
-                timeout = max(0.0, last_flush + interval - time.monotonic()) if dirty else interval
-                try:
-                    item = q.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
+                item = timer.get(q)
                 if item is not None:
-                    if item[0] == _STOP:
+                    if item[0] == STOP:
                         break
-                    if item[0] == _FLUSH:
+                    if item[0] == FLUSH:
                         flush()
-                        last_flush, dirty = time.monotonic(), False
                         item[1].set()
                         continue
-                    if item[0] == _LOSSLESS:   # traces are computed here, in line
+                    if item[0] == LOSSLESS:   # traces are computed here, in line
                         continue
-                    self._sent[_KIND_NAMES[item[0]]] += 1
+                    self._sent[item[0]] += 1
                     sink.handle(self._plain(item))
-                    dirty = True
-                if dirty and time.monotonic() - last_flush >= interval:
+                    timer.dirty = True
+                if timer.due:
                     flush()
-                    last_flush, dirty = time.monotonic(), False
             from vinjector.log.writer_process import write_stats
 
             write_stats(sink, self._final_stats())
@@ -570,7 +576,7 @@ class McapRecorder(Recorder):
         try:
             while True:
                 item = q.get()
-                if item[0] < _FLUSH and q.qsize() < _BATCH_COST:
+                if item[0] not in CONTROL and q.qsize() < _BATCH_COST:
                     # let a batch gather instead of waking (and taking the GIL) for every
                     # item; with a backlog, no pause
                     time.sleep(_GATHER_S)
@@ -578,22 +584,22 @@ class McapRecorder(Recorder):
                 stop = flush = None
                 while True:
                     kind = item[0]
-                    if kind == _STOP:
+                    if kind == STOP:
                         stop = item
                         break
-                    if kind == _FLUSH:
+                    if kind == FLUSH:
                         flush = item
                         break
-                    if kind == _LOSSLESS:
-                        batch.append(("lossless",))
+                    if kind == LOSSLESS:
+                        batch.append(item)
                         try:
                             item = q.get_nowait()
                         except queue.Empty:
                             break
                         continue
                     batch.append(self._plain(item))
-                    self._sent[_KIND_NAMES[kind]] += 1
-                    cost += 8 if kind == _SHOT else 1
+                    self._sent[kind] += 1
+                    cost += 8 if kind == SHOT else 1
                     if cost >= _BATCH_COST:
                         break
                     try:
@@ -610,9 +616,9 @@ class McapRecorder(Recorder):
                 if flush is not None:
                     token = id(flush[1])
                     self._flush_waiters[token] = flush[1]
-                    self._write_all(frame_bytes(("flush", token)))
+                    self._write_all(frame_bytes((FLUSH, token)))
                 if stop is not None:
-                    self._write_all(frame_bytes(("finish", self._final_stats())))
+                    self._write_all(frame_bytes((FINISH, self._final_stats())))
                     # the writer waits up to trace_drain_timeout_s for traces still due
                     # (lossless, a virtual run: the traces may be far behind, all are due)
                     limit = 3600.0 if self._lossless else self._drain_timeout_s + 60.0

@@ -1,14 +1,8 @@
 """``McapSink``: turns plain records into JSON messages in an MCAP file (synchronous).
 
 The recorder's writer (thread or process) and the python-can writer both use it. Items are
-plain data (see ``normalize``), so they can cross a process boundary by pickle:
-
-- ``("frame", t_ns, direction, frame)``: ``frame`` a frame dict or ``schema.frame_tuple``
-- ``("command" | "result" | "status", t_ns, record)``
-- ``("shot", t_ns, injector, start_time_ns, shot_dict, trace_arrays_or_None, params)``
-  where ``params`` is ``None`` or ``(parameters_id, parameters_dict)`` when new
-- ``("metadata", t_ns, name, {str: str})``
-- ``("attachment", t_ns, name, bytes, media_type)``
+plain data, so they can cross a process boundary by pickle: ``vinjector.log.items`` lists
+them.
 """
 
 from __future__ import annotations
@@ -16,6 +10,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import queue
+import time
 from collections import Counter
 from typing import IO, Any
 
@@ -24,6 +20,17 @@ from mcap.writer import CompressionType, Writer
 
 from vinjector.device.records import metadata_text, parameters_metadata
 from vinjector.log import schema as S
+from vinjector.log.items import (
+    ATTACHMENT,
+    COMMAND,
+    FRAME,
+    METADATA,
+    RESULT,
+    SHOT,
+    SHOT_COMPACT,
+    STATUS,
+    RecomputeTrace,
+)
 from vinjector.log.trace_codec import trace_messages
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
@@ -293,8 +300,8 @@ class McapSink:
     def handle(self, item: tuple) -> None:
         """Write one item (see the module doc); after a failure, count it as not written."""
         kind = item[0]
-        if kind == "shotc":
-            kind = "shot"
+        if kind == SHOT_COMPACT:
+            kind = SHOT
         if self.failed:
             self.not_written[kind] += 1
             return
@@ -305,27 +312,27 @@ class McapSink:
 
     def _handle(self, item: tuple) -> None:
         kind, t = item[0], item[1]
-        if kind == "frame":
+        if kind == FRAME:
             topic = S.TOPIC_RX if item[2] == "rx" else S.TOPIC_TX
             frame = item[3]
             if isinstance(frame, tuple):
                 frame = S.frame_dict_from_tuple(frame)
             self.add(topic, S.FRAME_SCHEMA, t, frame)
-        elif kind in ("command", "result"):
-            schema = S.COMMAND_SCHEMA if kind == "command" else S.RESULT_SCHEMA
+        elif kind == COMMAND or kind == RESULT:
+            schema = S.COMMAND_SCHEMA if kind == COMMAND else S.RESULT_SCHEMA
             rec = S.plain(item[2], schema)
             self.add(record_topic(rec, kind), schema, record_time(rec, t), rec)
-        elif kind == "status":
+        elif kind == STATUS:
             rec = S.plain(item[2], S.STATUS_SCHEMA)
             self.add(S.TOPIC_STATUS, S.STATUS_SCHEMA, record_time(rec, t), rec)
-        elif kind == "shot":
+        elif kind == SHOT:
             self._shot(*item[1:])
-        elif kind == "shotc":
+        elif kind == SHOT_COMPACT:
             self._shot(*expand_shot(item)[1:])
-        elif kind == "metadata":
+        elif kind == METADATA:
             self.add_metadata(item[2], item[3])
             self._note_parameters(item[2], item[3])
-        elif kind == "attachment":
+        elif kind == ATTACHMENT:
             self.add_attachment(t, item[2], item[3], item[4])
         else:
             raise ValueError(f"unknown item kind {kind!r}")
@@ -385,12 +392,12 @@ class McapSink:
                 self._injector_params[injector] = InjectorParameters.from_dict(values)
             except (ValueError, TypeError):
                 pass
-        if isinstance(trace, tuple) and trace and trace[0] == RECOMPUTE:
-            interval = trace[1]
+        if type(trace) is RecomputeTrace:
+            interval = trace.interval_s
             if self.trace_stage is not None:
                 # out of line: the shot goes out now, its trace when it is ready
                 queued = self.trace_stage(injector, log_time, start_time_ns, shot, interval)
-                trace = (RECOMPUTE, interval) if queued else None
+                trace = trace if queued else None
             else:
                 trace = self._recompute(injector, shot, interval)
             shot["has_trace"] = trace is not None
@@ -405,12 +412,41 @@ class McapSink:
         shot["rail_pressure_bar"] = _scaled(inputs.get("rail_pressure_pa"), 1e-5)
         shot = S.plain(shot, S.SHOT_SCHEMA)
         self.add(S.injector_topic(injector, "shot"), S.SHOT_SCHEMA, log_time, shot)
-        if trace is None or isinstance(trace, tuple):
+        if trace is None or type(trace) is RecomputeTrace:
             return
         for kind, t, payload in trace_messages(injector, log_time, start_time_ns, trace,
                                                self.trace_samples):
             schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
             self.add_raw(S.injector_topic(injector, kind), schema, t, payload)
+
+
+class FlushTimer:
+    """When a writer (the recorder's thread, the writer process) writes out: everything it
+    received, at most ``interval_s`` after it came (what a crash can cost). ``get(q)``: the
+    next item of ``q``, waiting no longer than until a write-out is due (``empty`` if none
+    came); set ``dirty`` when something was added; ``due``: a write-out is due now;
+    ``done()``: one was made."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self.last = time.monotonic()
+        self.dirty = False
+
+    def get(self, q: queue.SimpleQueue, empty: Any = None) -> Any:
+        wait = (max(0.0, self.last + self.interval_s - time.monotonic()) if self.dirty
+                else self.interval_s)
+        try:
+            return q.get(timeout=wait)
+        except queue.Empty:
+            return empty
+
+    @property
+    def due(self) -> bool:
+        return self.dirty and time.monotonic() - self.last >= self.interval_s
+
+    def done(self) -> None:
+        self.last = time.monotonic()
+        self.dirty = False
 
 
 # ---------------------------------------------------------------------- normalizing
@@ -440,9 +476,6 @@ class ParamsTracker:
         return pid, (pid, values)
 
 
-RECOMPUTE = "recompute"
-
-
 def recompute_trace(shot: dict[str, Any], params: Any, interval_s: float) -> np.ndarray | None:
     """The trace of a logged shot, recomputed from its exact inputs (stacked as
     ``S.TRACE_SIGNALS``); None when the recomputed summary differs from the logged one."""
@@ -467,7 +500,7 @@ def compact_shot(
     t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker,
     recompute_trace_s: float | None = None,
 ) -> tuple | None:
-    """A ``ShotResult`` as the compact ``"shotc"`` item: its summary fields as they are
+    """A ``ShotResult`` as the compact ``SHOT_COMPACT`` item: its summary fields as they are
     (the writer rebuilds the result and its ``to_dict()``), without the restart points;
     None for anything else (``shot_item`` then)."""
     if type(result) is not _shot_result_type():
@@ -478,22 +511,22 @@ def compact_shot(
     if trace_obj is not None:
         trace = np.stack([getattr(trace_obj, name) for name in S.TRACE_SIGNALS])
     elif recompute_trace_s:
-        trace = (RECOMPUTE, float(recompute_trace_s))
+        trace = RecomputeTrace(float(recompute_trace_s))
     else:
         trace = None
     fields = (result.quantity_mg, result.start_of_injection_s, result.end_of_injection_s,
               result.peak_rate_mg_per_ms, result.end_time_s, result.at_rest,
               result.final_state, result.inputs, result.solver)
-    return ("shotc", t, int(injector), int(start_time_ns), fields, trace, pid, new_params)
+    return (SHOT_COMPACT, t, int(injector), int(start_time_ns), fields, trace, pid, new_params)
 
 
 def expand_shot(item: tuple) -> tuple:
-    """A ``"shotc"`` item as the ``"shot"`` item ``shot_item`` makes of the same result."""
+    """A ``SHOT_COMPACT`` item as the ``SHOT`` item ``shot_item`` makes of the same result."""
     _, t, injector, start_time_ns, fields, trace, pid, new_params = item
     result = _shot_result_type()(*fields)
     shot = _shot_dict(injector, start_time_ns, result, pid,
                       trace is not None)
-    return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+    return (SHOT, t, injector, start_time_ns, shot, trace, new_params)
 
 
 def _shot_dict(injector: int, start_time_ns: int, result: Any, pid: int | None,
@@ -519,7 +552,7 @@ def shot_item(
     t: int, injector: int, start_time_ns: int, result: Any, params: ParamsTracker,
     recompute_trace_s: float | None = None,
 ) -> tuple:
-    """A ``ShotResult`` as a plain ``"shot"`` item. A result without a trace, with
+    """A ``ShotResult`` as a plain ``SHOT`` item. A result without a trace, with
     ``recompute_trace_s``, asks the sink to recompute the trace at that interval."""
     injector = int(injector)
     start_time_ns = int(start_time_ns)
@@ -534,8 +567,8 @@ def shot_item(
         if all(a is not None for a in arrays) and len({len(a) for a in arrays}) == 1:
             trace = np.stack([np.asarray(a, dtype=float) for a in arrays])  # one pickle buffer
     elif recompute_trace_s:
-        trace = (RECOMPUTE, float(recompute_trace_s))
-    return ("shot", t, injector, start_time_ns, shot, trace, new_params)
+        trace = RecomputeTrace(float(recompute_trace_s))
+    return (SHOT, t, injector, start_time_ns, shot, trace, new_params)
 
 
 def _identity(file: Any) -> tuple[int, int] | None:
@@ -572,11 +605,11 @@ def record_time(rec: dict[str, Any], t: int) -> int:
 def make_picklable(item: tuple) -> tuple:
     """``item`` with its payload made JSON-able (when pickling it raw failed)."""
     kind = item[0]
-    if kind in ("command", "result", "status"):
+    if kind == COMMAND or kind == RESULT or kind == STATUS:
         return (kind, item[1], S.plain(item[2]))
-    if kind == "shotc":
+    if kind == SHOT_COMPACT:
         return make_picklable(expand_shot(item))
-    if kind == "shot":
+    if kind == SHOT:
         return item[:4] + (S.plain(item[4]),) + item[5:]
     return item
 
@@ -586,7 +619,7 @@ def record_topic(rec: dict[str, Any], kind: str) -> str:
         value = rec.get(key)
         if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 64:
             return S.injector_topic(value, kind)
-    return S.TOPIC_COMMAND_UNASSIGNED if kind == "command" else S.TOPIC_RESULT_UNASSIGNED
+    return S.TOPIC_COMMAND_UNASSIGNED if kind == COMMAND else S.TOPIC_RESULT_UNASSIGNED
 
 
 def _scaled(value: Any, factor: float) -> float | None:

@@ -33,6 +33,7 @@ import time
 from typing import Any
 
 from vinjector.log.framing import read_frame
+from vinjector.log.items import FINISH, FLUSH, LOSSLESS, TRACES
 
 def write_stats(sink, stats: dict[str, Any]) -> None:
     """The ``/log/stats`` message and ``vinjector.log.stats`` metadata (at close)."""
@@ -75,7 +76,7 @@ class _Traces:
         self.stage = TraceStage(
             {"nice": config.get("trace_nice", 0), "idle_priority": config.get("idle_priority"),
              "trace_samples": config.get("trace_samples")},
-            lambda results: frames.put(("traces", results)),
+            lambda results: frames.put((TRACES, results)),
             max_backlog=int(config.get("trace_backlog", 20_000)))
         sink.trace_stage = self.submit
 
@@ -146,7 +147,7 @@ def _main() -> int:
         except OSError:
             pass
     try:
-        from vinjector.log.sink import McapSink
+        from vinjector.log.sink import FlushTimer, McapSink
 
         sink = McapSink(
             config["path"],
@@ -192,6 +193,7 @@ def _main() -> int:
         if sink.failed and not failure_said:
             failure_said = True
             say("failed " + sink.first_error)
+        timer.done()
 
     def end(stats: dict[str, Any]) -> None:
         """Traces still due, then statistics, summary and indexes."""
@@ -206,7 +208,7 @@ def _main() -> int:
                     obj = frames.get(timeout=interval)
                 except queue.Empty:
                     obj = ()
-                if isinstance(obj, tuple) and obj and obj[0] == "traces":
+                if isinstance(obj, tuple) and obj and obj[0] == TRACES:
                     traces.results(obj[1])
                 if time.monotonic() - last >= interval:
                     flush()
@@ -229,29 +231,23 @@ def _main() -> int:
 
     reader_thread = threading.Thread(target=reader, daemon=True)
     reader_thread.start()
-    last_flush = time.monotonic()
-    dirty = False
+    timer = FlushTimer(interval)
     try:
         while True:
-            timeout = max(0.0, last_flush + interval - time.monotonic()) if dirty else interval
-            try:
-                obj = frames.get(timeout=timeout)
-            except queue.Empty:
-                obj = ()
+            obj = timer.get(frames, ())
             if obj is None:  # the recorder's process went away: finish what we have
                 end({"dropped": {}, "dropped_total": 0, "parent_lost": True})
                 return 0
             if isinstance(obj, tuple) and obj:
                 tag = obj[0]
-                if tag == "traces":
+                if tag == TRACES:
                     traces.results(obj[1])
-                    dirty = True
-                elif tag == "flush":
+                    timer.dirty = True
+                elif tag == FLUSH:
                     flush()
-                    last_flush, dirty = time.monotonic(), False
                     say(f"flushed {obj[1]}")
                     continue
-                elif tag == "finish":
+                elif tag == FINISH:
                     end(obj[1])
                     say("done " + summary())
                     # the recorder closes our stdin now; exit only after the reader saw it
@@ -260,15 +256,14 @@ def _main() -> int:
                     return 0
             elif isinstance(obj, list):
                 for item in obj:
-                    if item[0] == "lossless":
+                    if item[0] == LOSSLESS:
                         if traces is not None:
                             traces.stage.lossless = True
                         continue
                     sink.handle(item)
-                dirty = dirty or bool(obj)
-            if dirty and time.monotonic() - last_flush >= interval:
+                timer.dirty = timer.dirty or bool(obj)
+            if timer.due:
                 flush()
-                last_flush, dirty = time.monotonic(), False
     except BaseException as exc:  # noqa: BLE001
         print(f"vinjector log writer: failed: {exc!r}", file=sys.stderr)
         sink.flush()
