@@ -258,14 +258,20 @@ def _indexed_messages(f, summary, errors: list[str]) -> list[tuple[int, int, int
     from mcap.stream_reader import get_chunk_data_stream
 
     found: list[tuple[int, int, int]] = []
-    for ci in summary.chunk_indexes:
-        f.seek(ci.chunk_start_offset)
+    def record_at(offset: int, opcode: int, record_class: Any) -> Any:
+        """The record at ``offset`` of the file if it has ``opcode``, else None."""
+        f.seek(offset)
         stream = ReadDataStream(f)
-        if stream.read1() != Opcode.CHUNK:
+        if stream.read1() != opcode:
+            return None
+        stream.read8()
+        return record_class.read(stream)
+
+    for ci in summary.chunk_indexes:
+        chunk = record_at(ci.chunk_start_offset, Opcode.CHUNK, Chunk)
+        if chunk is None:
             errors.append(f"chunk index -> offset {ci.chunk_start_offset} is not a chunk")
             continue
-        stream.read8()
-        chunk = Chunk.read(stream)
         data_stream, _ = get_chunk_data_stream(chunk, validate_crc=True)
         raw = data_stream.read(chunk.uncompressed_size) if chunk.uncompressed_size else b""
         messages: dict[int, Message] = {}
@@ -279,13 +285,10 @@ def _indexed_messages(f, summary, errors: list[str]) -> list[tuple[int, int, int
             pos += 9 + length
         pointed: set[int] = set()
         for channel_id, offset in ci.message_index_offsets.items():
-            f.seek(offset)
-            stream = ReadDataStream(f)
-            if stream.read1() != Opcode.MESSAGE_INDEX:
+            index = record_at(offset, Opcode.MESSAGE_INDEX, MessageIndex)
+            if index is None:
                 errors.append(f"message index for channel {channel_id} missing at {offset}")
                 continue
-            stream.read8()
-            index = MessageIndex.read(stream)
             for log_time, msg_offset in index.records:
                 m = messages.get(msg_offset)
                 if m is None or m.channel_id != channel_id or m.log_time != log_time:
