@@ -17,6 +17,8 @@ from vinjector.scenario.steps.checks import COMMON_STEP_KEYS, Skip
 
 @dataclass
 class Pulse:
+    """One pulse of the pattern each firing sends (its cylinder is the firing's)."""
+
     signals: dict[str, float]
     dwell_us: float  # gap from the previous pulse's end of energizing
     expect: ReplyExpect | None = None
