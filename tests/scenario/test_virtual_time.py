@@ -141,7 +141,9 @@ def test_a_minute_of_waiting_takes_no_minute_and_virtual_only_steps_run():
 
 
 def test_wall_clock_on_request_skips_the_virtual_only_steps():
-    scenario = _parse(WAITS.format(clock='clock = "wall"').replace('"60s"', '"10ms"'))
+    # the 5 ms deadline is for virtual time; on the wall clock of a loaded host it is noise
+    scenario = _parse(WAITS.format(clock='clock = "wall"').replace('"60s"', '"10ms"')
+                      .replace('deadline = "5ms"', 'deadline = "2s"'))
     report = run_scenario(scenario)
     assert report.passed and report.clock == "wall"
     skipped = [o for o in report.outcomes if o.skipped]
