@@ -186,6 +186,8 @@ class Runner:
         self.commands_sent = 0
         self.replies: dict[str, Pending] = {}  # label -> the single reply of that step
         self.result_sigs = names.result_signals(wire.db)
+        pulse_sig = self.result_sigs.get("PulseType")
+        self._pulse_choices = None if pulse_sig is None else physical_choices(pulse_sig)
         self.clock = link.ecu.clock       # every wait and time below is on it
 
     # -- helpers ---------------------------------------------------------------------
@@ -209,10 +211,9 @@ class Runner:
 
     def pulse_name(self, signals) -> str:
         pt = signals.get("PulseType")
-        sig = self.result_sigs.get("PulseType")
-        if sig is None or pt is None:
+        if self._pulse_choices is None or pt is None:
             return ""
-        return fmt_value(pt, physical_choices(sig))
+        return fmt_value(pt, self._pulse_choices)
 
     def tally(self, expect: ReplyExpect) -> "_Tally":
         """A tally of replies against ``expect`` (its references resolved now)."""
