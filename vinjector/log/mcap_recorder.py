@@ -78,6 +78,7 @@ from vinjector.log.sink import (
 if TYPE_CHECKING:  # pragma: no cover
     import can
 
+    from vinjector.device.records import CommandRecord, ResultRecord, StatusRecord
     from vinjector.physics.result import ShotResult
 
 log = logging.getLogger(__name__)
@@ -296,16 +297,16 @@ class McapRecorder(Recorder):
     def frame(self, direction: str, msg: "can.Message") -> None:
         self._put((FRAME, self._now_ns(), direction, msg))
 
-    def command(self, record: dict[str, Any]) -> None:
+    def command(self, record: "CommandRecord") -> None:
         self._put((COMMAND, self._now_ns(), record))
 
-    def result(self, record: dict[str, Any]) -> None:
+    def result(self, record: "ResultRecord") -> None:
         self._put((RESULT, self._now_ns(), record))
 
     def shot(self, injector: int, start_time_ns: int, result: "ShotResult") -> None:
         self._put((SHOT, self._now_ns(), injector, start_time_ns, result))
 
-    def status(self, record: dict[str, Any]) -> None:
+    def status(self, record: "StatusRecord") -> None:
         self._put((STATUS, self._now_ns(), record))
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
