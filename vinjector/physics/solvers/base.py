@@ -22,7 +22,9 @@ A solver integrates the hybrid system of ``vinjector.physics.model`` for one sho
   starts without re-running the whole shot. A solver that returns none is asked to re-run.
 - It records the first needle opening (start of injection), the last closing (end of
   injection) and the peak injection rate, and samples the trace every
-  ``sample_interval_s`` from its dense output (none when it is 0).
+  ``sample_interval_s`` from its dense output (none when it is 0). Start and end of
+  injection come from ``solvers.injection`` (``begin`` at t = 0, ``event`` at each event,
+  which calls ``model.handle_event``), the same code in both solvers.
 
 Both implementations obey the same contract, so their results differ only by the
 integration error; the test suite compares them over a grid of shots.

@@ -19,7 +19,7 @@ from scipy.integrate._ivp.rk import RK45
 
 from vinjector.physics import model
 from vinjector.physics._jit import jit
-from vinjector.physics.solvers import base
+from vinjector.physics.solvers import base, injection
 from vinjector.physics.solvers.base import N_TRACE, SolverOutput
 
 # Butcher tableau and dense-output matrix of Dormand-Prince 5(4), as scipy defines them.
@@ -84,7 +84,6 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     et = c[model.C_ET]
 
     t = 0.0
-    soi = math.nan
     eoi = math.nan
     peak = model.injection_rate_kg_per_s(s, c)
     steps = 0
@@ -97,11 +96,7 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
         base.write_trace_row(trace, 0, 0.0, s, c, modes, False)
         row = 1
 
-    change = model.resolve_resting(s, modes, c)
-    if change > 0 or modes[model.M_NEEDLE] != model.SEAT:
-        soi = 0.0       # the needle leaves its seat at once, or is still open from before
-    model.settle_drive(s, modes, c)
-    flight_max = s[model.I_Y]
+    soi, flight_max = injection.begin(s, modes, c)
     model.rhs(t, s, modes, c, K[0])
     model.event_values(s, modes, c, g_old)
     h = 1e-6
@@ -232,24 +227,14 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
             for j in range(n):
                 s[j] = s_ev[j]
             events += 1
-            was_free_arm = modes[model.M_ARM] == model.FREE
-            was_free_needle = modes[model.M_NEEDLE] == model.FREE
-            change = model.handle_event(kind, restick, s, modes, c)
-            if change > 0 and math.isnan(soi):
-                soi = t
-            if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:
-                eoi = t
+            soi, eoi, flight_max, tiny_step = injection.event(kind, restick, t, s, modes, c,
+                                                              soi, eoi, flight_max)
             model.rhs(t, s, modes, c, K[0])
             model.event_values(s, modes, c, g_old)
             rate = model.injection_rate_kg_per_s(s, c)
             if rate > peak:
                 peak = rate
-            if not was_free_needle and modes[model.M_NEEDLE] == model.FREE:
-                flight_max = s[model.I_Y]
-            released = ((not was_free_arm and modes[model.M_ARM] == model.FREE)
-                        or (not was_free_needle and modes[model.M_NEEDLE] == model.FREE))
-            bounced = model.rebounded(kind, s, modes)
-            if released or bounced:
+            if tiny_step:
                 # Start tiny: a body just off its stop (released, or rebounding) must see
                 # its gap open (g > 0) before a step can be long enough to carry it back.
                 h = 1e-9

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from vinjector.physics import model
-from vinjector.physics.solvers import base
+from vinjector.physics.solvers import base, injection
 from vinjector.physics.solvers.base import N_TRACE, SolverOutput
 
 METHOD = "Radau"
@@ -40,16 +40,12 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
         row = 1
 
     t = 0.0
-    soi = math.nan
     eoi = math.nan
     peak = model.injection_rate_kg_per_s(s, c)
     steps = 0
     events_count = 0
     at_rest = False
-    if model.resolve_resting(s, modes, c) > 0 or modes[model.M_NEEDLE] != model.SEAT:
-        soi = 0.0       # the needle leaves its seat at once, or is still open from before
-    model.settle_drive(s, modes, c)
-    flight_max = s[model.I_Y]
+    soi, flight_max = injection.begin(s, modes, c)
     first_step = None
     g = np.empty(model.N_EVENTS)
     ds = np.empty(model.N_STATE)
@@ -126,18 +122,10 @@ def solve(c: np.ndarray, s0: np.ndarray, modes0: np.ndarray, t_stop: float,
                    and kind in (model.EV_ARMATURE, model.EV_NEEDLE))
         t = t_new
         events_count += 1
-        was_free = (modes[model.M_ARM] == model.FREE, modes[model.M_NEEDLE] == model.FREE)
-        change = model.handle_event(kind, restick, s, modes, c)
-        if change > 0 and math.isnan(soi):
-            soi = t
-        if change < 0 and flight_max > model.NEGLIGIBLE_LIFT_M:
-            eoi = t
-        if not was_free[1] and modes[model.M_NEEDLE] == model.FREE:
-            flight_max = s[model.I_Y]
+        soi, eoi, flight_max, tiny_step = injection.event(kind, restick, t, s, modes, c,
+                                                          soi, eoi, flight_max)
         peak = max(peak, model.injection_rate_kg_per_s(s, c))
-        released = ((not was_free[0] and modes[model.M_ARM] == model.FREE)
-                    or (not was_free[1] and modes[model.M_NEEDLE] == model.FREE))
-        first_step = 1e-9 if released or model.rebounded(kind, s, modes) else None
+        first_step = 1e-9 if tiny_step else None
     else:
         raise RuntimeError(f"reference solver needed more than {MAX_STRETCHES} stretches")
 
