@@ -103,3 +103,22 @@ def test_hold_current_keeps_a_fleet_injector_open(name):
         force_constant_n_per_a=nominal.force_constant_n_per_a * 0.95)
     full = simulate_shot(2e-3, 1500e5, nominal).quantity_mg
     assert simulate_shot(2e-3, 1500e5, weak).quantity_mg > 0.95 * full
+
+
+def test_the_drive_each_preset_describes_is_its_parameters():
+    """What `vinjector injectors`, docs/parameters.md and the preset map plots say of a
+    preset's drive is what it runs (a hold current raised in the parameters and not in the
+    description had them say 12 A where 13 A was held)."""
+    import re
+
+    for name in preset_names():
+        p, drive = InjectorParameters.preset(name), preset_info(name).drive
+        if p.drive_peak_current_a == 0:
+            assert drive == f"square {p.supply_voltage_v:g} V", (name, drive)
+            continue
+        m = re.fullmatch(r"peak-and-hold: (\S+) V boost to (\S+) A, peak until (\S+) ms, "
+                         r"(\S+) A hold, (\S+) V clamp", drive)
+        assert m, (name, drive)
+        assert [float(v) for v in m.groups()] == pytest.approx(
+            [p.drive_boost_voltage_v, p.drive_peak_current_a, p.drive_peak_time_s * 1e3,
+             p.drive_hold_current_a, p.drive_clamp_voltage_v]), (name, drive)
