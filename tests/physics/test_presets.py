@@ -58,7 +58,12 @@ def test_injectors_command(capsys):
     listed = json.loads(capsys.readouterr().out)
     assert [p["name"] for p in listed] == preset_names()
     assert main(["injectors"]) == 0
-    assert "paper" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "paper" in out
+    # the table says what validates each preset, as the README's table does
+    rows = {line.split()[0]: line for line in out.splitlines()[2:]}
+    assert "measured" in rows["paper"]
+    assert "plausible, not validated" in rows["passenger-car"]
 
 
 def test_unknown_injector_option_is_one_line(capsys):

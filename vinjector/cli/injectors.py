@@ -21,8 +21,11 @@ def run(args) -> int:
     if args.json:
         print_json([info.to_dict() for info in infos])
         return 0
-    print(table(["name", "rail bar", "energizing us", "drive", "description"],
+    # validated: the kind before the validation's details ("measured", "plausible, not
+    # validated"); --json has the whole text.
+    print(table(["name", "rail bar", "energizing us", "drive", "validated", "description"],
                 [(i.name, "%g-%g" % i.rail_pressure_range_bar,
-                  "%g-%g" % i.energizing_time_range_us, i.drive, i.description)
+                  "%g-%g" % i.energizing_time_range_us, i.drive,
+                  i.validation.split(":")[0], i.description)
                  for i in infos]))
     return 0
