@@ -148,3 +148,32 @@ def test_map_on_the_engine_matches_single_shots(capsys, tmp_path):
         shot = vinjector.simulate_shot(float(r[1]) * 1e-6, float(r[0]) * 1e5)
         assert float(r[2]) == pytest.approx(shot.quantity_mg, abs=1e-4)
     assert png.stat().st_size > 10_000
+
+
+def test_the_shipped_pilot_main_study_shows_the_pilots_effect_on_the_main():
+    """studies/pilot-main.toml is there to show how a pilot changes the main: its short
+    dwells must fall where the injector has not come to rest (the main differs from the main
+    alone), and its long one where it has (the main is a fresh shot, bit for bit)."""
+    import numpy as np
+
+    from vinjector.sweep import load_study
+    from vinjector.sweep.engine import Batch, Plan, run_batch
+
+    study = load_study(ROOT / "studies" / "pilot-main.toml").with_injectors(2)
+    plan = Plan.of(study)
+    names = [p.name for p in study.programs]
+    alone = names.index("main only")
+    for r in range(len(study.rails_pa)):
+        cols = run_batch(plan, Batch(r, 0, 2, 0, len(study.programs)))
+        main = cols["main_quantity_mg"].reshape(2, len(names))
+        for k, program in enumerate(study.programs):
+            if k == alone:
+                continue
+            dwell_s = program.pulses[-1].dwell_s
+            if dwell_s >= 0.5e-3:
+                np.testing.assert_array_equal(main[:, k], main[:, alone])
+            else:
+                assert np.all(main[:, k] > 1.001 * main[:, alone]), (program.name, main)
+    assert any(p.pulses[-1].dwell_s >= 0.5e-3 for p in study.programs)
+    assert sum(0 < p.pulses[-1].dwell_s < 0.5e-3 for p in study.programs) >= 2
+
