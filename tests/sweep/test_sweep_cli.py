@@ -177,3 +177,21 @@ def test_the_shipped_pilot_main_study_shows_the_pilots_effect_on_the_main():
     assert any(p.pulses[-1].dwell_s >= 0.5e-3 for p in study.programs)
     assert sum(0 < p.pulses[-1].dwell_s < 0.5e-3 for p in study.programs) >= 2
 
+
+def test_map_grid_follows_the_preset_a_parameter_file_starts_from(capsys, tmp_path):
+    """`map --params my.toml` where my.toml says preset = "heavy-duty": the default grid
+    is that preset's, as with --injector heavy-duty (it was the paper's)."""
+    from vinjector.cli.map import preset_grid
+    from vinjector.units import parse_pressure_pa, parse_range
+
+    params = tmp_path / "my.toml"
+    params.write_text('preset = "heavy-duty"\n[parameters]\nnozzle_hole_count = 7\n')
+    csv = tmp_path / "m.csv"
+    code, _, err = run(capsys, "map", "--params", params, "--et", "1ms:1ms:1ms", "--out", csv,
+                       "--workers", "1")
+    assert code == 0, err
+    rails_bar = [float(r.split(",")[0]) for r in csv.read_text().splitlines()[1:]]
+    expected = parse_range(preset_grid("heavy-duty")[1], parse_pressure_pa) / 1e5
+    assert rails_bar == pytest.approx(list(expected))
+    assert rails_bar != pytest.approx(list(parse_range("250bar:2000bar:250bar",
+                                                       parse_pressure_pa) / 1e5))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 import sys
+from pathlib import Path
 
 from vinjector.cli._common import add_params_argument, injector_of, params_from_args, print_json
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
@@ -67,6 +68,16 @@ def preset_grid(name: str) -> tuple[str, str]:
     return f"{et_lo:g}us:{et_hi:g}us:{step:g}us", f"{rail_lo:g}bar:{rail_hi:g}bar:{rstep:g}bar"
 
 
+def map_preset(args) -> str | None:
+    """The preset the map's parameter set starts from: ``--injector``, else the parameter
+    file's own ``preset = "NAME"`` line; None for neither (the paper's default grid)."""
+    if args.injector is not None or not args.params:
+        return args.injector
+    from vinjector.physics.parameters import read_parameter_file
+
+    return read_parameter_file(args.params).doc.get("preset")
+
+
 def run(args) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -76,8 +87,9 @@ def run(args) -> int:
     from vinjector.sweep.study import grid_study
 
     et_text, rail_text = args.et, args.rail
-    if args.injector is not None and (et_text is None or rail_text is None):
-        et_default, rail_default = preset_grid(args.injector)
+    preset = map_preset(args)
+    if preset is not None and (et_text is None or rail_text is None):
+        et_default, rail_default = preset_grid(preset)
         et_text = et_text or et_default
         rail_text = rail_text or rail_default
     ets = parse_range(et_text or DEFAULT_ET, parse_duration_s)
@@ -86,7 +98,7 @@ def run(args) -> int:
         raise ValueError(f"--workers {args.workers} must be at least 1")
     params = params_from_args(args)
     log_failed = False
-    study = grid_study(params, ets, rails, injector=injector_of(args))
+    study = grid_study(params, ets, rails, injector=preset or injector_of(args))
     sink = MemorySink()
     with dask_client(None, args.workers, args.scheduler) as client, \
             tqdm(total=study.shots, unit="shot", desc="map", disable=None) as bar:
@@ -123,8 +135,11 @@ def run(args) -> int:
     if args.plot:
         from vinjector.sweep.plots import save_map_plot
 
-        save_map_plot(ets, rails, q, args.plot,
-                      title=f"Injector characteristic ({injector_of(args)})")
+        label = preset or injector_of(args)
+        if args.params:
+            label = (f"{label} + {Path(args.params).name}" if preset
+                     else Path(args.params).name)
+        save_map_plot(ets, rails, q, args.plot, title=f"Injector characteristic ({label})")
     if args.json:
         print_json({"energizing_time_s": ets, "rail_pressure_pa": rails, "quantity_mg": q})
     else:
