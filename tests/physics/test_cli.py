@@ -72,6 +72,14 @@ def test_validate_passes_with_the_shipped_set(capsys):
     assert all(abs(row["error_pct"]) <= 3.0 for row in data["leave_one_out"])
 
 
+def test_the_paper_preset_keeps_its_table_1_errors(capsys):
+    """Issue 10: the model's extensions leave the paper's preset where it was, Table 1
+    within 0.62 % (the README's figure), not only within the 1.5 % tolerance."""
+    code, out, _ = run(capsys, "validate", "--json", "--no-loo")
+    assert code == 0
+    assert max(abs(row["error_pct"]) for row in json.loads(out)["table1"]) < 0.625
+
+
 def test_validate_fails_with_a_bad_set(capsys, tmp_path):
     f = tmp_path / "p.toml"
     f.write_text("[parameters]\nnozzle_hole_diameter_m = 0.00015\n")
