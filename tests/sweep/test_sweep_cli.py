@@ -148,3 +148,50 @@ def test_map_on_the_engine_matches_single_shots(capsys, tmp_path):
         shot = vinjector.simulate_shot(float(r[1]) * 1e-6, float(r[0]) * 1e5)
         assert float(r[2]) == pytest.approx(shot.quantity_mg, abs=1e-4)
     assert png.stat().st_size > 10_000
+
+
+def test_the_shipped_pilot_main_study_shows_the_pilots_effect_on_the_main():
+    """studies/pilot-main.toml is there to show how a pilot changes the main: its short
+    dwells must fall where the injector has not come to rest (the main differs from the main
+    alone), and its long one where it has (the main is a fresh shot, bit for bit)."""
+    import numpy as np
+
+    from vinjector.sweep import load_study
+    from vinjector.sweep.engine import Batch, Plan, run_batch
+
+    study = load_study(ROOT / "studies" / "pilot-main.toml").with_injectors(2)
+    plan = Plan.of(study)
+    names = [p.name for p in study.programs]
+    alone = names.index("main only")
+    for r in range(len(study.rails_pa)):
+        cols = run_batch(plan, Batch(r, 0, 2, 0, len(study.programs)))
+        main = cols["main_quantity_mg"].reshape(2, len(names))
+        for k, program in enumerate(study.programs):
+            if k == alone:
+                continue
+            dwell_s = program.pulses[-1].dwell_s
+            if dwell_s >= 0.5e-3:
+                np.testing.assert_array_equal(main[:, k], main[:, alone])
+            else:
+                assert np.all(main[:, k] > 1.001 * main[:, alone]), (program.name, main)
+    assert any(p.pulses[-1].dwell_s >= 0.5e-3 for p in study.programs)
+    assert sum(0 < p.pulses[-1].dwell_s < 0.5e-3 for p in study.programs) >= 2
+
+
+def test_map_grid_follows_the_preset_a_parameter_file_starts_from(capsys, tmp_path):
+    """`map --params my.toml` where my.toml says preset = "heavy-duty": the default grid
+    is that preset's, as with --injector heavy-duty (it was the paper's)."""
+    from vinjector.cli.map import preset_grid
+    from vinjector.units import parse_pressure_pa, parse_range
+
+    params = tmp_path / "my.toml"
+    params.write_text('preset = "heavy-duty"\n[parameters]\nnozzle_hole_count = 7\n')
+    csv = tmp_path / "m.csv"
+    code, _, err = run(capsys, "map", "--params", params, "--et", "1ms:1ms:1ms", "--out", csv,
+                       "--workers", "1")
+    assert code == 0, err
+    rails_bar = [float(r.split(",")[0]) for r in csv.read_text().splitlines()[1:]]
+    expected = parse_range(preset_grid("heavy-duty")[1], parse_pressure_pa) / 1e5
+    assert rails_bar == pytest.approx(list(expected))
+    assert rails_bar != pytest.approx(list(parse_range("250bar:2000bar:250bar",
+                                                       parse_pressure_pa) / 1e5))
