@@ -125,11 +125,20 @@ def test_python_m_can_logger_in_process(tmp_path, monkeypatch):
 SENDER = """
 import runpy, sys, threading, time
 import can
+from can.interfaces import virtual
 def send():
-    time.sleep(0.5)
+    # Not a fixed sleep: on a slow host can.logger may open its bus later than that, and
+    # the virtual bus keeps nothing for a receiver that is not there yet.
+    deadline = time.monotonic() + 60
+    while not virtual.channels.get("mcap-sub") and time.monotonic() < deadline:
+        time.sleep(0.01)
     with can.Bus(interface="virtual", channel="mcap-sub") as bus:
         for i in range(5):
             bus.send(can.Message(arbitration_id=0x100 + i, data=bytes([i])))
+    # ...and SIGINT comes only once the logger has taken every frame from its queue
+    while (any(q.qsize() for q in virtual.channels.get("mcap-sub", []))
+           and time.monotonic() < deadline):
+        time.sleep(0.01)
     print("sent", flush=True)
 threading.Thread(target=send, daemon=True).start()
 sys.argv = ["can.logger", "-i", "virtual", "-c", "mcap-sub", "-f", sys.argv[1]]
