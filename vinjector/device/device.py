@@ -79,6 +79,7 @@ from vinjector.device.records import CommandRecord, parameters_metadata
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
+    REQUIRED_SIGNALS,
     ENGINE_STATE,
     FAULT_CONTROL,
     INJECTION_CMD,
@@ -151,9 +152,6 @@ class DeviceStats:
     """Whether a second device was seen since start."""
     worst_queue_wait_s: float = 0.0
     """Longest time from reception to the start of simulation of a command."""
-
-
-_ENGINE_SIGNALS = ("RailPressure", "EngineSpeed", "FuelTemperature", "SupplyVoltage")
 
 
 @dataclass
@@ -414,7 +412,8 @@ class Device:
         self._id_fault = spec(FAULT_CONTROL).frame_id
         # ECU_EngineState every 10 ms, mostly the same values: the raw values read without
         # a dict, the engine state made anew only when they change
-        self._engine_unpack = spec(ENGINE_STATE).checked_unpacker(_ENGINE_SIGNALS)
+        self._engine_signals = REQUIRED_SIGNALS[ENGINE_STATE]
+        self._engine_unpack = spec(ENGINE_STATE).checked_unpacker(self._engine_signals)
         self._engine_raws: tuple[int, ...] | None = None
         self._rx_channel: Any = None
         self._engine_physical: tuple[float, float, float | None, float | None] = (
@@ -1046,7 +1045,7 @@ class Device:
         if raws != self._engine_raws:
             sigs = self.codec.spec(ENGINE_STATE).signals
             rail, speed, fuel, volts = (sigs[n].to_physical(v)
-                                        for n, v in zip(_ENGINE_SIGNALS, raws))
+                                        for n, v in zip(self._engine_signals, raws))
             self._engine_physical = (
                 float(rail) * 1e5, float(speed),
                 None if isinstance(fuel, str) else float(fuel),

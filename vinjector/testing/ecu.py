@@ -39,6 +39,7 @@ import can
 from vinjector.bus import bus_config, open_bus
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
+    REQUIRED_SIGNALS,
     ENGINE_STATE,
     FAULT_CONTROL,
     INJECTION_CMD,
@@ -56,7 +57,7 @@ from vinjector.wire import (
 )
 
 ENGINE_STATE_PERIOD_S = 0.010
-ENGINE_STATE_SIGNALS = ("RailPressure", "EngineSpeed", "FuelTemperature", "SupplyVoltage")
+ENGINE_STATE_SIGNALS = REQUIRED_SIGNALS[ENGINE_STATE]     # the order the cyclic frame packs them
 
 
 @dataclass
