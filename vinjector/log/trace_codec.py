@@ -77,6 +77,12 @@ def int_lists_json(rows: np.ndarray) -> list[bytes]:
     return [text[i:j] for i, j in zip(starts, ends.tolist())]
 
 
+def warm_up() -> None:
+    """Load the compiled encoder now (from numba's cache, or compile it) rather than at
+    the first trace."""
+    int_lists_json(np.zeros((1, 1), dtype=np.int64))
+
+
 def int_list_json(values: np.ndarray) -> bytes:
     """A 1-D integer array as a compact JSON array."""
     return int_lists_json(np.asarray(values).reshape(1, -1))[0]

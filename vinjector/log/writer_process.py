@@ -58,7 +58,10 @@ def write_stats(sink, stats: dict[str, Any]) -> None:
 
 def main() -> int:
     code = _main()
-    sys.stdout.flush()
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass  # the recorder is gone
     os._exit(code)  # no interpreter shutdown with the reader thread possibly still in read()
 
 
@@ -129,8 +132,16 @@ def _main() -> int:
     out = sys.stdout
 
     def say(line: str) -> None:
-        out.write(line + "\n")
-        out.flush()
+        # The recorder's process may be gone (killed): nobody is left to tell, but the file
+        # must still be finished, so a broken pipe here is not an error.
+        try:
+            out.write(line + "\n")
+            out.flush()
+        except (BrokenPipeError, ValueError):
+            pass
+        except OSError as exc:
+            print(f"vinjector log writer: cannot report to the recorder: {exc!r}",
+                  file=sys.stderr)
 
     # The physics before any thread starts: the reader thread unpickles shot results
     # (vinjector.physics.result) while the writer may import vinjector.physics; two threads
@@ -164,6 +175,12 @@ def _main() -> int:
         return 1
     frames: queue.SimpleQueue = queue.SimpleQueue()
     traces = _Traces(sink, config, frames) if config.get("traces") else None
+    # The trace encoder is compiled (numba); loading it takes ~1 s, longer on a busy
+    # machine. Loaded at the first trace, it would hold everything behind that trace off
+    # the disk for that long, so it is loaded before the recorder is told we are ready.
+    from vinjector.log.trace_codec import warm_up
+
+    warm_up()
     say("ready")
 
     interval = float(config["flush_interval_s"])
