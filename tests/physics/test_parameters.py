@@ -140,7 +140,13 @@ def test_one_loader_for_the_cli_and_the_device(tmp_path):
     assert DEVICE_DEFAULT_INJECTOR != "paper"
     path.write_text('preset = "heavy-duty"\n[parameters]\ncoil_temperature_c = 90.0\n')
     own = InjectorParameters.preset("heavy-duty").replace(coil_temperature_c=90.0)
-    assert load_params(str(path), "paper") == own == base_parameters(str(path), "paper")
+    assert load_params(str(path)) == own == base_parameters(str(path))
+    assert load_params(str(path), "heavy-duty") == own == base_parameters(str(path), "heavy-duty")
+    # a file written over one preset, run as another: refused, not silently either one
+    for load in (load_params, base_parameters):
+        with pytest.raises(ValueError, match=r"p.toml:1: the file starts from preset = "
+                           r"'heavy-duty', but the injector asked for is 'paper'"):
+            load(str(path), "paper")
     path.write_text('[sources]\ncoil_temperature_c = 5\n')
     for load in (load_params, base_parameters):
         with pytest.raises(ValueError, match=r"p\.toml:2: \[sources\]"):

@@ -8,6 +8,8 @@ Exit status: 0 done, 1 a check failed (validate, replay --verify, scenario check
 (``EX_SOFTWARE``) an internal error: an exception that bad input should never cause, i.e.
 a bug. It is shown in one line too, with how to get the traceback
 (``VINJECTOR_TRACEBACK=1``), so that it is visible and reportable without hiding the cause.
+141, silently, when the reader of standard output has closed it (``vinjector ... | head``),
+as a tool killed by SIGPIPE.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import os
 import sys
 
 EXIT_BAD_INPUT = 2
+# As a tool killed by SIGPIPE (128 + 13): what a shell pipeline expects of `cmd | head`.
+EXIT_STDOUT_CLOSED = 141
 EXIT_INTERNAL_ERROR = 70  # sysexits.h EX_SOFTWARE
 
 SUBCOMMANDS = [
@@ -85,6 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError as exc:
+        if _stdout_gone():
+            return EXIT_STDOUT_CLOSED  # `vinjector map | head`: the reader had enough
+        print(f"vinjector {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (ValueError, OSError) as exc:
         print(f"vinjector {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -97,6 +106,23 @@ def main(argv: list[str] | None = None) -> int:
               f"{type(exc).__name__}: {_one_line(exc)}; please report it with the command "
               "line; VINJECTOR_TRACEBACK=1 shows the traceback", file=sys.stderr)
         return EXIT_INTERNAL_ERROR
+
+
+def _stdout_gone() -> bool:
+    """Whether our standard output's reader has closed it. If so, it is pointed at
+    /dev/null, so that the interpreter's own flush at exit does not fail a second time."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poll = select.poll()
+        poll.register(fd, select.POLLOUT)
+        gone = any(events & select.POLLERR for _fd, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll here, or no real stdout
+        return False
+    if gone:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), fd)
+    return gone
 
 
 def _one_line(exc: BaseException) -> str:

@@ -54,7 +54,8 @@ def base_parameters(params: Any = None, injector: str | None = None) -> "Injecto
     if params is not None and not isinstance(params, (str, os.PathLike)):
         raise ValueError(f"params = {params!r} is not None, a TOML path or an "
                          "InjectorParameters")
-    return load_parameters(params, injector_name(injector))
+    return load_parameters(params, None if injector is None else injector_name(injector),
+                           default=DEVICE_DEFAULT_INJECTOR)
 
 
 def parameter_origin(params: Any = None, injector: str | None = None) -> dict[str, str]:

@@ -458,12 +458,19 @@ def load_parameters(path: str | os.PathLike | None = None, injector: str | None 
                     *, default: str = DEFAULT_PRESET) -> InjectorParameters:
     """The parameter set a run uses: the preset ``injector`` (None: the preset ``default``)
     with the parameter file ``path`` read over it (over its own ``preset = "NAME"`` if it
-    names one). What the CLI's ``--injector``/``--params`` and the device's
-    ``injector``/``params`` mean; the one place that reads them."""
+    names one; an ``injector`` naming another preset than the file's is a ``ValueError``).
+    What the CLI's ``--injector``/``--params`` and the device's ``injector``/``params``
+    mean; the one place that reads them."""
     base = preset_parameters(default if injector is None else injector)
     if path is None:
         return base
-    return read_parameter_file(path).parameters(base)
+    file = read_parameter_file(path)
+    if injector is not None and file.preset is not None and file.preset != injector:
+        # Either would be a guess: the file's values were written over its own preset.
+        raise file._error(("preset",), (
+            f"the file starts from preset = {file.preset!r}, but the injector asked for is "
+            f"{injector!r}; name one of them, or the same preset in both"))
+    return file.parameters(base)
 
 
 _PRESETS: dict[str, InjectorParameters] = {}
