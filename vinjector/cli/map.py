@@ -59,13 +59,55 @@ def preset_grid(name: str) -> tuple[str, str]:
     from vinjector.physics.presets import preset_info
 
     info = preset_info(name)
-    et_lo, et_hi = info.energizing_time_range_us
-    step = _nice_step(et_lo, et_hi, ET_STEPS_US, 60)
-    rail_lo, rail_hi = info.rail_pressure_range_bar
-    rstep = _nice_step(rail_lo, rail_hi, RAIL_STEPS_BAR, 8)
-    # The lowest curve at the first step above the range's start (10 bar is not a curve).
-    rail_lo = max(rstep, math.ceil(rail_lo / rstep) * rstep)
-    return f"{et_lo:g}us:{et_hi:g}us:{step:g}us", f"{rail_lo:g}bar:{rail_hi:g}bar:{rstep:g}bar"
+    return range_grid(info.energizing_time_range_us, info.rail_pressure_range_bar)
+
+
+def file_ranges(path: str) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The range of use a parameter file's ``[injector]`` table gives (``calibrate --map``
+    writes the fitted map's), as ``(energizing_time_range_us, rail_pressure_range_bar)``;
+    None if it gives none. A range that is there but not ``[low, high]`` is a mistake."""
+    from vinjector.physics.parameters import read_parameter_file
+
+    file = read_parameter_file(path)
+    table = file.doc.get("injector", {})
+    keys = ("energizing_time_range_us", "rail_pressure_range_bar")
+    if not any(k in table for k in keys):
+        return None
+    ranges = []
+    for key in keys:
+        value = table.get(key)
+        ok = (isinstance(value, list) and len(value) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                      and math.isfinite(v) and v > 0 for v in value)
+              and value[0] < value[1])
+        if not ok:
+            raise file._error(("injector", key), (
+                f"[injector] {key} = {value!r}; expected [low, high], two positive numbers, "
+                "low < high (the map's default grid is taken from it)"))
+        ranges.append((float(value[0]), float(value[1])))
+    return ranges[0], ranges[1]
+
+
+def range_grid(et_range_us, rail_range_bar, *, measured: bool = False) -> tuple[str, str]:
+    """The ``--et`` and ``--rail`` ranges covering a range of use. A preset's range starts
+    where the injector still works (10 bar is not a curve): its lowest curve is on the
+    first step above. A ``measured`` range (a fitted map's) has both ends on the grid."""
+    et_lo, et_hi = et_range_us
+    step = _grid_step(et_lo, et_hi, ET_STEPS_US, 60, measured)
+    rail_lo, rail_hi = rail_range_bar
+    rstep = _grid_step(rail_lo, rail_hi, RAIL_STEPS_BAR, 8, measured)
+    if not measured:
+        rail_lo = max(rstep, math.ceil(rail_lo / rstep) * rstep)
+    return (f"{et_lo:g}us:{et_hi:g}us:{step:.12g}us",
+            f"{rail_lo:g}bar:{rail_hi:g}bar:{rstep:.12g}bar")
+
+
+def _grid_step(low: float, high: float, steps, most: int, measured: bool) -> float:
+    step = _nice_step(low, high, steps, most)
+    intervals = (high - low) / step
+    if measured and abs(intervals - round(intervals)) > 1e-9:
+        step = (high - low) / math.ceil(intervals)   # even steps from end to end
+    return step
 
 
 def map_preset(args) -> str | None:
@@ -88,8 +130,12 @@ def run(args) -> int:
 
     et_text, rail_text = args.et, args.rail
     preset = map_preset(args)
-    if preset is not None and (et_text is None or rail_text is None):
-        et_default, rail_default = preset_grid(preset)
+    # The default grid: the range of use --injector names, else the one the parameter file
+    # gives (a fitted file: its map's), else that of the file's own preset.
+    ranges = file_ranges(args.params) if args.params and args.injector is None else None
+    if (ranges or preset is not None) and (et_text is None or rail_text is None):
+        et_default, rail_default = (range_grid(*ranges, measured=True) if ranges
+                                    else preset_grid(preset))
         et_text = et_text or et_default
         rail_text = rail_text or rail_default
     ets = parse_range(et_text or DEFAULT_ET, parse_duration_s)
