@@ -157,3 +157,23 @@ def test_serve_reports_a_full_disk(small_fs, capsys):
     assert code == 1
     assert err[-1].startswith("vinjector: log ") and "records not written" in err[-1]
     assert "No space left on device" in err[-1]
+
+
+def test_a_writer_that_cannot_start_fails_the_log_not_the_caller(tmp_path):
+    """The process writer starts in the background; one that cannot write its first bytes
+    (here /dev/full: it opens, every write is ENOSPC) makes the log fail with its reason, and
+    every record handed in is counted, none silently lost."""
+    rec = McapRecorder("/dev/full", writer="process", trace_interval_s=None)
+    rec.metadata("run", {"test": "full"})
+    for n in range(5):
+        rec.command({"cylinder": 1, "n": n})
+    failures = rec.close()
+    assert failures is not None
+    assert failures.not_written == {"metadata": 1, "command": 5}
+    assert "cannot write /dev/full" in failures.line()
+    assert "No space left on device" in failures.line()
+
+
+def test_a_log_path_that_cannot_be_opened_is_refused_at_once(tmp_path):
+    with pytest.raises(OSError, match=r"cannot write .*/no-dir/x.mcap: .*No such file"):
+        McapRecorder(tmp_path / "no-dir" / "x.mcap", writer="process")

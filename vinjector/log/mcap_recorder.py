@@ -84,6 +84,9 @@ if TYPE_CHECKING:  # pragma: no cover
 log = logging.getLogger(__name__)
 
 _BATCH_COST = 64  # feeder batch size (a shot with trace costs 8, anything else 1)
+# How long the first record waits for the writer process to start (it takes 1-5 s; far
+# more means it hangs).
+WRITER_START_TIMEOUT_S = 300.0
 _GATHER_S = 0.005  # the feeder wakes at most ~200 times/s: fewer GIL hand-overs on the hot path
 
 
@@ -211,6 +214,12 @@ class McapRecorder(Recorder):
         self._now_ns = time.time_ns
         self.clock = None
         self._lossless = False
+        # The writer process starts in the background (imports, compiled encoders: 1-5 s)
+        # while the caller goes on (a device compiles its physics meanwhile); the first
+        # record waits for it, so nothing is held outside the file's reach any longer than
+        # once it runs.
+        self._writer_ready = True
+        self._writer_started = threading.Event()
 
         started_ns = time.time_ns()
         run = {
@@ -270,6 +279,8 @@ class McapRecorder(Recorder):
             self._queue.put((LOSSLESS,))
 
     def _put(self, item: tuple) -> None:
+        if not self._writer_ready:
+            self._await_writer()
         depth = self._queue.qsize()
         if self._lossless and depth >= self.queue_size:
             while (depth >= self.queue_size and not self._closed and self._error is None
@@ -435,8 +446,10 @@ class McapRecorder(Recorder):
             return item
         raise AssertionError(kind)
 
-    def _drain_after_failure(self, exc: BaseException, pending: list[tuple] = ()) -> None:
-        """The writer failed: log it, count what cannot be written, keep the hot path free."""
+    def _drain_after_failure(self, exc: BaseException, pending: list[tuple] = (),
+                             stopped: bool = False) -> None:
+        """The writer failed: log it, count what cannot be written, keep the hot path free
+        (until ``close()``'s stop; ``stopped``: that was already taken)."""
         self._error = exc
         log.error("McapRecorder(%s): writer failed: %r", self.path, exc)
         for item in pending:
@@ -444,7 +457,13 @@ class McapRecorder(Recorder):
             self._sent[kind] -= 1   # counted as dropped instead
             self._count_drop(kind)
         while True:
-            item = self._queue.get()
+            if stopped:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    return
+            else:
+                item = self._queue.get()
             if item[0] == STOP:
                 return
             if item[0] == FLUSH:
@@ -508,6 +527,11 @@ class McapRecorder(Recorder):
     def _start_process(self, config: dict[str, Any]) -> None:
         from vinjector.log.framing import frame_bytes
 
+        try:  # the common mistakes (no such directory, no permission) said at once
+            with open(self.path, "ab"):
+                pass
+        except OSError as exc:
+            raise OSError(f"cannot write {self.path}: {exc}") from None
         env = dict(os.environ)
         # the child must import this same vinjector, wherever it came from
         pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -522,15 +546,20 @@ class McapRecorder(Recorder):
         )
         self._stdin_fd = self._proc.stdin.fileno()
         self._write_all(frame_bytes(config))
-        line = self._proc.stdout.readline().decode().strip()
-        if line != "ready":
-            self._proc.wait()
-            raise OSError(f"cannot write {self.path}: {line[6:] if line.startswith('error') else 'log writer did not start'}")
-        # the writer's reports (written counts, failures, flush and finish replies) are
-        # read as they come: it must never wait on a full pipe
+        self._writer_ready = False
+        # the writer's reports ("ready", written counts, failures, flush and finish
+        # replies) are read as they come: it must never wait on a full pipe
         self._listener = threading.Thread(target=self._listen, name="vinjector-mcap-replies",
                                           daemon=True)
         self._listener.start()
+
+    def _await_writer(self) -> None:
+        """Until the writer process is ready (or has failed: its reason is then the log's
+        failure, and what follows is counted as not written)."""
+        if not self._writer_started.wait(WRITER_START_TIMEOUT_S):
+            self._note_failure(f"the log writer did not start within "
+                               f"{WRITER_START_TIMEOUT_S:g} s")
+        self._writer_ready = True
 
     def _listen(self) -> None:
         try:
@@ -543,13 +572,18 @@ class McapRecorder(Recorder):
         except (OSError, ValueError):
             pass
         finally:
+            if not self._writer_started.is_set():
+                self._note_failure("the log writer ended before it was ready")
+                self._writer_started.set()
             for waiter in list(self._flush_waiters.values()):  # the writer is gone
                 waiter.set()
             self._done.set()
 
     def _on_reply(self, line: str) -> None:
         tag, _, rest = line.partition(" ")
-        if tag == "written":
+        if tag == "ready":
+            self._writer_started.set()
+        elif tag == "written":
             self._written = json.loads(rest)
         elif tag == "flushed":
             waiter = self._flush_waiters.pop(int(rest), None)
@@ -561,7 +595,10 @@ class McapRecorder(Recorder):
             self._child_result = json.loads(rest)
             self._done.set()
         elif tag == "error":
-            self._note_failure(f"the log writer failed: {rest}")
+            self._note_failure(f"cannot write {self.path}: {rest}"
+                               if not self._writer_started.is_set()
+                               else f"the log writer failed: {rest}")
+            self._writer_started.set()
 
     def _write_all(self, data: bytes) -> None:
         view = memoryview(data)
@@ -574,6 +611,7 @@ class McapRecorder(Recorder):
 
         q = self._queue
         batch: list[tuple] = []
+        stop = None
         try:
             while True:
                 item = q.get()
@@ -636,7 +674,7 @@ class McapRecorder(Recorder):
                 self._proc.stdin.close()
             except OSError:
                 pass
-            self._drain_after_failure(exc, batch)
+            self._drain_after_failure(exc, batch, stopped=stop is not None)
             try:
                 self._proc.wait(timeout=10)
             except subprocess.TimeoutExpired:

@@ -65,22 +65,27 @@ def main() -> int:
     os._exit(code)  # no interpreter shutdown with the reader thread possibly still in read()
 
 
+def _start_trace_stage(config: dict[str, Any], frames: queue.SimpleQueue):
+    """The process that recomputes traces; its results come into ``frames``."""
+    from vinjector.log.trace_stage import TraceStage
+
+    return TraceStage(
+        {"nice": config.get("trace_nice", 0), "idle_priority": config.get("idle_priority"),
+         "trace_samples": config.get("trace_samples")},
+        lambda results: frames.put((TRACES, results)),
+        max_backlog=int(config.get("trace_backlog", 20_000)))
+
+
 class _Traces:
     """The writer's side of the trace stage: what was asked, written, lost."""
 
-    def __init__(self, sink, config: dict[str, Any], frames: queue.SimpleQueue) -> None:
-        from vinjector.log.trace_stage import TraceStage
-
+    def __init__(self, sink, stage) -> None:
         self.sink = sink
         self.counts = {"requested": 0, "written": 0, "not_recomputed": 0, "skipped": 0,
                        "missing": 0}
         self._next_id = 0
         self._params_sent: dict[int, Any] = {}
-        self.stage = TraceStage(
-            {"nice": config.get("trace_nice", 0), "idle_priority": config.get("idle_priority"),
-             "trace_samples": config.get("trace_samples")},
-            lambda results: frames.put((TRACES, results)),
-            max_backlog=int(config.get("trace_backlog", 20_000)))
+        self.stage = stage
         sink.trace_stage = self.submit
 
     def submit(self, injector: int, log_time: int, start_time_ns: int, shot: dict[str, Any],
@@ -143,11 +148,6 @@ def _main() -> int:
             print(f"vinjector log writer: cannot report to the recorder: {exc!r}",
                   file=sys.stderr)
 
-    # The physics before any thread starts: the reader thread unpickles shot results
-    # (vinjector.physics.result) while the writer may import vinjector.physics; two threads
-    # importing one package's modules at once can see it half initialised (ImportError).
-    import vinjector.physics  # noqa: F401
-
     config = read_frame(stdin)
     if config is None:
         return 1
@@ -157,6 +157,16 @@ def _main() -> int:
             os.nice(nice)
         except OSError:
             pass
+    frames: queue.SimpleQueue = queue.SimpleQueue()
+    # The trace stage first (at our niceness, which it inherits): its start-up (the
+    # physics, compiled) then runs beside ours instead of after it. Its threads unpickle
+    # nothing of ours, so they may run while we import.
+    stage = _start_trace_stage(config, frames) if config.get("traces") else None
+    # The physics before our reader thread starts: it unpickles shot results
+    # (vinjector.physics.result) while the writer may import vinjector.physics; two threads
+    # importing one package's modules at once can see it half initialised (ImportError).
+    import vinjector.physics  # noqa: F401
+
     try:
         from vinjector.log.sink import FlushTimer, McapSink
 
@@ -172,9 +182,10 @@ def _main() -> int:
             raise OSError(sink.first_error)
     except Exception as exc:  # noqa: BLE001 - reported to the recorder
         say(f"error {type(exc).__name__}: {exc}")
+        if stage is not None:
+            stage.kill()
         return 1
-    frames: queue.SimpleQueue = queue.SimpleQueue()
-    traces = _Traces(sink, config, frames) if config.get("traces") else None
+    traces = _Traces(sink, stage) if stage is not None else None
     # The trace encoder is compiled (numba); loading it takes ~1 s, longer on a busy
     # machine. Loaded at the first trace, it would hold everything behind that trace off
     # the disk for that long, so it is loaded before the recorder is told we are ready.
