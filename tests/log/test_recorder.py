@@ -203,3 +203,20 @@ def test_every_schema_is_readable_by_foxglove():
     assert foxglove_schema_errors({"type": "object"})
     assert foxglove_schema_errors({"type": "object", "properties": {"o": {"type": "object"}}})
     assert foxglove_schema_errors({"type": "object", "properties": {"a": {"type": "array", "items": {}}}})
+
+
+@pytest.mark.parametrize("writer", ["thread", "process"])
+def test_stats_count_the_traces_shots_bring_with_them(tmp_path, writer):
+    """/log/stats `written` counts every trace in the file, a shot's own ones too (it
+    counted only those the writer recomputed)."""
+    path = tmp_path / "t.mcap"
+    rec = McapRecorder(path, writer=writer)
+    now = time.time_ns()
+    for n in range(3):
+        rec.shot(1, now + n, FakeResult(trace=fake_trace(50, seed=n)))
+    rec.shot(1, now + 3, FakeResult())   # no trace
+    assert rec.close() is None
+    log = LogFile(path)
+    written = [m.data for m in log.messages("/log/stats")][-1]["written"]
+    assert written == {"shot": 4, "trace": 3}
+    assert len(list(log.messages("/injector/1/trace"))) == 3

@@ -401,7 +401,9 @@ class McapRecorder(Recorder):
         written = Counter(self._child_result.get("written", self._written))
         missing = {k: n - written.get(k, 0) for k, n in offered.items() if n > written.get(k, 0)}
         traces = self._child_result.get("traces") or {}
-        lost_traces = traces.get("requested", 0) - written.get("trace", 0)
+        # recomputed traces asked for against those written (a shot's own trace is in the
+        # file's "trace" count too)
+        lost_traces = traces.get("requested", 0) - traces.get("written", written.get("trace", 0))
         if lost_traces > 0:
             missing["trace"] = lost_traces
         if not missing:

@@ -418,6 +418,7 @@ class McapSink:
                                                self.trace_samples):
             schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
             self.add_raw(S.injector_topic(injector, kind), schema, t, payload)
+        self._pending["trace"] += 1   # counted as the recomputed ones are
 
 
 class FlushTimer:
