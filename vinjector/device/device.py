@@ -364,9 +364,10 @@ class Device:
         self.timing = timing
         self.injector_count = int(injectors)
         self.injector = injector_name(injector)
+        # the name as given: a parameter file's own preset = "NAME" is for no name given
         self.parameters = injector_parameters(self.injector_count, params, tolerance, seed,
-                                              self.injector)
-        self.parameter_origins = injector_origins(self.injector_count, params, self.injector)
+                                              injector)
+        self.parameter_origins = injector_origins(self.injector_count, params, injector)
         self.tolerance = float(tolerance)
         self.seed = int(seed)
         self.solver = solver
