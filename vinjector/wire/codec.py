@@ -17,7 +17,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import cantools
 
@@ -182,6 +182,26 @@ def _fmt(value: float, unit: str) -> str:
     return f"{text} {unit}" if unit else text
 
 
+class RawScale(NamedTuple):
+    """A signal's raw integer for a physical value given in another unit (the device's
+    result values, seconds in, microseconds on the wire): ``per`` raw steps per unit of the
+    value, values clamped to ``low..top``, None sent as ``missing`` (``SignalSpec.raw_scale``
+    builds one from the DBC)."""
+
+    per: float
+    top: int
+    missing: int
+    low: int = 0
+    offset_raw: float = 0.0
+
+    def raw(self, value: float | None) -> int:
+        """The clamped raw integer of ``value`` (None: ``missing``)."""
+        if value is None:
+            return self.missing
+        per, top, _missing, low, offset_raw = self
+        return max(low, min(top, int(round(value * per - offset_raw))))
+
+
 @dataclass
 class SignalSpec:
     name: str
@@ -212,6 +232,23 @@ class SignalSpec:
         if self.integer:
             return int(raw * self.factor + self.offset)
         return round(raw * self.factor + self.offset, 10)
+
+    def raw_scale(self, per_unit: float = 1.0, missing: str | None = None) -> RawScale:
+        """How a value in a unit ``per_unit`` times the DBC's (1e6 for seconds on a signal
+        in us) becomes this signal's raw integer: rounded, clamped to the signal's range and,
+        when the choice ``missing`` exists (``"NOT_INJECTED"``), kept below it, with None
+        sent as that choice (without it, None is the top of the range)."""
+        if not math.isfinite(per_unit) or per_unit <= 0:
+            raise ValueError(f"per_unit = {per_unit!r} for signal {self.name} is not a "
+                             "positive finite number")
+        special = self.raw_by_name.get(missing) if missing is not None else None
+        if special is None:
+            top = none_raw = self.raw_max
+        else:
+            top = self.raw_max if special > self.raw_max else special - 1
+            none_raw = special
+        return RawScale(per_unit / self.factor, top, none_raw, self.raw_min,
+                        self.offset / self.factor)
 
     def allowed_text(self) -> str:
         if self.enumerated:
