@@ -7,6 +7,13 @@ per cylinder, answers every command exactly once with ``VINJ_InjectionResult`` +
 (+ ``VINJ_Status3``) every 100 ms. See ``docs/device.md`` and the DBC's comments for the
 contract.
 
+This module is the ``Device`` class: its threads, queues, locks and lifecycle, and the
+wiring between the device's rules, which are plain units tested frame by frame without
+threads or a bus: ``admission`` (accept or reject a command), ``inputs`` (the engine state
+and fault control frames), ``own_ids`` (its echo, a second device), ``answers`` (the result
+and status frames' bytes and records), ``service`` (calls scheduled on the clock, virtual
+time's modelled server) and ``simulation`` (the injectors).
+
 Threads: a receiver, a simulation worker per ``workers`` and a timer (the cyclic status,
 and in ``realtime`` timing the results at their due time).
 
@@ -43,7 +50,6 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -51,8 +57,6 @@ import can
 from vinjector.bus import (
     ERROR,
     EXTENDED,
-    FD,
-    REMOTE,
     FrameIO,
     bus_config,
     message_of,
@@ -60,26 +64,23 @@ from vinjector.bus import (
     supports_kernel_filters,
 )
 from vinjector.clock import WallScheduler
-from vinjector.device.admission import (
-    CommandAdmission,
-    check_counter,
-    check_frame,
-    queue_problem,
-)
+from vinjector.device.admission import CommandAdmission, queue_problem
+from vinjector.device.answers import DeviceStats, ResultFrames, status_record, status_signals
 from vinjector.device.injectors import (
     fault_is_reported,
-    injector_fault,
     injector_name,
     injector_origins,
     injector_parameters,
 )
-from vinjector.device.simulation import BACKENDS, full_result, make_backends
-from vinjector.device.recorder import Recorder
+from vinjector.device.inputs import EngineState, EngineStateReader, FaultControlReader
+from vinjector.device.own_ids import EchoWindow, SecondDeviceWatch
+from vinjector.device.recorder import Recorder, SafeRecorder
 from vinjector.device.records import CommandRecord, parameters_metadata
+from vinjector.device.service import SERVICE_TIME_S, PendingCalls, VirtualService
+from vinjector.device.simulation import BACKENDS, full_result, make_backends
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
-    REQUIRED_SIGNALS,
     ENGINE_STATE,
     FAULT_CONTROL,
     INJECTION_CMD,
@@ -94,18 +95,11 @@ from vinjector.wire import (
     DeviceState,
     FaultType,
     Status,
-    TimingMode,
-    WireError,
 )
 
 log = logging.getLogger("vinjector.device")
 
 TIMINGS = ("realtime", "immediate")
-# Simulated time one command occupies the device in virtual time (its receive, simulation
-# and answer): what benchmarks/bench_device.py measured as the device's CPU per command on
-# the passenger-car preset (see the README). Simulation costs no virtual time, so this is
-# what makes a flood overload the device the same way on every run.
-SERVICE_TIME_S = 400e-6
 STATUS_PERIOD_S = 0.100
 # A frame timestamp further than this from the device's clock is taken as being on another
 # time base (hardware clocks, replays): the device's reception time is used instead.
@@ -114,53 +108,8 @@ SEND_RETRIES = 20
 REST_AFTER_S = 0.5
 # Frames the receiver reads before it looks at its queue again.
 RX_BATCH = 64
-# How long DeviceState stays SECOND_DEVICE after the last frame of another device.
-SECOND_DEVICE_HOLD_S = 2.0
-# Frames sent whose echo (udp_multicast hands every sender its own datagrams back) is
-# still expected; older ones are forgotten.
-ECHO_WINDOW = 8192
 # Receive errors and losses are logged at most this often (with the count since).
 REPORT_EVERY_S = 1.0
-
-
-@dataclass
-class DeviceStats:
-    """Counters since start (the content of ``VINJ_Status``/``VINJ_Status2``, unsaturated)."""
-
-    commands_received: int = 0
-    shots_simulated: int = 0
-    commands_rejected: int = 0
-    overruns: int = 0
-    frames_ignored: int = 0
-    results_sent: int = 0
-    worst_latency_s: float = 0.0
-    rejected_by_status: dict[str, int] = field(default_factory=dict)
-    ignored_by_reason: dict[str, int] = field(default_factory=dict)
-    send_errors: int = 0
-    frames_lost: int = 0
-    """Frames the device knows it lost: ``frames_dropped`` + ``frames_unprocessed``."""
-    frames_dropped: int = 0
-    """Frames the interface reports it dropped (socket receive queue full)."""
-    frames_unprocessed: int = 0
-    """Frames read but not acted upon (an internal error)."""
-    rx_errors: int = 0
-    """Undecodable datagrams/frames, failed reads and error frames."""
-    rx_errors_by_kind: dict[str, int] = field(default_factory=dict)
-    foreign_frames: int = 0
-    """Frames on the device's own IDs that it did not send (a second device)."""
-    second_device: bool = False
-    """Whether a second device was seen since start."""
-    worst_queue_wait_s: float = 0.0
-    """Longest time from reception to the start of simulation of a command."""
-
-
-@dataclass
-class EngineState:
-    rail_pressure_pa: float
-    engine_speed_rpm: float
-    fuel_temperature_c: float | None
-    supply_voltage_v: float | None
-    time_s: float
 
 
 class _Job:
@@ -202,38 +151,6 @@ def _name_os_thread(name: str) -> None:
         libc.prctl(15, name.encode()[:15], 0, 0, 0)      # PR_SET_NAME
     except (OSError, AttributeError):
         pass
-
-
-class _SafeRecorder:
-    """Calls a recorder and logs (once per method) instead of raising: a broken log must
-    not cost a command its answer."""
-
-    def __init__(self, recorder: Recorder) -> None:
-        self.wrapped = recorder
-        self._failed: set[str] = set()
-
-    def __getattr__(self, name: str):
-        method = getattr(self.wrapped, name, None)
-        if method is None:
-            # A recorder written before a record kind existed (``event``) records nothing.
-            def ignore(*args: Any, **kwargs: Any) -> None:
-                return None
-
-            setattr(self, name, ignore)
-            return ignore
-        if not callable(method):
-            return method
-
-        def call(*args: Any, **kwargs: Any) -> None:
-            try:
-                method(*args, **kwargs)
-            except Exception:  # noqa: BLE001
-                if name not in self._failed:
-                    self._failed.add(name)
-                    log.exception("recorder.%s failed (further failures not logged)", name)
-
-        setattr(self, name, call)
-        return call
 
 
 class Device:
@@ -309,8 +226,8 @@ class Device:
     ``parameter_origins`` per injector ``{"preset", "params_file"}``; ``second_device`` is a
     ``threading.Event`` set when a frame on one of the device's own IDs came in that it
     did not send (another device answers on this bus: a warning is logged, DeviceState is
-    SECOND_DEVICE for ``SECOND_DEVICE_HOLD_S`` after the last such frame, a status pair and
-    ``recorder.event`` record it).
+    SECOND_DEVICE for ``own_ids.SECOND_DEVICE_HOLD_S`` after the last such frame, a status
+    pair and ``recorder.event`` record it).
 
     Record formats handed to the recorder (JSON-able dicts declared in
     ``vinjector.device.records``; ``time_ns`` is wall-clock ns):
@@ -353,9 +270,9 @@ class Device:
             raise ValueError(f"queue_wait_s = {queue_wait_s} is outside 0.001..60 s")
         if not 0.001 <= status_period_s <= 10.0:
             raise ValueError(f"status_period_s = {status_period_s} is outside 0.001..10 s")
-        if not 0.0 <= service_time_s <= 1.0:
-            raise ValueError(f"service_time_s = {service_time_s} is outside 0..1 s")
-        self.service_time_s = float(service_time_s)
+        # Virtual time: when each worker's (modelled) server is free.
+        self._service = VirtualService(workers, service_time_s)
+        self.service_time_s = self._service.service_time_s
         bus, clock, opened = bus_on_clock(bus, interface, channel, clock)
         self.clock = clock
         self.virtual = clock.virtual
@@ -371,7 +288,7 @@ class Device:
         self.seed = int(seed)
         self.solver = solver
         self.recorder = recorder if recorder is not None else Recorder()
-        self._rec = _SafeRecorder(self.recorder)
+        self._rec = SafeRecorder(self.recorder)
         self._recording = type(self.recorder) is not Recorder   # the base records nothing
         if trace_interval_s is None and not getattr(self.recorder, "computes_traces", False):
             # (a recorder that computes traces itself, from each shot's exact inputs, gets
@@ -405,39 +322,23 @@ class Device:
         self._faults: list[Any] = [None] * self.injector_count
         self._fault_types: list[FaultType] = [FaultType.NONE] * self.injector_count
 
-        self._result_scales()
         spec = self.codec.spec
         self._id_cmd = spec(INJECTION_CMD).frame_id
         self._id_engine = spec(ENGINE_STATE).frame_id
         self._id_fault = spec(FAULT_CONTROL).frame_id
-        # ECU_EngineState every 10 ms, mostly the same values: the raw values read without
-        # a dict, the engine state made anew only when they change
-        self._engine_signals = REQUIRED_SIGNALS[ENGINE_STATE]
-        self._engine_unpack = spec(ENGINE_STATE).checked_unpacker(self._engine_signals)
-        self._engine_raws: tuple[int, ...] | None = None
         self._rx_channel: Any = None
-        self._engine_physical: tuple[float, float, float | None, float | None] = (
-            0.0, 0.0, None, None)
         self._status3 = STATUS3 in self.codec.specs
         self._tx_ids = frozenset(self.codec.specs[n].frame_id for n in DEVICE_TX_MESSAGES
                                  if n in self.codec.specs)
-        self._id_result = spec(RESULT).frame_id
-        self._id_result2 = spec(RESULT2).frame_id
         # The hot path: commands checked and decoded without a dict (admission.py),
-        # results packed straight into bytes.
+        # results packed straight into bytes (answers.py).
         self._pulse_names = dict(spec(INJECTION_CMD).signals["PulseType"].choices)
-        self._result_pulse_names = dict(spec(RESULT).signals["PulseType"].choices)
-        self._pack_result = spec(RESULT).packer(
-            ("Cylinder", "PulseType", "CmdCounter", "Status", "Quantity", "HydraulicDelay"))
-        self._pack_result2 = spec(RESULT2).packer(
-            ("Cylinder", "PulseType", "CmdCounter", "Status", "InjectionDuration"))
+        self._results = ResultFrames(self.codec)
         self._io: FrameIO | None = None
         self._echoes = False
-        self._echo_pending: dict[tuple[int, bytes], int] = {}
-        self._echo_order: collections.deque[tuple[int, bytes]] = collections.deque()
+        self._echo = EchoWindow()
         self.second_device = threading.Event()
-        self._foreign = 0
-        self._foreign_last: float | None = None
+        self._second = SecondDeviceWatch(self.codec)
         self._unprocessed = 0
         self._error_frames = 0
         self._reported = {"rx_errors": 0, "frames_lost": 0}
@@ -447,6 +348,9 @@ class Device:
         self._admission = CommandAdmission(self.codec, self.injector_count,
                                            self.rail_pressure_range_pa,
                                            self._checkers[self._id_cmd])
+        self._engine_reader = EngineStateReader(self.codec, self._checkers[self._id_engine])
+        self._fault_reader = FaultControlReader(self.codec, self.injector_count,
+                                                self._checkers[self._id_fault])
         self._tx_counters = {n: AliveCounter() for n in DEVICE_TX_MESSAGES}
         self._send_lock = threading.Lock()
         self._stats_lock = threading.Lock()
@@ -480,10 +384,9 @@ class Device:
         self._reset_pending: set[int] = set()
         self._last_rx_s = 0.0
         self._last_start: list[float | None] = [None] * self.injector_count
-        # Virtual time: when each worker's (modelled) server is free, the scheduled
-        # completions and answers (run at once when stopping), results in flight.
-        self._free_at_ns = [0] * self.workers     # on the clock, in integer ns: exact bounds
-        self._timers: dict[int, Any] = {}
+        # The scheduled answers and virtual-time completions (run at once when stopping; made
+        # at start, on the scheduler and the time base started then), results in flight.
+        self._pending: PendingCalls | None = None
         self._in_flight = 0
         self._status_timer = None
         self._scheduler: Any = None        # the virtual clock, or a WallScheduler
@@ -500,11 +403,11 @@ class Device:
     @property
     def state(self) -> DeviceState:
         """The DeviceState as VINJ_Status sends it (SECOND_DEVICE while another device
-        was heard within ``SECOND_DEVICE_HOLD_S``, unless stopping)."""
+        was heard within ``own_ids.SECOND_DEVICE_HOLD_S``, unless stopping)."""
         state = self._state
-        last = self._foreign_last
-        if (last is not None and state != DeviceState.STOPPING
-                and self.now_s() - last <= SECOND_DEVICE_HOLD_S):
+        second = self._second
+        if (second.last_s is not None and state != DeviceState.STOPPING
+                and second.active(self.now_s())):
             return DeviceState.SECOND_DEVICE
         return state
 
@@ -571,6 +474,7 @@ class Device:
                              daemon=True) for w in range(self.workers)]
         self._scheduler = WallScheduler("vinjector-timer",
                                         on_start=lambda: _name_os_thread("vinjector-timer"))
+        self._pending = PendingCalls(self._scheduler, self._t0_perf)
         self._threads = [self._rx_thread, *self._worker_threads, self._scheduler._thread]
         self._status_timer = self._scheduler.call_every(
             self.status_period_s, self._status_cycle, start_s=self._clock_now())
@@ -642,7 +546,7 @@ class Device:
         # The timer thread ends; the results still pending go out at once, in their order,
         # then a last status.
         self._scheduler.stop(timeout)
-        self._flush_scheduled()
+        self._pending.flush()
         self._status_cycle()
         if self._io is not None:
             self._io.close()
@@ -717,7 +621,7 @@ class Device:
         st.frames_dropped = io.dropped if io is not None else 0
         st.frames_unprocessed = self._unprocessed
         st.frames_lost = st.frames_dropped + st.frames_unprocessed
-        st.foreign_frames = self._foreign
+        st.foreign_frames = self._second.count
         st.second_device = self.second_device.is_set()
         return st
 
@@ -744,18 +648,7 @@ class Device:
         if self._echoes:
             # udp_multicast hands us our own datagrams back: remember what we sent, so an
             # echo is told from a second device's frame.
-            key = (frame_id, data)
-            pending = self._echo_pending
-            pending[key] = pending.get(key, 0) + 1
-            order = self._echo_order
-            order.append(key)
-            if len(order) > ECHO_WINDOW:
-                old = order.popleft()
-                left = pending.get(old, 0) - 1
-                if left > 0:
-                    pending[old] = left
-                else:
-                    pending.pop(old, None)
+            self._echo.sent(frame_id, data)
         io = self._io
         msg = None
         sent = False
@@ -785,46 +678,17 @@ class Device:
         self._send_frame(name, self.codec.encode(name, signals,
                                                  self._tx_counters[name].next()))
 
-    def _result_scales(self) -> None:
-        """Raw encoding of the result values from the DBC (factor, largest raw value, the
-        NOT_INJECTED raw value)."""
-        def scale(message: str, signal: str, per_si: float) -> tuple[float, int, int]:
-            spec = self.codec.spec(message).signals[signal]
-            special = spec.raw_by_name.get("NOT_INJECTED")
-            if special is None:
-                return per_si / spec.factor, spec.raw_max, spec.raw_max
-            top = spec.raw_max if special > spec.raw_max else special - 1
-            return per_si / spec.factor, top, special
-
-        self._scale_q = scale(RESULT, "Quantity", 1.0)                 # mg
-        self._scale_hd = scale(RESULT, "HydraulicDelay", 1e6)          # s -> us
-        self._scale_dur = scale(RESULT2, "InjectionDuration", 1e6)
-
-    @staticmethod
-    def _raw(value: float | None, scale: tuple[float, int, int]) -> int:
-        per, top, missing = scale
-        if value is None:
-            return missing
-        return max(0, min(top, int(round(value * per))))
-
     def _answer(self, cylinder: int, pulse_raw: int, cmd_counter: int, status: Status,
                 rx_time_s: float, intended_wait_s: float = 0.0, shot: Any = None,
                 reason: str = "") -> None:
         """Send the result pair for one command (exactly once per command)."""
-        if shot is not None:
-            quantity_raw = self._raw(shot.quantity_mg, self._scale_q)
-            hd = self._raw(shot.hydraulic_delay_s, self._scale_hd)
-            duration = self._raw(shot.injection_duration_s, self._scale_dur)
-        else:
-            quantity_raw = 0
-            hd, duration = self._scale_hd[2], self._scale_dur[2]
-        cyl, pulse, echo, code = cylinder & 0xF, pulse_raw & 0xF, cmd_counter & 0xF, int(status)
         counters = self._tx_counters
         with self._send_lock:
-            self._send_frame(RESULT, self._pack_result(
-                counters[RESULT].next(), cyl, pulse, echo, code, quantity_raw, hd))
-            self._send_frame(RESULT2, self._pack_result2(
-                counters[RESULT2].next(), cyl, pulse, echo, code, duration))
+            result, result2 = self._results.pack(
+                counters[RESULT].next(), counters[RESULT2].next(), cylinder, pulse_raw,
+                cmd_counter, status, shot)
+            self._send_frame(RESULT, result)
+            self._send_frame(RESULT2, result2)
             sent = self.now_s()
         latency = sent - rx_time_s - intended_wait_s
         with self._stats_lock:
@@ -832,50 +696,30 @@ class Device:
             st.results_sent += 1
             if latency > st.worst_latency_s:
                 st.worst_latency_s = latency
-            if code != Status.OK and code != Status.INJECTOR_FAULT:
+            if status != Status.OK and status != Status.INJECTOR_FAULT:
                 st.commands_rejected += 1
                 name = status.name
                 st.rejected_by_status[name] = st.rejected_by_status.get(name, 0) + 1
-                if code == Status.OVERLOAD:
+                if status == Status.OVERLOAD:
                     st.overruns += 1
         if not self._recording:
             return
-        quantity = round(quantity_raw / self._scale_q[0], 6)
-        pulse_name = self._result_pulse_names.get(pulse_raw, pulse_raw)
-        self._rec.result({
-            "time_ns": self.wall_ns(sent),
-            "rx_time_ns": self.wall_ns(rx_time_s),
-            "cylinder": cylinder, "pulse_type": pulse_name, "cmd_counter": cmd_counter,
-            "status": status.name, "quantity_mg": quantity,
-            "hydraulic_delay_us": None if hd == self._scale_hd[2] else hd / self._scale_hd[0] * 1e6,
-            "injection_duration_us": (None if duration == self._scale_dur[2]
-                                      else duration / self._scale_dur[0] * 1e6),
-            "latency_us": max(0.0, latency) * 1e6, "reason": reason,
-            "shot": shot.to_dict() if shot is not None else None,
-        })
+        self._rec.result(self._results.record(
+            cylinder, pulse_raw, cmd_counter, status, shot, reason, self.wall_ns(sent),
+            self.wall_ns(rx_time_s), latency))
 
     def _send_status(self) -> None:
-        sat = lambda v, bits: min(int(v), (1 << bits) - 1)  # noqa: E731
         st = self.stats()
         state = self.state
-        s1 = {"DeviceState": int(state), "ShotsSimulated": sat(st.shots_simulated, 24),
-              "CommandsRejected": sat(st.commands_rejected, 24)}
-        s2 = {"TimingMode": int(TimingMode.REALTIME if self.timing == "realtime"
-                                else TimingMode.IMMEDIATE),
-              "Overruns": sat(st.overruns, 16),
-              "WorstLatency": sat(round(max(0.0, st.worst_latency_s) * 1e6), 16),
-              "FramesIgnored": sat(st.frames_ignored, 16)}
-        s3 = {"FramesLost": sat(st.frames_lost, 24), "RxErrors": sat(st.rx_errors, 16),
-              "ForeignFrames": sat(st.foreign_frames, 8)}
+        signals = status_signals(st, state, self.timing)
+        s1, s2, s3 = signals
         with self._send_lock:
             self._send(STATUS, s1)
             self._send(STATUS2, s2)
             if self._status3:
                 self._send(STATUS3, s3)
             sent = self.now_s()
-        self._rec.status({"time_ns": self.wall_ns(sent),
-                          **s1, "DeviceState": state.name,
-                          **s2, "TimingMode": self.timing.upper(), **s3})
+        self._rec.status(status_record(self.wall_ns(sent), signals, state, self.timing))
 
     def _report_health(self) -> None:
         """Log receive errors and losses (at most once per ``REPORT_EVERY_S``, with the
@@ -998,97 +842,49 @@ class Device:
     def _on_own_id(self, fid: int, data: bytes, now: float) -> None:
         """A frame on one of our own IDs: our echo (udp_multicast), or a second device."""
         if self._echoes:
-            key = (fid, data)
             with self._send_lock:
-                left = self._echo_pending.get(key, 0)
-                if left:
-                    if left > 1:
-                        self._echo_pending[key] = left - 1
-                    else:
-                        del self._echo_pending[key]
+                if self._echo.take(fid, data):
                     return
-        self._foreign += 1
-        last, self._foreign_last = self._foreign_last, now
-        if last is not None and now - last <= SECOND_DEVICE_HOLD_S:
+        second = self._second
+        text = second.heard(fid, data, now)
+        if text is None:
             return
-        name = self.codec.by_id[fid].name
-        text = (f"a second device is on the bus: a {name} frame (ID {fid:#x}, data "
-                f"{data.hex()}) that this device did not send; ECUs get two answers per "
-                "command")
         log.warning("%s", text)
         self.second_device.set()
         self._rec.event({"time_ns": self.wall_ns(now), "kind": "second_device", "text": text,
-                         "frame_id": fid, "data": data.hex(), "count": self._foreign})
+                         "frame_id": fid, "data": data.hex(), "count": second.count})
         try:
             self._send_status()      # DeviceState SECOND_DEVICE on the bus and in the log now
         except Exception:  # noqa: BLE001
             log.exception("cannot send status")
 
     def _on_engine_state(self, frame: tuple, now: float) -> None:
-        checker = self._checkers[self._id_engine]
-        raws = None if frame[2] & (REMOTE | FD) else self._engine_unpack(frame[1])
-        if raws is not None:        # length, CRC and values fine: the counter is left
-            problem = check_counter(checker, ENGINE_STATE, raws[-1])
-        else:                       # something is wrong: the codec's checks say what
-            problem = check_frame(self.codec, checker, frame, ENGINE_STATE)
-            if problem is None:
-                try:
-                    self.codec.decode(ENGINE_STATE, frame[1], check_crc=False)
-                    problem = (Status.OUT_OF_RANGE, "ECU_EngineState: a value out of range")
-                except WireError as exc:
-                    problem = (exc.status, str(exc))
+        reader = self._engine_reader
+        problem = reader.read(frame, now)
         if problem is not None:
             self._ignore(f"ECU_EngineState {problem[0].name}")
             log.debug("ECU_EngineState discarded: %s", problem[1])
             return
-        raws = raws[:-1]            # the counter last
-        if raws != self._engine_raws:
-            sigs = self.codec.spec(ENGINE_STATE).signals
-            rail, speed, fuel, volts = (sigs[n].to_physical(v)
-                                        for n, v in zip(self._engine_signals, raws))
-            self._engine_physical = (
-                float(rail) * 1e5, float(speed),
-                None if isinstance(fuel, str) else float(fuel),
-                None if isinstance(volts, str) else float(volts))
-            self._engine_raws = raws
-        rail_pa, speed_rpm, fuel_c, volts_v = self._engine_physical
-        self._engine = EngineState(rail_pressure_pa=rail_pa, engine_speed_rpm=speed_rpm,
-                                   fuel_temperature_c=fuel_c, supply_voltage_v=volts_v,
-                                   time_s=now)
+        self._engine = reader.state
         if self._state == DeviceState.NO_ENGINE_STATE:
             self._state = DeviceState.READY
 
     def _on_fault_control(self, frame: tuple) -> None:
-        problem = check_frame(self.codec, self._checkers[self._id_fault], frame, FAULT_CONTROL)
-        if problem is None:
-            try:
-                values = self.codec.decode(FAULT_CONTROL, frame[1], check_crc=False)
-                cylinder = values["Cylinder"]
-                if cylinder != "ALL" and cylinder > self.injector_count:
-                    raise WireError(Status.OUT_OF_RANGE,
-                                    f"TEST_FaultControl.Cylinder = {cylinder} is outside the "
-                                    f"allowed range 0..{self.injector_count} (0 = ALL)")
-                coil = values["CoilTemperature"]
-                kind = FaultType[values["FaultType"]]
-                fault = injector_fault(kind, float(values["FlowLoss"]),
-                                       None if isinstance(coil, str) else float(coil))
-            except (WireError, ValueError) as exc:
-                status = getattr(exc, "status", Status.OUT_OF_RANGE)
-                problem = (status, str(exc))
+        problem, change = self._fault_reader.read(frame)
         if problem is not None:
             self._ignore(f"TEST_FaultControl {problem[0].name}")
             log.debug("TEST_FaultControl discarded: %s", problem[1])
             return
-        targets = range(self.injector_count) if cylinder == "ALL" else [cylinder - 1]
+        fault, kind = change.fault, change.kind
         with self._queue_lock:
-            for index in targets:
+            for index in change.targets:
                 if self._faults[index] != fault:
                     # A changed fault is a bench intervention: the injector starts from rest
                     # (a needle that was stuck open does not keep flowing once cleared).
                     self._reset_pending.add(index)
                 self._faults[index] = fault
                 self._fault_types[index] = kind
-        log.info("fault on cylinder %s: %s", cylinder, fault)
+        log.info("fault on cylinder %s: %s", change.cylinder, fault)
 
     def _on_command(self, frame: tuple, rx_time: float) -> None:
         with self._stats_lock:
@@ -1127,7 +923,7 @@ class Device:
                     # rest wait; each takes service_time_s.
                     waiting = max(0, len(queue) - 1)
                     now_ns = self.clock.now_ns()
-                    wait_s = max(0, self._free_at_ns[w] - now_ns) / 1e9
+                    wait_s = self._service.wait_s(w, now_ns)
                     in_flight = self._in_flight
                 else:
                     waiting = len(queue)
@@ -1141,10 +937,9 @@ class Device:
                 if problem is None:
                     queue.append(job)
                     if virtual:
-                        done_ns = (max(now_ns, self._free_at_ns[w])
-                                   + round(self.service_time_s * 1e9))
-                        self._free_at_ns[w] = done_ns
-                        self._schedule(done_ns / 1e9 - self._t0_perf, self._complete_virtual, w)
+                        done_ns = self._service.book(w, now_ns)
+                        self._pending.schedule(done_ns / 1e9 - self._t0_perf,
+                                               self._complete_virtual, w)
                     elif not self._inline:
                         self._queue_cvs[w].notify()
                     if record is not None:
@@ -1285,37 +1080,9 @@ class Device:
         if self._stopped and self.virtual:
             self._answer_due(item)        # stopping in virtual time: everything now
         else:
-            self._schedule(job.rx_time_s + wait, self._answer_due, item)
+            self._pending.schedule(job.rx_time_s + wait, self._answer_due, item)
 
     # ---- scheduled: realtime results, the status cycle ------------------------------------
-    def _schedule(self, device_time_s: float, fn, *args) -> None:
-        """Call ``fn(*args)`` at device time ``device_time_s`` on the device's scheduler
-        (the virtual clock, or the wall clock's timer thread); kept until it ran, so that
-        stopping can run it at once. Runs at most once, whichever comes first."""
-        key = next(self._seq)
-        timers = self._timers
-
-        def run() -> None:
-            if timers.pop(key, None) is not None:
-                fn(*args)
-
-        timers[key] = (self._scheduler.call_at(self._t0_perf + device_time_s, run), fn, args)
-
-    def _flush_scheduled(self) -> None:
-        """Run what is scheduled now, in its order (stopping), including what that
-        schedules in turn."""
-        timers = self._timers
-        while timers:
-            # (sorted once per pass: a min() per timer made stopping quadratic, 15 s for
-            # 4000 pending)
-            for key in sorted(timers, key=lambda k: timers[k][0]):
-                entry = timers.pop(key, None)
-                if entry is None:
-                    continue
-                timer, fn, args = entry
-                timer.cancel()
-                fn(*args)
-
     def _answer_due(self, item: tuple) -> None:
         with self._stats_lock:
             self._in_flight -= 1
@@ -1337,6 +1104,7 @@ class Device:
         self._rx_channel = self.bus.channel       # for the log's messages of rx frames
         self.bus.set_frame_listener(self._handle)
         self._scheduler = self.clock
+        self._pending = PendingCalls(self.clock, self._t0_perf)
         self._status_timer = self.clock.call_every(self.status_period_s, self._status_cycle,
                                                    start_s=self.clock.now_s())
         log.info("device started: %s", self.describe())
@@ -1360,7 +1128,7 @@ class Device:
         if self._status_timer is not None:
             self._status_timer.cancel()
         # Queued commands simulated and pending results sent now, in their order.
-        self._flush_scheduled()
+        self._pending.flush()
         self._backends.close()
         self._status_cycle()
         clock.run_due()                       # ...and reach the other endpoints

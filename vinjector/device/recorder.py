@@ -5,11 +5,13 @@ no more than hand the data to a background writer. A record (a dict whose fields
 ``vinjector.device.records`` declares) handed in belongs to the recorder from then on: the
 caller makes a new one per event and does not change it after the call (``McapRecorder``
 does not copy it). Metadata values are text (``records.metadata_text``). `Recorder` itself records nothing: it
-is what the device uses when no log is asked for.
+is what the device uses when no log is asked for. ``SafeRecorder`` is how the device calls one:
+a recorder that fails is logged, never raised into the command's answer.
 """
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -62,3 +64,36 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class SafeRecorder:
+    """Calls a recorder and logs (once per method) instead of raising: a broken log must
+    not cost a command its answer."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.wrapped = recorder
+        self._failed: set[str] = set()
+
+    def __getattr__(self, name: str):
+        method = getattr(self.wrapped, name, None)
+        if method is None:
+            # A recorder written before a record kind existed (``event``) records nothing.
+            def ignore(*args: Any, **kwargs: Any) -> None:
+                return None
+
+            setattr(self, name, ignore)
+            return ignore
+        if not callable(method):
+            return method
+
+        def call(*args: Any, **kwargs: Any) -> None:
+            try:
+                method(*args, **kwargs)
+            except Exception:  # noqa: BLE001
+                if name not in self._failed:
+                    self._failed.add(name)
+                    logging.getLogger("vinjector.device").exception(
+                        "recorder.%s failed (further failures not logged)", name)
+
+        setattr(self, name, call)
+        return call
