@@ -261,6 +261,11 @@ class McapRecorder(Recorder):
             if not self._sink.flush():
                 self._sink.abandon()
                 raise OSError(f"cannot write {self.path}: {self._sink.first_error}")
+            # The compiled trace encoder now, not at the first trace, where loading it
+            # (1-2 s without the physics loaded) would hold everything after it off the disk.
+            from vinjector.log.trace_codec import warm_up
+
+            warm_up()
             target = self._run_thread
         self._thread = threading.Thread(target=target, name="vinjector-mcap-writer", daemon=True)
         self._thread.start()
