@@ -96,23 +96,64 @@ def interleaved(s, chunk: int = 40) -> tuple[float, float]:
     return engine, plain
 
 
+def engine_cluster(workers: int):
+    """The engine's own LocalCluster (its configuration); on a version without
+    ``local_cluster`` (the base of an A/B comparison), made as that version's engine did."""
+    try:
+        from vinjector.sweep.engine import local_cluster
+    except ImportError:
+        import dask
+        from distributed import LocalCluster
+
+        with dask.config.set({"distributed.worker.profile.enabled": False}), \
+                warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "Port .* is already in use")
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                dashboard_address=None, silence_logs=logging.ERROR)
+    return local_cluster(workers)
+
+
+def _loop_cpu(shots: int, queue) -> None:
+    from vinjector import simulate_shot
+
+    simulate_shot(1e-3, 800e5)
+    t = time.process_time()
+    for k in range(shots):
+        simulate_shot(0.5e-3 + (k % 11) * 0.25e-3, (500 + (k % 4) * 500) * 1e5)
+    queue.put(time.process_time() - t)
+
+
+def loops_at_once(shots: int) -> tuple[float, float]:
+    """CPU s per shot of a plain loop in one process alone, and in each of two processes at
+    once: what two workers cost each other on this machine's cores (caches, memory, a
+    virtual machine's shared physical cores) with nothing of Dask around them."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    out = []
+    for k in (1, 2):
+        q = ctx.Queue()
+        procs = [ctx.Process(target=_loop_cpu, args=(shots, q)) for _ in range(k)]
+        for p in procs:
+            p.start()
+        cpu = [q.get() for _ in procs]
+        for p in procs:
+            p.join()
+        out.append(statistics.mean(cpu) / shots)
+    return out[0], out[1]
+
+
 def worker_cpu(client) -> float:
     return sum(client.run(time.process_time).values())
 
 
 def cluster(workers: int):
-    import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from vinjector.sweep import run
     from vinjector.sweep.engine import warm_up
 
-    # as the engine's own LocalCluster: no statistical profiler
-    with dask.config.set({"distributed.worker.profile.enabled": False}), \
-            warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "Port .* is already in use")
-        c = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                         dashboard_address=None, silence_logs=logging.ERROR)
+    c = engine_cluster(workers)
     client = Client(c)
     warm_up(client)
     with tempfile.TemporaryDirectory() as tmp:
@@ -179,11 +220,12 @@ def main() -> int:
     s = study(args.injectors)
     print(f"study: {s.injectors} injectors x {s.operating_points} operating points = "
           f"{s.shots} shots; {os.cpu_count()} cores")
-    loops, runs = [], {1: [], 2: []}
+    loops, runs, pairs = [], {1: [], 2: []}, []
     # Alternate the three, so the other load on the machine hits each alike; one cluster
     # at a time, started (and warmed up) before its clock starts.
     for rep in range(args.repeats):
         loops.append(plain_loop(s))
+        pairs.append(loops_at_once(min(s.shots // 4, 5000)))
         for w in (1, 2):
             c, client = cluster(w)
             try:
@@ -213,6 +255,15 @@ def main() -> int:
     eff_cpu = one["worker_cpu_s"] / two["worker_cpu_s"]
     print(f"efficiency at 2 workers: {eff_wall * 100:.0f} % by wall clock, "
           f"{eff_cpu * 100:.0f} % by worker CPU per shot (target >= 85 %)")
+    alone, both = med(x[0] for x in pairs), med(x[1] for x in pairs)
+    print(f"  two plain loops at once (no Dask): {alone * 1e6:.0f} CPU-us/shot alone, "
+          f"{both * 1e6:.0f} each of two at once: {alone / both * 100:.0f} % (the "
+          f"machine's own ceiling of the CPU efficiency)")
+    print(f"  client process (scheduler, nannies, result fetching, Parquet writes): "
+          + ", ".join(f"{agg[w]['client_cpu_s'] / s.shots * 1e3 * 1e3:.0f} CPU-ms per "
+                      f"1,000 shots with {w} worker(s) "
+                      f"({agg[w]['client_cpu_s'] / agg[w]['with_summary_s']:.3f} core)"
+                      for w in (1, 2)))
     over_wall = one["wall_s"] / loop_wall - 1
     over_cpu = (one["worker_cpu_s"] + one["client_cpu_s"]) / loop_cpu - 1
     over_worker = one["worker_cpu_s"] / loop_cpu - 1

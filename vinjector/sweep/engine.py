@@ -9,7 +9,9 @@ whether a lost worker's batch ran twice. The client writes each finished batch o
 (``as_completed`` yields every future once, Dask re-runs a lost one).
 
 With no cluster given, a ``LocalCluster`` of worker processes (one thread each, the
-numba solver holds the GIL) starts on this machine's cores and stops with the study.
+numba solver holds the GIL) starts on this machine's cores and stops with the study, with
+Dask's housekeeping slowed down (``LOCAL_CLUSTER_CONFIG``): it shares the cores with the
+workers.
 """
 
 from __future__ import annotations
@@ -27,12 +29,29 @@ import numpy as np
 from vinjector.errors import UsageError
 from vinjector.sweep.study import Program, Scatter, Study
 
-# ~100-120 us per shot: 4000 shots are ~0.5 s of work against a few ms of scheduling.
-DEFAULT_BATCH_SHOTS = 4000
-# A study small enough to be split finer for load balance still keeps batches this large.
+# The largest task: ~100-120 us per shot, 10,000 shots are ~1 s of work against a few ms
+# of scheduling and one Parquet file per rail pressure written by the client (~1-3 ms each).
+DEFAULT_BATCH_SHOTS = 10_000
+# The smallest task, at the end of a study (the tasks shrink as the work left does).
 MIN_BATCH_SHOTS = 200
-TASKS_PER_WORKER = 4
+# Guided self-scheduling: each task takes 1/(GUIDED_FACTOR * workers) of the parameter sets
+# still to be handed out (within the two bounds), so the last tasks are small and the
+# workers finish together whatever their speed.
+GUIDED_FACTOR = 2
 SCHEDULER_TIMEOUT_S = 10
+
+# The local cluster's housekeeping, which runs in the client's process (scheduler, nannies)
+# and in every worker, on the cores the shots need. Dask's defaults (event-loop health tick
+# every 20 ms, system monitor with disk counters every 500 ms, the nannies' memory check every
+# 100 ms) cost ~0.14 core with 2 idle workers on the 2-core development machine; these
+# ~0.03. None of it is used here: no dashboard, and the workers' results are small.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,      # the statistical profiler: ~1 %/shot
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.disk": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 @dataclass(frozen=True)
@@ -233,32 +252,45 @@ def _us(seconds: float | None) -> float:
 
 
 def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> list[Batch]:
-    """Cut the study into batches of about ``batch_shots`` shots (at least
-    ``TASKS_PER_WORKER`` per worker when the study is small, for balance)."""
+    """Cut the study into batches, in the order they should run.
+
+    A study of many parameter sets: one task per range of parameter sets, at every rail
+    pressure (``group_tasks``), the ranges shrinking as the sets left do (guided
+    self-scheduling: ``1/(GUIDED_FACTOR * workers)`` of what is left, between
+    ``MIN_BATCH_SHOTS`` and ``batch_shots`` shots per task): few large tasks while there is
+    much to do, small ones at the end so no worker waits long for the last. A study of few
+    parameter sets with many operating points (a map): ranges of the programs, about
+    ``batch_shots`` shots each."""
     sets = study.parameter_sets
     per_set = sum(len(p.pulses) for p in study.programs)    # shots per set and rail
+    largest = batch_shots or DEFAULT_BATCH_SHOTS
     total = study.shots
-    target = batch_shots or min(DEFAULT_BATCH_SHOTS,
-                                max(MIN_BATCH_SHOTS,
-                                    total // max(1, TASKS_PER_WORKER * workers)))
     batches = []
-    for r in range(len(study.rails_pa)):
-        if per_set >= target:
-            # Few parameter sets with many operating points (a map): split the programs.
-            pulses = per_set / len(study.programs)
-            step = max(1, int(target // pulses))
+    n_rails = len(study.rails_pa)
+    workers = max(1, int(workers))
+    map_target = batch_shots or min(DEFAULT_BATCH_SHOTS,
+                                    max(MIN_BATCH_SHOTS, total // (4 * workers)))
+    if per_set >= map_target:
+        # Few parameter sets with many operating points (a map): split the programs.
+        pulses = per_set / len(study.programs)
+        step = max(1, int(map_target // pulses))
+        for r in range(n_rails):
             for i in range(sets):
                 for p0 in range(0, len(study.programs), step):
                     batches.append(Batch(r, i, i + 1, p0, min(p0 + step, len(study.programs))))
-        else:
-            # A task runs a range of parameter sets at every rail pressure (group_tasks), so
-            # that each set is built once: size the range for all of them.
-            step = max(1, target // (per_set * len(study.rails_pa)))
-            tasks = -(-sets // step)
-            tasks = -(-tasks // workers) * workers        # as many for every worker
-            step = max(1, -(-sets // tasks))
-            for i0 in range(0, sets, step):
-                batches.append(Batch(r, i0, min(i0 + step, sets), 0, len(study.programs)))
+        return batches
+    per_task_set = per_set * n_rails                    # a task's shots per parameter set
+    most = max(1, largest // per_task_set)
+    least = min(most, max(1, MIN_BATCH_SHOTS // per_task_set))
+    start = 0
+    while start < sets:
+        left = sets - start
+        n = min(left, max(least, min(most, -(-left // (GUIDED_FACTOR * workers)))))
+        if left - n < least:                             # no crumb of a task at the end
+            n = left
+        for r in range(n_rails):
+            batches.append(Batch(r, start, start + n, 0, len(study.programs)))
+        start += n
     return batches
 
 
@@ -284,7 +316,7 @@ def dask_client(client=None, workers: int | None = None, scheduler: str | None =
     if client is not None:
         yield client
         return
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if workers is not None and (isinstance(workers, bool) or int(workers) != workers
                                 or workers < 1):
@@ -296,24 +328,27 @@ def dask_client(client=None, workers: int | None = None, scheduler: str | None =
         finally:
             client.close()
         return
-    n = int(workers or os.cpu_count() or 1)
-    import dask
-
-    # The workers' statistical profiler samples every 10 ms: about 1 % of a shot's time,
-    # for a dashboard this cluster does not have.
-    import warnings
-
-    with dask.config.set({"distributed.worker.profile.enabled": False}), \
-            warnings.catch_warnings():
-        # The scheduler's HTTP server (health checks) takes another port if 8787 is taken.
-        warnings.filterwarnings("ignore", "Port .* is already in use")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+    cluster = local_cluster(int(workers or os.cpu_count() or 1))
     try:
         with Client(cluster) as client:
             yield client
     finally:
         cluster.close()
+
+
+def local_cluster(workers: int):
+    """A ``LocalCluster`` of ``workers`` processes, one thread each, with
+    ``LOCAL_CLUSTER_CONFIG`` (read by the scheduler, nannies and workers as they start)."""
+    import warnings
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), warnings.catch_warnings():
+        # The scheduler's HTTP server (health checks) takes another port if 8787 is taken.
+        warnings.filterwarnings("ignore", "Port .* is already in use")
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.ERROR)
 
 
 def connect(scheduler: str):
@@ -362,12 +397,15 @@ def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
     # be recomputed, a task's own arguments can.
     token = uuid.uuid4().hex[:12]
     futures = {}
-    for group in group_tasks(batches):
+    groups = group_tasks(batches)
+    for k, group in enumerate(groups):
         b = group[0]
         rows = None if units is None else units[b.set_start:b.set_stop]
         key = "-".join(g.key for g in group)
+        # in the planned order: the large tasks first, the small ones last
         f = client.submit(run_batches, plan, group, rows, keep_results,
-                          key=f"vinjector-sweep-{token}-{key}", pure=False)
+                          key=f"vinjector-sweep-{token}-{key}", pure=False,
+                          priority=len(groups) - k)
         futures[f.key] = (f, group)
     pulses = {k: len(p.pulses) for k, p in enumerate(study.programs)}
     shots = 0

@@ -79,6 +79,9 @@ class ParquetSink:
         (self.path / STUDY_FILE).write_text(json.dumps(study.to_dict(), indent=2))
         for rail in study.rails_pa:
             (self.path / partition_name(rail)).mkdir()
+        # Dictionary encoding only where values repeat as text (a pattern's name): on the
+        # numeric columns it made the files larger and cost ~1 ms of the client's CPU per file.
+        self.dictionary = [f.name for f in self.schema if f.type == "string"]
 
     def write(self, batch: Batch, columns: dict[str, Any]) -> None:
         import pyarrow as pa
@@ -89,7 +92,7 @@ class ParquetSink:
         folder = self.path / partition_name(self.study.rails_pa[batch.rail_index])
         final = folder / f"batch-{batch.set_start:09d}-{batch.program_start:05d}.parquet"
         aside = folder / f".{final.name}.tmp"    # hidden from readers until complete
-        pq.write_table(table, aside, compression="zstd")
+        pq.write_table(table, aside, compression="zstd", use_dictionary=self.dictionary)
         os.replace(aside, final)
 
 
