@@ -20,7 +20,9 @@ import pyarrow.dataset as ds
 import pytest
 
 from vinjector.sweep import make_study, run
-from vinjector.sweep.engine import Batch, Plan, run_batch
+from vinjector.sweep.engine import (DEFAULT_BATCH_SHOTS, MIN_BATCH_SHOTS, Batch, Plan,
+                                    dask_client, group_tasks, plan_batches, run_batch,
+                                    run_batches)
 
 BIN = Path(sys.executable).parent
 
@@ -79,6 +81,68 @@ def test_local_cluster_gives_the_same_rows(tmp_path, reference, workers):
     assert_bitwise_equal(rows(result.path), reference)
     files = list((tmp_path / "r.parquet").glob("rail_pressure_bar=*/*.parquet"))
     assert len(files) > 2 * len(STUDY.rails_pa)       # written batch by batch
+
+
+def _fleet(injectors: int):
+    return make_study(name="plan", injector="paper", injectors=injectors, seed=1,
+                      energizing_time_s="0.5ms:3ms:0.25ms",
+                      rail_pressure_pa=["500bar", "1000bar", "1500bar", "2000bar"],
+                      scatter={"nozzle_hole_diameter_m": {"distribution": "normal",
+                                                          "sigma": "1%"}})
+
+
+@pytest.mark.parametrize("injectors, workers", [(800, 1), (800, 2), (22_728, 2), (60, 2),
+                                                (5, 3), (3000, 7)])
+def test_tasks_cover_every_shot_once_and_shrink_towards_the_end(injectors, workers):
+    study = _fleet(injectors)
+    batches = plan_batches(study, workers)
+    seen = np.zeros((len(study.rails_pa), study.parameter_sets, len(study.programs)), int)
+    for b in batches:
+        seen[b.rail_index, b.set_start:b.set_stop, b.program_start:b.program_stop] += 1
+    assert np.all(seen == 1)
+    shots = [(g[0].set_stop - g[0].set_start) * 11 * len(g) for g in group_tasks(batches)]
+    assert all(len(g) == len(study.rails_pa) for g in group_tasks(batches))
+    assert max(shots) <= DEFAULT_BATCH_SHOTS
+    # large first, shrinking (the last may take in a remainder smaller than the smallest)
+    assert shots[:-1] == sorted(shots[:-1], reverse=True)
+    if study.shots > 20 * MIN_BATCH_SHOTS * workers:
+        # no worker's last task is longer than a tenth of its share of the work
+        assert max(shots[-workers:]) <= min(2 * MIN_BATCH_SHOTS, study.shots / workers / 10)
+    if study.shots > 4 * DEFAULT_BATCH_SHOTS * workers:
+        assert shots[0] > DEFAULT_BATCH_SHOTS / 2         # few large tasks, not many small
+
+
+def test_rows_do_not_depend_on_the_default_split(reference):
+    """The default plan's tasks (guided sizes), run in-process in reverse order, give the
+    reference's rows."""
+    plan = Plan.of(STUDY)
+    parts = []
+    for group in reversed(group_tasks(plan_batches(STUDY, workers=3, batch_shots=40))):
+        for batch, cols in zip(group, run_batches(plan, group)):
+            cols["rail_pressure_bar"] = np.full(len(cols["op"]),
+                                                int(STUDY.rails_pa[batch.rail_index] / 1e5),
+                                                dtype=np.int32)
+            parts.append(cols)
+    assert len(parts) > 2 * len(STUDY.rails_pa)
+    cols = {n: np.concatenate([p[n] for p in parts]) for n in parts[0]}
+    order = np.lexsort((cols["injector"], cols["op"]))
+    assert_bitwise_equal({n: v[order] for n, v in cols.items()}, reference)
+
+
+def test_the_local_cluster_runs_with_slow_housekeeping():
+    """The engine's own cluster: event-loop tick, system monitor and the nannies' memory
+    check at LOCAL_CLUSTER_CONFIG's intervals in the scheduler, nannies and workers."""
+    with dask_client(workers=1) as client:
+        def intervals(server):
+            pcs = server.periodic_callbacks
+            return (pcs["tick"].callback_time, pcs["monitor"].callback_time,
+                    pcs["memory_monitor"].callback_time if "memory_monitor" in pcs else None)
+
+        scheduler = client.run_on_scheduler(lambda dask_scheduler: intervals(dask_scheduler))
+        worker = list(client.run(lambda dask_worker: intervals(dask_worker)).values())[0]
+        nanny = [intervals(n) for n in client.cluster.workers.values()][0]
+    assert scheduler[:2] == worker[:2] == nanny[:2] == (1000, 2000)
+    assert nanny[2] == 1000
 
 
 def _free_port() -> int:
