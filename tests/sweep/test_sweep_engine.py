@@ -21,8 +21,8 @@ import pytest
 
 from vinjector.sweep import make_study, run
 from vinjector.sweep.engine import (DEFAULT_BATCH_SHOTS, MIN_BATCH_SHOTS, Batch, Plan,
-                                    dask_client, group_tasks, plan_batches, run_batch,
-                                    run_batches)
+                                    dask_client, group_tasks, plan_batches, plan_tasks,
+                                    run_batch, run_batches)
 
 BIN = Path(sys.executable).parent
 
@@ -112,12 +112,32 @@ def test_tasks_cover_every_shot_once_and_shrink_towards_the_end(injectors, worke
         assert shots[0] > DEFAULT_BATCH_SHOTS / 2         # few large tasks, not many small
 
 
+@pytest.mark.parametrize("workers", [1, 2, 4])
+def test_a_map_runs_on_every_worker(workers):
+    """`vinjector map` is one injector: its rail pressures are tasks of their own (they
+    were one task, so a map ran on one worker whatever --workers said)."""
+    import vinjector
+    from vinjector.sweep.study import grid_study
+
+    ets = np.arange(100e-6, 3001e-6, 50e-6)
+    rails = np.arange(250e5, 2001e5, 250e5)
+    study = grid_study(vinjector.default_parameters(), ets, rails)
+    tasks = plan_tasks(study, workers)
+    assert len(tasks) >= len(rails)
+    assert all(len({b.rail_index for b in task}) == 1 for task in tasks)
+    seen = np.zeros((len(rails), len(ets)), int)
+    for task in tasks:
+        for b in task:
+            seen[b.rail_index, b.program_start:b.program_stop] += 1
+    assert np.all(seen == 1)
+
+
 def test_rows_do_not_depend_on_the_default_split(reference):
     """The default plan's tasks (guided sizes), run in-process in reverse order, give the
     reference's rows."""
     plan = Plan.of(STUDY)
     parts = []
-    for group in reversed(group_tasks(plan_batches(STUDY, workers=3, batch_shots=40))):
+    for group in reversed(plan_tasks(STUDY, workers=3, batch_shots=40)):
         for batch, cols in zip(group, run_batches(plan, group)):
             cols["rail_pressure_bar"] = np.full(len(cols["op"]),
                                                 int(STUDY.rails_pa[batch.rail_index] / 1e5),

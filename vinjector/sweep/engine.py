@@ -251,6 +251,19 @@ def _us(seconds: float | None) -> float:
     return math.nan if seconds is None else seconds * 1e6
 
 
+def _map_target(study: Study, workers: int, batch_shots: int | None) -> int:
+    """Shots per batch of a map."""
+    return batch_shots or min(DEFAULT_BATCH_SHOTS,
+                              max(MIN_BATCH_SHOTS, study.shots // (4 * max(1, int(workers)))))
+
+
+def _split_operating_points(study: Study, workers: int, batch_shots: int | None) -> bool:
+    """Whether the study is cut by operating points (a map) rather than by parameter sets."""
+    per_set = sum(len(p.pulses) for p in study.programs)
+    return (per_set >= _map_target(study, workers, batch_shots)
+            or study.parameter_sets < GUIDED_FACTOR * max(1, int(workers)))
+
+
 def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> list[Batch]:
     """Cut the study into batches, in the order they should run.
 
@@ -259,19 +272,20 @@ def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> 
     self-scheduling: ``1/(GUIDED_FACTOR * workers)`` of what is left, between
     ``MIN_BATCH_SHOTS`` and ``batch_shots`` shots per task): few large tasks while there is
     much to do, small ones at the end so no worker waits long for the last. A study of few
-    parameter sets with many operating points (a map): ranges of the programs, about
-    ``batch_shots`` shots each."""
+    parameter sets with many operating points (a map), or of fewer sets than
+    ``GUIDED_FACTOR * workers``: a batch per rail pressure, parameter set and range of the
+    programs (about ``batch_shots`` shots), each a task of its own."""
     sets = study.parameter_sets
     per_set = sum(len(p.pulses) for p in study.programs)    # shots per set and rail
     largest = batch_shots or DEFAULT_BATCH_SHOTS
-    total = study.shots
     batches = []
     n_rails = len(study.rails_pa)
     workers = max(1, int(workers))
-    map_target = batch_shots or min(DEFAULT_BATCH_SHOTS,
-                                    max(MIN_BATCH_SHOTS, total // (4 * workers)))
-    if per_set >= map_target:
-        # Few parameter sets with many operating points (a map): split the programs.
+    if _split_operating_points(study, workers, batch_shots):
+        # Few parameter sets with many operating points (a map), or too few sets to keep
+        # every worker busy: split by rail pressure and by programs, one task each
+        # (``plan_tasks``).
+        map_target = _map_target(study, workers, batch_shots)
         pulses = per_set / len(study.programs)
         step = max(1, int(map_target // pulses))
         for r in range(n_rails):
@@ -292,6 +306,17 @@ def plan_batches(study: Study, workers: int, batch_shots: int | None = None) -> 
             batches.append(Batch(r, start, start + n, 0, len(study.programs)))
         start += n
     return batches
+
+
+def plan_tasks(study: Study, workers: int, batch_shots: int | None = None
+               ) -> list[list[Batch]]:
+    """The study's tasks, in the order they should run, each the batches run together:
+    a range of parameter sets with all its rail pressures (its draws made once); a map's
+    batches one per task, so that its rail pressures run on every worker."""
+    batches = plan_batches(study, workers, batch_shots)
+    if _split_operating_points(study, workers, batch_shots):
+        return [[b] for b in batches]
+    return group_tasks(batches)
 
 
 def group_tasks(batches: list[Batch]) -> list[list[Batch]]:
@@ -392,12 +417,11 @@ def execute(study: Study, client, sink: Sink, *, batch_shots: int | None = None,
 
     plan = Plan.of(study)
     units = sobol_sample(study) if study.method == "sobol" else None
-    batches = plan_batches(study, worker_count(client), batch_shots)
     # The plan goes with every task (a few kB): scattered data lost with a worker could not
     # be recomputed, a task's own arguments can.
     token = uuid.uuid4().hex[:12]
     futures = {}
-    groups = group_tasks(batches)
+    groups = plan_tasks(study, worker_count(client), batch_shots)
     for k, group in enumerate(groups):
         b = group[0]
         rows = None if units is None else units[b.set_start:b.set_stop]
