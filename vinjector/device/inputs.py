@@ -8,7 +8,7 @@ length, CRC, counter, values) and, when it is good, makes it the last valid
 ``EngineState``; ``FaultControlReader.read`` checks one ``TEST_FaultControl`` frame and
 gives the ``FaultChange`` it asks for. Neither frame is answered: a bad one is counted as
 ignored with its status (``"ECU_EngineState BAD_CRC"``). The device (``device.py``) applies
-what they return under its locks; ``tests/device/test_inputs.py`` walks them frame by frame.
+what they return under its locks; ``tests/device/test_device_inputs.py`` walks them frame by frame.
 """
 
 from __future__ import annotations
