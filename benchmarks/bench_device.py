@@ -45,6 +45,12 @@ device can show on it:
   wakes no more often than the ECU sends. Each command's latency is printed
   twice: over all commands (the target's figure), and over the commands whose send-to-result
   window overlaps no freeze (what the device itself costs).
+* The ECU's own receive delay. In udp mode each answer's latency is also taken at the ECU's
+  socket: from the wall-clock moment the command was sent to the kernel's receive timestamp
+  of the answer (``SO_TIMESTAMPNS``), so the time the answer waits in the socket for the
+  benchmark's receive thread (which shares the 2 cores with the device, ~1.6 of them busy
+  under overload) is left out. Both figures are printed; the overload target is judged on
+  both.
 * Pacing. The ECU sends on a fixed schedule. When the sender is found more than 2 ms behind
   it (the machine froze the ECU too) it moves the schedule on (``--pacing steady``, the
   default: an ECU never sends a burst of stored-up commands) instead of sending every missed
@@ -410,6 +416,8 @@ class LeanEcu:
         with self._lock:
             self.sent = np.full(n, np.nan)
             self.received = np.full(n, np.nan)
+            self.sent_wall = np.full(n, np.nan)
+            self.received_kernel = np.full(n, np.nan)   # wall clock, as SO_TIMESTAMPNS
             self.results = np.full(n, -1, dtype=np.int64)
             self._pending = {}
             self._half = {}
@@ -419,6 +427,7 @@ class LeanEcu:
     def sent_command(self, i: int, key, t: float) -> None:
         with self._lock:
             self.sent[i] = t
+            self.sent_wall[i] = time.time()
             self._pending.setdefault(key, collections.deque()).append(i)
 
     def _rx(self) -> None:
@@ -427,7 +436,7 @@ class LeanEcu:
         while not self._stop.is_set():
             self.io.recv_batch(0.05, 256, batch)
             now = time.perf_counter()
-            for fid, data, _flags, _ts, _m in batch:
+            for fid, data, _flags, ts, _m in batch:
                 name = ids.get(fid)
                 if name is None:
                     continue            # our own commands and engine state, echoed
@@ -457,6 +466,7 @@ class LeanEcu:
                         continue
                     i = waiting.popleft()
                     self.received[i] = now
+                    self.received_kernel[i] = ts   # the later half's arrival
                     self.results[i] = status
                     self.answers += 1
             batch.clear()
@@ -605,6 +615,17 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
         a, b = sent_all[k], sent_all[k] + lat_all[k] / 1e3
         frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
         worst_beyond = lat_all[k] - frozen * 1e3
+    # The same at the ECU's socket (kernel receive time, wall clock): without the time the
+    # answer waited for this process's receive thread.
+    lat_socket = (ecu.received_kernel - ecu.sent_wall)[answered] * 1e3
+    socket_worst = socket_beyond = float("nan")
+    if len(lat_socket) and np.isfinite(lat_socket).all():
+        k = int(np.argmax(lat_socket))
+        socket_worst = float(lat_socket[k])
+        a, b = sent_all[k], sent_all[k] + lat_socket[k] / 1e3
+        frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
+        socket_beyond = socket_worst - frozen * 1e3
+    receive_delay = (ecu.received - ecu.sent)[answered] * 1e3 - lat_socket
     device_cpu = dev1 - dev0
     return {
         "mode": "udp", "rate_cmd_per_s": rate, "duration_s": duration, "commands": n,
@@ -617,6 +638,11 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
         "over_1ms": int((lat > 1.0).sum()),
         "worst_answer_ms": float(lat_all.max()) if len(lat_all) else float("nan"),
         "worst_answer_beyond_freezes_ms": worst_beyond,
+        "socket_worst_answer_ms": socket_worst,
+        "socket_worst_answer_beyond_freezes_ms": socket_beyond,
+        "ecu_receive_delay_p99_ms": pct(receive_delay[np.isfinite(receive_delay)], 99),
+        "ecu_receive_delay_max_ms": float(np.nanmax(receive_delay)) if len(receive_delay)
+        else float("nan"),
         "answers_clear_of_freezes_max_ms": float(lat_all[~hit_all].max())
         if (~hit_all).any() else float("nan"),
         "lost": lost, "overload": overload, "other_status": other,
@@ -666,7 +692,12 @@ def fmt(r: dict) -> str:
                f"device's own count: {r['device_overruns']} OVERLOAD, "
                f"{r['device_frames_lost']} frames lost, {r['device_rx_errors']} receive "
                f"errors; device CPU by thread (us per command): "
-               f"{r['device_threads_us_per_cmd']}"))
+               f"{r['device_threads_us_per_cmd']}\n"
+               f"      at the ECU's socket (kernel receive time; the benchmark's own receive "
+               f"delay, p99 {r['ecu_receive_delay_p99_ms']:.1f} ms, max "
+               f"{r['ecu_receive_delay_max_ms']:.1f} ms, left out): worst "
+               f"{r['socket_worst_answer_ms']:.1f} ms, "
+               f"{r['socket_worst_answer_beyond_freezes_ms']:.1f} ms beyond the freezes"))
 
 
 def passes(r: dict, p99_limit_ms: float, key: str = "p99_ms") -> bool:
@@ -768,8 +799,10 @@ def main_udp(args) -> int:
               flush=True)
         if args.mode == "udp":   # issue 14's overload target, and how busy the machine was
             beyond = main_run["worst_answer_beyond_freezes_ms"]
+            socket = main_run["socket_worst_answer_beyond_freezes_ms"]
             print(f"overload target (nothing lost, worst answer <= 100 ms beyond the "
-                  f"freezes): {'met' if once and beyond <= 100.0 else 'NOT met'}; load "
+                  f"freezes): as the ECU process read it {'met' if once and beyond <= 100.0 else 'NOT met'}, "
+                  f"at its socket {'met' if once and socket <= 100.0 else 'NOT met'}; load "
                   f"average now {os.getloadavg()[0]:.1f}", flush=True)
         if not args.no_ceiling:
             key = "p99_ms" if args.ceiling_by == "all" else "freeze_free_p99_ms"
