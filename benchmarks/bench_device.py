@@ -136,6 +136,17 @@ def overlaps(starts: np.ndarray, ends: np.ndarray, gaps: np.ndarray) -> np.ndarr
     return (i >= 0) & (b[np.clip(i, 0, None)] > starts)
 
 
+def worst_beyond_freezes(sent: np.ndarray, lat_ms: np.ndarray, gaps) -> tuple[float, float]:
+    """The worst latency (ms), and the same less the freezes that overlap its own window
+    (NaN for none, or when a latency is missing)."""
+    if not len(lat_ms) or not np.isfinite(lat_ms).all():
+        return float("nan"), float("nan")
+    k = int(np.argmax(lat_ms))
+    a, b = sent[k], sent[k] + lat_ms[k] / 1e3
+    frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
+    return float(lat_ms[k]), float(lat_ms[k]) - frozen * 1e3
+
+
 def thread_cpu_s() -> dict[str, float]:
     """CPU seconds (user + system) of each live thread of this process, by thread name."""
     tick = os.sysconf("SC_CLK_TCK")
@@ -608,23 +619,11 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
 
     in_window = gaps[(gaps[:, 1] > start) & (gaps[:, 0] < start + send_span)] if len(gaps) \
         else gaps
-    # The worst answer, less the freezes that overlap its own window.
-    worst_beyond = float("nan")
-    if len(lat_all):
-        k = int(np.argmax(lat_all))
-        a, b = sent_all[k], sent_all[k] + lat_all[k] / 1e3
-        frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
-        worst_beyond = lat_all[k] - frozen * 1e3
+    _, worst_beyond = worst_beyond_freezes(sent_all, lat_all, gaps)
     # The same at the ECU's socket (kernel receive time, wall clock): without the time the
     # answer waited for this process's receive thread.
     lat_socket = (ecu.received_kernel - ecu.sent_wall)[answered] * 1e3
-    socket_worst = socket_beyond = float("nan")
-    if len(lat_socket) and np.isfinite(lat_socket).all():
-        k = int(np.argmax(lat_socket))
-        socket_worst = float(lat_socket[k])
-        a, b = sent_all[k], sent_all[k] + lat_socket[k] / 1e3
-        frozen = sum(max(0.0, min(b, g1) - max(a, g0)) for g0, g1 in gaps)
-        socket_beyond = socket_worst - frozen * 1e3
+    socket_worst, socket_beyond = worst_beyond_freezes(sent_all, lat_socket, gaps)
     receive_delay = (ecu.received - ecu.sent)[answered] * 1e3 - lat_socket
     device_cpu = dev1 - dev0
     return {

@@ -7,6 +7,7 @@ import pytest
 from vinjector.cli import main
 from vinjector.cli.map import file_ranges, range_grid
 from vinjector.physics import InjectorParameters
+from vinjector.physics.parameters import read_parameter_file
 from vinjector.units import parse_duration_s, parse_pressure_pa, parse_range
 
 
@@ -33,7 +34,7 @@ def test_map_of_a_fitted_file_runs_on_its_maps_range(tmp_path, capsys):
     """A file from `calibrate --map` has no preset line; its grid was the paper's 4-10 ms
     one, outside where the map it was fitted to lies."""
     path = _fitted(tmp_path, (200, 1200), (400, 1600))
-    assert file_ranges(str(path)) == ((200.0, 1200.0), (400.0, 1600.0))
+    assert file_ranges(read_parameter_file(path)) == ((200.0, 1200.0), (400.0, 1600.0))
     out = tmp_path / "m.csv"
     code = main(["map", "--params", str(path), "--et", "500us:500us:1us", "--out", str(out),
                  "--workers", "1"])
@@ -48,7 +49,7 @@ def test_map_of_a_fitted_file_runs_on_its_maps_range(tmp_path, capsys):
 def test_no_range_in_the_file_is_none(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text("[parameters]\nnozzle_hole_count = 7\n")
-    assert file_ranges(str(path)) is None
+    assert file_ranges(read_parameter_file(path)) is None
 
 
 @pytest.mark.parametrize("value", ["[100]", "[500, 100]", '"wide"', "[0, 100]", "[true, 5]"])

@@ -62,13 +62,11 @@ def preset_grid(name: str) -> tuple[str, str]:
     return range_grid(info.energizing_time_range_us, info.rail_pressure_range_bar)
 
 
-def file_ranges(path: str) -> tuple[tuple[float, float], tuple[float, float]] | None:
-    """The range of use a parameter file's ``[injector]`` table gives (``calibrate --map``
-    writes the fitted map's), as ``(energizing_time_range_us, rail_pressure_range_bar)``;
-    None if it gives none. A range that is there but not ``[low, high]`` is a mistake."""
-    from vinjector.physics.parameters import read_parameter_file
-
-    file = read_parameter_file(path)
+def file_ranges(file) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The range of use a parameter file's (a ``ParameterFile``) ``[injector]`` table gives
+    (``calibrate --map`` writes the fitted map's), as ``(energizing_time_range_us,
+    rail_pressure_range_bar)``; None if it gives none. A range that is there but not
+    ``[low, high]`` is a mistake."""
     table = file.doc.get("injector", {})
     keys = ("energizing_time_range_us", "rail_pressure_range_bar")
     if not any(k in table for k in keys):
@@ -110,14 +108,16 @@ def _grid_step(low: float, high: float, steps, most: int, measured: bool) -> flo
     return step
 
 
-def map_preset(args) -> str | None:
-    """The preset the map's parameter set starts from: ``--injector``, else the parameter
-    file's own ``preset = "NAME"`` line; None for neither (the paper's default grid)."""
+def map_grid_source(args) -> tuple[str | None, tuple | None]:
+    """What the map's default grid follows: ``(preset, ranges)``. ``--injector``; else the
+    parameter file's ``[injector]`` range of use (``file_ranges``) and its own ``preset =
+    "NAME"``; ``(None, None)`` for neither (the paper's default grid)."""
     if args.injector is not None or not args.params:
-        return args.injector
+        return args.injector, None
     from vinjector.physics.parameters import read_parameter_file
 
-    return read_parameter_file(args.params).doc.get("preset")
+    file = read_parameter_file(args.params)
+    return file.preset, file_ranges(file)
 
 
 def run(args) -> int:
@@ -129,10 +129,9 @@ def run(args) -> int:
     from vinjector.sweep.study import grid_study
 
     et_text, rail_text = args.et, args.rail
-    preset = map_preset(args)
     # The default grid: the range of use --injector names, else the one the parameter file
     # gives (a fitted file: its map's), else that of the file's own preset.
-    ranges = file_ranges(args.params) if args.params and args.injector is None else None
+    preset, ranges = map_grid_source(args)
     if (ranges or preset is not None) and (et_text is None or rail_text is None):
         et_default, rail_default = (range_grid(*ranges, measured=True) if ranges
                                     else preset_grid(preset))
