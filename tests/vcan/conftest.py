@@ -11,9 +11,14 @@ from typing import Any
 
 import pytest
 
-from .vcan_support import CHANNEL
+from .vcan_support import CHANNEL, LANE_DEVICE_OPTIONS
 
 
 @pytest.fixture
 def vinjector_bus_config() -> dict[str, Any]:
     return {"interface": "socketcan", "channel": CHANNEL, "bus_kwargs": {}}
+
+
+@pytest.fixture
+def vinjector_device_options() -> dict[str, Any]:
+    return dict(LANE_DEVICE_OPTIONS)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, cansend, fd_capable,
-                           frame_text, require_vcan, wait_until)
+from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, LANE_DEVICE_OPTIONS, STATUS_TIMEOUT_S,
+                           cansend, fd_capable, frame_text, require_vcan, wait_until)
 
 require_vcan()      # skips this module unless a socketcan bus opens on vcan0
 
@@ -80,7 +80,7 @@ def test_classic_socket_never_receives_fd_frames():
     from vinjector.testing import EcuClient
 
     # The device on a classic socket (python-can's default fd=False); the ECU on FD.
-    with Device(interface="socketcan", channel=CHANNEL, timing="immediate") as device, \
+    with Device(interface="socketcan", channel=CHANNEL, **LANE_DEVICE_OPTIONS) as device, \
             EcuClient(interface="socketcan", channel=CHANNEL, bus_kwargs={"fd": True}) as ecu:
         ecu.send_engine_state(rail_pressure_bar=RAIL_BAR)
         assert ecu.inject(1, "MAIN", 700, timeout=ANSWER_TIMEOUT_S).status == Status.OK

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, STATUS_TIMEOUT_S, Candump, need_tools,
-                           require_vcan, wait_until)
+from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, LANE_DEVICE_OPTIONS, STATUS_TIMEOUT_S,
+                           Candump, need_tools, require_vcan, wait_until)
 
 require_vcan()      # skips this module unless a socketcan bus opens on vcan0
 
@@ -47,7 +47,7 @@ def rx_counter():
 
 @pytest.fixture
 def vinjector_device_options(rx_counter):
-    return {"timing": "immediate", "recorder": rx_counter}
+    return {**LANE_DEVICE_OPTIONS, "recorder": rx_counter}
 
 
 def test_flood_and_logger_do_not_disturb_the_device(vinjector_device, ecu, rx_counter, tmp_path):
@@ -79,8 +79,11 @@ def test_flood_and_logger_do_not_disturb_the_device(vinjector_device, ecu, rx_co
         # after the flood still says whether any of it reached the device.
         for p in floods:
             p.terminate()
-        status = ecu.await_status(timeout=STATUS_TIMEOUT_S,
-                                  predicate=lambda s: s.shots_simulated >= len(results))
+        # Every command counted, simulated or rejected: a rejection fails the checks below
+        # with its status, not this wait with a timeout.
+        status = ecu.await_status(
+            timeout=STATUS_TIMEOUT_S,
+            predicate=lambda s: s.shots_simulated + s.commands_rejected >= len(results))
     finally:
         for p in floods:
             p.terminate()

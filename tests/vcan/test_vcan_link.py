@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from .vcan_support import ANSWER_TIMEOUT_S, Candump, link, require_vcan, wait_until
+from .vcan_support import (ANSWER_TIMEOUT_S, LANE_DEVICE_OPTIONS, Candump, link, require_vcan,
+                           wait_until)
 
 require_vcan()      # skips this module unless a socketcan bus opens on vcan0
 
@@ -31,7 +32,7 @@ def recorder(tmp_path):
 
 @pytest.fixture
 def vinjector_device_options(recorder):
-    return {"timing": "immediate", "recorder": recorder}
+    return {**LANE_DEVICE_OPTIONS, "recorder": recorder}
 
 
 @pytest.fixture

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from .vcan_support import ANSWER_TIMEOUT_S, CHANNEL, Candump, require_vcan, wait_until
+from .vcan_support import (ANSWER_TIMEOUT_S, CHANNEL, LANE_DEVICE_OPTIONS, Candump, require_vcan,
+                           wait_until)
 
 require_vcan()      # skips this module unless a socketcan bus opens on vcan0
 
@@ -31,7 +32,7 @@ def record(path) -> list:
     """A device log on vcan0: engine state and SHOTS from the ECU helper."""
     rec = McapRecorder(path, writer="thread", trace_interval_s=None)
     try:
-        with Device(interface="socketcan", channel=CHANNEL, timing="immediate",
+        with Device(interface="socketcan", channel=CHANNEL, **LANE_DEVICE_OPTIONS,
                     recorder=rec), \
                 EcuClient(interface="socketcan", channel=CHANNEL) as ecu:
             ecu.send_engine_state(rail_pressure_bar=RAIL_BAR)
@@ -63,7 +64,7 @@ def test_replay_to_bus_drives_the_device(tmp_path):
     assert len(played) == 1 + len(SHOTS)            # engine state + commands
 
     dump = Candump(tmp_path / "replay.log")
-    with Device(interface="socketcan", channel=CHANNEL, timing="immediate") as device, \
+    with Device(interface="socketcan", channel=CHANNEL, **LANE_DEVICE_OPTIONS) as device, \
             EcuClient(interface="socketcan", channel=CHANNEL) as listener:
         proc = subprocess.run(
             [sys.executable, "-m", "vinjector", "replay", str(recording), "--to-bus",

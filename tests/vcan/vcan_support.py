@@ -27,6 +27,11 @@ CHANNEL = os.environ.get("VINJECTOR_VCAN_CHANNEL", "vcan0")
 ANSWER_TIMEOUT_S = 20.0
 #: Deadline for a cyclic VINJ_Status pair.
 STATUS_TIMEOUT_S = 10.0
+#: ``Device`` keywords of every device in the lane. The device's default allowed queue wait
+#: (100 ms from reception to simulation) is a latency bound, and the lane asserts none: on
+#: its emulated CPU a command behind three ``cangen`` floods once waited 106 ms and was
+#: rightly answered OVERLOAD, which is not what the lane's tests check.
+LANE_DEVICE_OPTIONS = {"timing": "immediate", "queue_wait_s": 30.0}
 
 
 @functools.lru_cache(maxsize=None)

@@ -29,6 +29,7 @@ ambiguous.
 from __future__ import annotations
 
 import collections
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -55,6 +56,8 @@ from vinjector.wire import (
     Status,
     WireError,
 )
+
+log = logging.getLogger(__name__)
 
 ENGINE_STATE_PERIOD_S = 0.010
 ENGINE_STATE_SIGNALS = REQUIRED_SIGNALS[ENGINE_STATE]     # the order the cyclic frame packs them
@@ -230,6 +233,9 @@ class EcuClient:
         """Every status pair received (the last 1000)."""
         self.e2e_errors: list[str] = []
         """Problems found in the device's frames (bad CRC, counter jumps, bad values)."""
+        self.rx_errors: list[str] = []
+        """Failures of the receiver thread itself (a failing ``on_frame``, a bus error): it
+        goes on after each, so one bad moment does not silence every later frame."""
         self.frames_received = 0
         self._status_count = 0
         self._engine_signals: dict[str, Any] | None = None
@@ -554,11 +560,28 @@ class EcuClient:
                 seen = self._status_count
                 left = deadline - clock.now_s()
                 if left <= 0:
-                    raise TimeoutError(f"no matching VINJ_Status within {timeout:g} s")
+                    raise TimeoutError(f"no matching VINJ_Status within {timeout:g} s ("
+                                       + self._status_history(clock.now_s()) + ")")
                 if self.virtual:
                     clock.wait_for(lambda: self._status_count != seen, left)
                 else:
                     self._lock.wait(left)
+
+    def _status_history(self, now: float) -> str:
+        """What a status timeout says: how many pairs came, the last one's age and counters,
+        and the receiver's own failures (caller holds ``_lock``)."""
+        if not self.statuses:
+            text = f"no status pair received at all; {self.frames_received} frames received"
+        else:
+            last = self.statuses[-1]
+            text = (f"{self._status_count} status pairs received, the last "
+                    f"{now - last.received_time:.3f} s ago with ShotsSimulated = "
+                    f"{last.shots_simulated}")
+        if self._rx_thread is not None and not self._rx_thread.is_alive():
+            text += "; the receiver thread has ended"
+        if self.rx_errors:
+            text += f"; {len(self.rx_errors)} receive errors, the last: {self.rx_errors[-1]}"
+        return text
 
     @property
     def latest_status(self) -> DeviceStatusReport | None:
@@ -586,13 +609,23 @@ class EcuClient:
         while not self._rx_stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.05)
-            except Exception:  # noqa: BLE001 - bus shut down
+            except Exception as exc:  # noqa: BLE001 - bus shut down, or a bad moment
                 if self._rx_stop.is_set():
                     return
+                self._rx_failed(f"bus.recv: {type(exc).__name__}: {exc}")
                 time.sleep(0.01)
                 continue
             if msg is not None:
-                self._on_message(msg)
+                try:
+                    self._on_message(msg)
+                except Exception as exc:  # noqa: BLE001 - the frames after it still count
+                    log.exception("ECU receiver: handling %s failed", msg)
+                    self._rx_failed(f"{msg}: {type(exc).__name__}: {exc}")
+
+    def _rx_failed(self, text: str) -> None:
+        with self._lock:
+            self.rx_errors.append(text)
+            del self.rx_errors[:-100]
 
     def _on_message(self, msg: can.Message) -> None:
         """One frame received (on the receiver thread, or as a virtual-time event)."""
