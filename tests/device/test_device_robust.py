@@ -90,6 +90,40 @@ def test_a_queued_command_waits_no_longer_than_the_bound():
     assert stats.worst_queue_wait_s < 0.05 + 0.03 + 0.5
 
 
+class _StallOnEngineState(ListRecorder):
+    """Holds the receiver 300 ms on the first engine state it receives, as a receiver far
+    behind a flood would be: the frames sent meanwhile wait in the interface's queue."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stalled = threading.Event()
+
+    def frame(self, direction, msg):
+        super().frame(direction, msg)
+        if direction == "rx" and msg.arbitration_id == 0x110 and not self.stalled.is_set():
+            self.stalled.set()
+            time.sleep(0.3)
+
+
+def test_time_in_the_interfaces_queue_counts_towards_the_allowed_wait():
+    """Commands that already waited 300 ms in the bus's queue, with 100 ms allowed, are
+    answered OVERLOAD as they are read, not queued to be refused when their turn comes;
+    the next command is simulated."""
+    rec = _StallOnEngineState()
+    with Device(interface="virtual", channel="queue-counts", timing="immediate",
+                queue_wait_s=0.1, recorder=rec) as dev, \
+            EcuClient(interface="virtual", channel="queue-counts") as ecu:
+        ecu.send_engine_state(800)
+        assert rec.stalled.wait(10)
+        behind = [ecu.send_command(1 + i, "MAIN", 700) for i in range(2)]
+        assert [ecu.await_result(h, timeout=10).status for h in behind] == [Status.OVERLOAD] * 2
+        assert ecu.inject(3, "MAIN", 700, timeout=10).status == Status.OK
+        assert dev.stats().shots_simulated == 1
+    reasons = [c["reason"] for c in rec.commands if c["status"] == "OVERLOAD"]
+    assert len(reasons) == 2 and all("would take" in r and "the allowed wait is 100 ms" in r
+                                     for r in reasons), reasons
+
+
 def test_commands_behind_a_flood_of_unknown_frames_are_simulated_during_it():
     """The receiver reads at most a batch before it simulates: frames streaming in
     without end do not keep a queued command waiting."""

@@ -198,9 +198,11 @@ class Device:
       start-up per worker). Results are identical.
     - ``queue_limit``: commands waiting for simulation (per worker) before OVERLOAD
       (default 128); ``queue_wait_s``: longest a command may wait from its reception to
-      the start of its simulation (default 0.1 s): a command that would wait longer at the
-      recent time per shot is answered OVERLOAD at once, one that did wait longer when
-      its turn comes is answered OVERLOAD instead of being simulated;
+      the start of its simulation (default 0.1 s), counted from its reception by the
+      interface: a command that would wait longer (the time it already spent in the
+      interface's queue plus the queue ahead at the recent time per shot) is answered
+      OVERLOAD at once, one that did wait longer when its turn comes is answered OVERLOAD
+      instead of being simulated;
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
@@ -927,8 +929,11 @@ class Device:
                     wait_s = self._service.wait_s(w, now_ns)
                     in_flight = self._in_flight
                 else:
+                    # Its wait began at its reception: time spent in the interface's queue
+                    # (a receiver behind a flood) counts towards the allowed wait.
                     waiting = len(queue)
-                    wait_s = waiting * self._shot_wall_s[w]
+                    wait_s = (max(0.0, self.now_s() - rx_time)
+                              + waiting * self._shot_wall_s[w])
                     in_flight = self._in_flight
                 problem = queue_problem(
                     accepting=self._accepting and not self._worker_stop, waiting=waiting,
