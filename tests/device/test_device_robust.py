@@ -127,7 +127,10 @@ def test_time_in_the_interfaces_queue_counts_towards_the_allowed_wait():
 def test_commands_behind_a_flood_of_unknown_frames_are_simulated_during_it():
     """The receiver reads at most a batch before it simulates: frames streaming in
     without end do not keep a queued command waiting."""
-    with Device(interface="virtual", channel="flood-noise", timing="immediate") as dev, \
+    # (queue_wait_s: the point is that the command is answered at all while the flood
+    # goes on; with the default 100 ms a busy host can make it OVERLOAD behind the flood)
+    with Device(interface="virtual", channel="flood-noise", timing="immediate",
+                queue_wait_s=5.0) as dev, \
             EcuClient(interface="virtual", channel="flood-noise") as ecu:
         ecu.send_engine_state(800)
         stop = threading.Event()
@@ -205,7 +208,9 @@ def test_undecodable_datagrams_are_counted_without_a_pause(monkeypatch):
     monkeypatch.setattr(busmod, "_pause", lambda s: pauses.append(s))
     port = _free_port()
     rec = ListRecorder()
-    with Device(**_udp(port), timing="immediate", recorder=rec) as dev, \
+    # (queue_wait_s: the commands among the datagrams are checks that the device serves
+    # on, not latency bounds, which a busy host could break)
+    with Device(**_udp(port), timing="immediate", recorder=rec, queue_wait_s=5.0) as dev, \
             EcuClient(**_udp(port)) as ecu:
         ecu.send_engine_state(800)
         assert type(dev._io).__name__ == "UdpMulticastIO"
@@ -222,7 +227,7 @@ def test_undecodable_datagrams_are_counted_without_a_pause(monkeypatch):
                             >= 1000, timeout=5)
         time.sleep(dev.status_period_s * 2)
         stats = dev.stats()
-        report = ecu.await_status(timeout=1)
+        report = ecu.await_status(timeout=5)
         time.sleep(0.05)                                    # VINJ_Status3 right after
     assert stats.rx_errors_by_kind.get("undecodable datagram", 0) + stats.frames_dropped == 1000
     assert pauses == []
