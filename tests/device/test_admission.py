@@ -9,7 +9,8 @@ from types import SimpleNamespace
 import pytest
 
 from vinjector.bus import FD, REMOTE
-from vinjector.device.admission import CommandAdmission, check_frame, queue_problem
+from vinjector.device.admission import (CommandAdmission, ReceptionTimes, check_frame,
+                                        queue_problem)
 from vinjector.wire import ENGINE_STATE, INJECTION_CMD, Codec, CounterChecker, Status
 
 CODEC = Codec()
@@ -116,3 +117,40 @@ def test_overload(state, words):
 def test_room_in_the_queue_is_no_problem():
     assert queue_problem(accepting=True, waiting=127, wait_s=0.1, in_flight=4095,
                          **LIMITS) is None
+
+
+# ---- reception times: where the allowed wait begins ----------------------------------------
+WALL = 1_800_000_000.0      # epoch seconds "now" on the wall clock
+
+
+def test_a_recent_timestamp_dates_the_reception_back_by_its_age():
+    times = ReceptionTimes()
+    # read at device time 10.0 s, stamped 30 ms before the wall clock's now
+    assert times.of(WALL - 0.030, 10.0, WALL) == pytest.approx(9.970, abs=1e-6)
+
+
+@pytest.mark.parametrize("timestamp,why", [
+    (WALL - 1.5, "older than the trusted 1 s: another time base (a replay, a hardware clock)"),
+    (WALL + 0.5, "in the future by more than 1 ms: another time base"),
+    (0.0, "no timestamp"),
+    (None, "no timestamp"),
+])
+def test_an_untrusted_timestamp_gives_the_moment_of_reading(timestamp, why):
+    assert ReceptionTimes().of(timestamp, 10.0, WALL) == 10.0, why
+
+
+def test_virtual_time_ignores_timestamps():
+    assert ReceptionTimes().of(WALL - 0.030, 10.0, None) == 10.0
+
+
+def test_a_timestamp_within_a_millisecond_ahead_counts_as_now():
+    assert ReceptionTimes().of(WALL + 0.0005, 10.0, WALL) == 10.0
+
+
+def test_reception_times_never_go_back():
+    times = ReceptionTimes()
+    assert times.of(WALL - 0.010, 10.0, WALL) == pytest.approx(9.990)
+    # the next frame read later, but stamped earlier still: it cannot precede the first
+    assert times.of(WALL - 0.500, 10.001, WALL + 0.001) == pytest.approx(9.990)
+    # nor can a frame precede the device's start
+    assert ReceptionTimes(not_before_s=0.0).of(WALL - 0.5, 0.2, WALL) == 0.0

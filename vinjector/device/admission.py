@@ -6,8 +6,9 @@ state, no threads, no bus, no clock.
 returns an ``Admission``: the rejection (status and reason, in the contract's order of
 checks) or the decoded command, with the raw fields to echo in the answer either way.
 ``check_frame`` is the same contract for the frames that are not answered
-(``ECU_EngineState``, ``TEST_FaultControl``), and ``queue_problem`` the OVERLOAD rule of the
-device's bounded queue. The device (``device.py``) keeps only the threads, the queue and the
+(``ECU_EngineState``, ``TEST_FaultControl``), ``queue_problem`` the OVERLOAD rule of the
+device's bounded queue, and ``ReceptionTimes`` when a frame was received (the start of the
+wait that rule bounds). The device (``device.py``) keeps only the threads, the queue and the
 clock around them; ``tests/device/test_admission.py`` walks every row of the answers table
 frame by frame.
 """
@@ -28,6 +29,36 @@ from vinjector.wire import (
 )
 
 Problem = tuple[Status, str]
+
+#: A frame timestamp further than this from the wall clock is taken as being on another time
+#: base (hardware clocks, replays): the time the device read the frame is used instead.
+TIMESTAMP_TRUST_S = 1.0
+
+
+class ReceptionTimes:
+    """The reception time, on the device's clock, of each frame read in order: the frame's
+    own timestamp (the kernel's, on socketcan and udp_multicast) where it is on the wall
+    clock's time base and at most ``trust_s`` old, else the moment it was read; never
+    earlier than ``not_before_s`` (the device's start) nor than the frame before it, since
+    frames are handled in order."""
+
+    def __init__(self, trust_s: float = TIMESTAMP_TRUST_S, not_before_s: float = 0.0) -> None:
+        self.trust_s = float(trust_s)
+        self._last_s = float(not_before_s)
+
+    def of(self, timestamp: float | None, read_s: float, wall_s: float | None) -> float:
+        """The reception time of a frame read at ``read_s`` (device clock) whose timestamp is
+        ``timestamp`` (epoch seconds; None or 0: none), with the wall clock at ``wall_s``
+        (None: a clock without wall time, virtual time, where frames carry none)."""
+        rx = read_s
+        if timestamp and wall_s is not None:
+            age = wall_s - timestamp
+            if -0.001 <= age <= self.trust_s:
+                rx = read_s - max(0.0, age)
+        if rx < self._last_s:
+            rx = self._last_s
+        self._last_s = rx
+        return rx
 
 
 class Admission(NamedTuple):

@@ -64,7 +64,7 @@ from vinjector.bus import (
     supports_kernel_filters,
 )
 from vinjector.clock import WallScheduler
-from vinjector.device.admission import CommandAdmission, queue_problem
+from vinjector.device.admission import CommandAdmission, ReceptionTimes, queue_problem
 from vinjector.device.answers import DeviceStats, ResultFrames, status_record, status_signals
 from vinjector.device.injectors import (
     fault_is_reported,
@@ -101,9 +101,6 @@ log = logging.getLogger("vinjector.device")
 
 TIMINGS = ("realtime", "immediate")
 STATUS_PERIOD_S = 0.100
-# A frame timestamp further than this from the device's clock is taken as being on another
-# time base (hardware clocks, replays): the device's reception time is used instead.
-TIMESTAMP_TRUST_S = 1.0
 SEND_RETRIES = 20
 REST_AFTER_S = 0.5
 # Frames the receiver reads before it looks at its queue again.
@@ -385,7 +382,7 @@ class Device:
         self._t0_wall_ns = 0
         self._drain_deadline = 0.0
         self._reset_pending: set[int] = set()
-        self._last_rx_s = 0.0
+        self._rx_times = ReceptionTimes()
         self._last_start: list[float | None] = [None] * self.injector_count
         # The scheduled answers and virtual-time completions (run at once when stopping; made
         # at start, on the scheduler and the time base started then), results in flight.
@@ -757,20 +754,6 @@ class Device:
                              "count": new, "total": total})
 
     # ---- receiving ---------------------------------------------------------------------
-    def _rx_time(self, ts: float, now_s: float) -> float:
-        """Reception time on the device clock: the frame's timestamp where it is on the
-        same (wall-clock) time base, else now."""
-        rx = now_s
-        if ts and not self.virtual:
-            age = time.time() - ts
-            if -0.001 <= age <= TIMESTAMP_TRUST_S:
-                rx = now_s - max(0.0, age)
-        # Never earlier than a frame received before it: frames are handled in order.
-        if rx < self._last_rx_s:
-            rx = self._last_rx_s
-        self._last_rx_s = rx
-        return rx
-
     def _rx_loop(self) -> None:
         _name_os_thread("vinjector-rx")
         io = self._io
@@ -822,7 +805,7 @@ class Device:
                     self._ignore("unknown ID")
                 return
             if fid == self._id_cmd:
-                rx_time = self._rx_time(ts, now)
+                rx_time = self._rx_times.of(ts, now, None if self.virtual else time.time())
                 try:
                     self._on_command(frame, rx_time)
                 except Exception as exc:  # noqa: BLE001 - still answer the command
