@@ -625,6 +625,12 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     lat_socket = (ecu.received_kernel - ecu.sent_wall)[answered] * 1e3
     socket_worst, socket_beyond = worst_beyond_freezes(sent_all, lat_socket, gaps)
     receive_delay = (ecu.received - ecu.sent)[answered] * 1e3 - lat_socket
+    # Which answers make the tail: the simulated ones (they waited in the device's queue) or
+    # the refused ones (answered as read: their time is the receiver's own backlog).
+    overload_answered = statuses[answered] == int(Status.OVERLOAD)
+    ok_answered = statuses[answered] == int(Status.OK)
+    worst_status = (Status(int(statuses[answered][int(np.argmax(lat_socket))])).name
+                    if len(lat_socket) and np.isfinite(lat_socket).all() else "-")
     device_cpu = dev1 - dev0
     return {
         "mode": "udp", "rate_cmd_per_s": rate, "duration_s": duration, "commands": n,
@@ -639,6 +645,11 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
         "worst_answer_beyond_freezes_ms": worst_beyond,
         "socket_worst_answer_ms": socket_worst,
         "socket_worst_answer_beyond_freezes_ms": socket_beyond,
+        "socket_worst_answer_status": worst_status,
+        "socket_ok_p50_ms": pct(lat_socket[ok_answered], 50),
+        "socket_ok_p99_ms": pct(lat_socket[ok_answered], 99),
+        "socket_overload_p50_ms": pct(lat_socket[overload_answered], 50),
+        "socket_overload_p99_ms": pct(lat_socket[overload_answered], 99),
         "ecu_receive_delay_p99_ms": pct(receive_delay[np.isfinite(receive_delay)], 99),
         "ecu_receive_delay_max_ms": float(np.nanmax(receive_delay)) if len(receive_delay)
         else float("nan"),
@@ -696,7 +707,11 @@ def fmt(r: dict) -> str:
                f"delay, p99 {r['ecu_receive_delay_p99_ms']:.1f} ms, max "
                f"{r['ecu_receive_delay_max_ms']:.1f} ms, left out): worst "
                f"{r['socket_worst_answer_ms']:.1f} ms, "
-               f"{r['socket_worst_answer_beyond_freezes_ms']:.1f} ms beyond the freezes"))
+               f"{r['socket_worst_answer_beyond_freezes_ms']:.1f} ms beyond the freezes "
+               f"(an {r['socket_worst_answer_status']} answer); OK answers p50 "
+               f"{r['socket_ok_p50_ms']:.1f} ms, p99 {r['socket_ok_p99_ms']:.1f} ms; OVERLOAD "
+               f"answers p50 {r['socket_overload_p50_ms']:.1f} ms, p99 "
+               f"{r['socket_overload_p99_ms']:.1f} ms"))
 
 
 def passes(r: dict, p99_limit_ms: float, key: str = "p99_ms") -> bool:
