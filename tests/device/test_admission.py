@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import pytest
 
 from vinjector.bus import FD, REMOTE
-from vinjector.device.admission import (CommandAdmission, ReceptionTimes, check_frame,
-                                        queue_problem)
+from vinjector.device.admission import (CommandAdmission, ReceiverLag, ReceptionTimes,
+                                        check_frame, queue_problem)
 from vinjector.wire import ENGINE_STATE, INJECTION_CMD, Codec, CounterChecker, Status
 
 CODEC = Codec()
@@ -108,6 +108,10 @@ LIMITS = dict(queue_limit=128, queue_wait_s=0.1, max_in_flight=4096)
     (dict(accepting=True, waiting=128, wait_s=0.0, in_flight=0), "the allowed queue is 128"),
     (dict(accepting=True, waiting=10, wait_s=0.1001, in_flight=0), "the allowed wait is 100 ms"),
     (dict(accepting=True, waiting=0, wait_s=0.0, in_flight=4096), "the allowed number is 4096"),
+    # the receiver persistently behind (ReceiverLag), one command queued
+    (dict(accepting=True, waiting=1, wait_s=0.027, in_flight=0, behind_s=0.026),
+     "read 26 ms after its reception with 1 commands waiting for simulation: the receiver "
+     "has been behind the bus for 100 ms or more"),
 ])
 def test_overload(state, words):
     problem = queue_problem(**state, **LIMITS)
@@ -117,6 +121,28 @@ def test_overload(state, words):
 def test_room_in_the_queue_is_no_problem():
     assert queue_problem(accepting=True, waiting=127, wait_s=0.1, in_flight=4095,
                          **LIMITS) is None
+
+
+def test_a_lagging_receiver_sheds_only_what_is_queued_behind():
+    """With nothing queued there is no simulation to shed: the command is taken."""
+    assert queue_problem(accepting=True, waiting=0, wait_s=0.09, in_flight=0, behind_s=0.09,
+                         **LIMITS) is None
+
+
+def test_receiver_lag_is_a_standing_backlog_not_a_freeze():
+    """Lagging beyond 25 ms (a quarter of 100) for 100 ms counts; a freeze that the
+    receiver works off within a few reads does not."""
+    lag = ReceiverLag.for_wait(0.1)
+    assert (lag.limit_s, lag.hold_s) == (0.025, 0.1)
+    # a 60 ms freeze: the reads after it are late, then on time again within 5 ms
+    assert [lag.behind(late, t) for late, t in
+            [(0.060, 1.000), (0.040, 1.002), (0.020, 1.005), (0.001, 1.006)]] == [False] * 4
+    # a standing backlog: late on every read from t = 2.0 s
+    reads = [(0.030 + 0.001 * k, 2.0 + 0.01 * k) for k in range(15)]
+    answers = [lag.behind(late, t) for late, t in reads]
+    assert answers == [False] * 10 + [True] * 5         # from 100 ms on (t = 2.10 s)
+    assert lag.behind(0.025, 2.2) is False               # caught up: it starts again
+    assert lag.behind(0.030, 2.21) is False
 
 
 # ---- reception times: where the allowed wait begins ----------------------------------------

@@ -100,16 +100,60 @@ def check_frame(codec: Codec, checker: CounterChecker, frame: tuple,
     return check_counter(checker, name, data[1] & 0x0F)
 
 
+#: Share of the allowed wait beyond which the receiver counts as lagging (``ReceiverLag``).
+BEHIND_SHARE = 0.25
+
+
+class ReceiverLag:
+    """Whether the receiver is persistently behind the bus: every command it read for the
+    last ``hold_s`` came more than ``limit_s`` after its reception. That is a standing
+    backlog (an overload), not a burst or a host freeze, which the receiver works off
+    within a few reads (the test CoDel makes of a queue)."""
+
+    def __init__(self, limit_s: float, hold_s: float) -> None:
+        self.limit_s = float(limit_s)
+        self.hold_s = float(hold_s)
+        self._since_s: float | None = None
+
+    @classmethod
+    def for_wait(cls, queue_wait_s: float) -> "ReceiverLag":
+        """The device's: lagging beyond ``BEHIND_SHARE`` of the allowed wait, for as long
+        as the allowed wait itself."""
+        return cls(BEHIND_SHARE * queue_wait_s, queue_wait_s)
+
+    def behind(self, lag_s: float, now_s: float) -> bool:
+        """One command read ``lag_s`` after its reception, at ``now_s``: is the receiver
+        persistently behind?"""
+        if lag_s <= self.limit_s:
+            self._since_s = None
+            return False
+        if self._since_s is None:
+            self._since_s = now_s
+        return now_s - self._since_s >= self.hold_s
+
+
 def queue_problem(*, accepting: bool, waiting: int, queue_limit: int, wait_s: float,
-                  queue_wait_s: float, in_flight: int, max_in_flight: int) -> Problem | None:
-    """OVERLOAD, or None: the device is stopping, ``queue_limit`` commands wait, the queue
-    ahead would take longer than ``queue_wait_s``, or ``max_in_flight`` results are
-    pending."""
+                  queue_wait_s: float, in_flight: int, max_in_flight: int,
+                  behind_s: float | None = None) -> Problem | None:
+    """OVERLOAD, or None: the device is stopping, ``queue_limit`` commands wait, the
+    receiver is persistently behind (``behind_s``: how late this command was read, given
+    when ``ReceiverLag`` says so, else None) while commands wait, the queue ahead would take
+    longer than ``queue_wait_s`` (``wait_s``, counted from the command's reception), or
+    ``max_in_flight`` results are pending.
+
+    The receiver rule is load shedding: simulating takes the CPU the receiver needs, so
+    while it cannot keep up, refusing new work lets it catch up and answer every refusal in
+    time. With nothing queued there is nothing to shed, and the command is taken."""
     if not accepting:
         return Status.OVERLOAD, "device stopping"
     if waiting >= queue_limit:
         return Status.OVERLOAD, (f"{waiting} commands waiting for simulation; the allowed "
                                  f"queue is {queue_limit}")
+    if behind_s is not None and waiting:
+        return Status.OVERLOAD, (f"read {behind_s * 1e3:.0f} ms after its reception with "
+                                 f"{waiting} commands waiting for simulation: the receiver "
+                                 f"has been behind the bus for "
+                                 f"{queue_wait_s * 1e3:g} ms or more")
     if wait_s > queue_wait_s:
         return Status.OVERLOAD, (f"{waiting} commands waiting for simulation would take "
                                  f"{wait_s * 1e3:.0f} ms; the allowed wait is "

@@ -64,7 +64,8 @@ from vinjector.bus import (
     supports_kernel_filters,
 )
 from vinjector.clock import WallScheduler
-from vinjector.device.admission import CommandAdmission, ReceptionTimes, queue_problem
+from vinjector.device.admission import (CommandAdmission, ReceiverLag, ReceptionTimes,
+                                        queue_problem)
 from vinjector.device.answers import DeviceStats, ResultFrames, status_record, status_signals
 from vinjector.device.injectors import (
     fault_is_reported,
@@ -383,6 +384,7 @@ class Device:
         self._drain_deadline = 0.0
         self._reset_pending: set[int] = set()
         self._rx_times = ReceptionTimes()
+        self._rx_lag = ReceiverLag.for_wait(self.queue_wait_s)
         self._last_start: list[float | None] = [None] * self.injector_count
         # The scheduled answers and virtual-time completions (run at once when stopping; made
         # at start, on the scheduler and the time base started then), results in flight.
@@ -910,19 +912,22 @@ class Device:
                     waiting = max(0, len(queue) - 1)
                     now_ns = self.clock.now_ns()
                     wait_s = self._service.wait_s(w, now_ns)
+                    behind_s = None         # the modelled server reads every frame on time
                     in_flight = self._in_flight
                 else:
                     # Its wait began at its reception: time spent in the interface's queue
                     # (a receiver behind a flood) counts towards the allowed wait.
                     waiting = len(queue)
-                    wait_s = (max(0.0, self.now_s() - rx_time)
-                              + waiting * self._shot_wall_s[w])
+                    now = self.now_s()
+                    lag_s = max(0.0, now - rx_time)
+                    wait_s = lag_s + waiting * self._shot_wall_s[w]
+                    behind_s = lag_s if self._rx_lag.behind(lag_s, now) else None
                     in_flight = self._in_flight
                 problem = queue_problem(
                     accepting=self._accepting and not self._worker_stop, waiting=waiting,
                     queue_limit=self.queue_limit, wait_s=wait_s,
                     queue_wait_s=self.queue_wait_s, in_flight=in_flight,
-                    max_in_flight=self.max_in_flight)
+                    max_in_flight=self.max_in_flight, behind_s=behind_s)
                 if problem is None:
                     queue.append(job)
                     if virtual:
