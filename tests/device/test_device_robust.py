@@ -124,6 +124,43 @@ def test_time_in_the_interfaces_queue_counts_towards_the_allowed_wait():
                                      for r in reasons), reasons
 
 
+class _SlowReader(ListRecorder):
+    """Holds the receiver ``delay_s`` on every command it reads: a receiver that cannot keep
+    up, so of commands sent at once each is read later after its reception than the one
+    before."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+
+    def frame(self, direction, msg):
+        super().frame(direction, msg)
+        if direction == "rx" and msg.arbitration_id == 0x100:
+            time.sleep(self.delay_s)
+
+
+def test_a_receiver_that_stays_behind_sheds_queued_work():
+    """Commands sent at once and read 30 ms apart (each lags 30 ms more; 75 ms is a quarter
+    of the 300 ms allowed wait), with 0.5 s shots on two workers keeping some queued (the
+    receiver only reads): once the lag has lasted 300 ms, a command that finds another
+    waiting is refused as one read by a receiver behind the bus. Every command is answered
+    once."""
+    rec = _SlowReader(0.03)
+    with Device(interface="virtual", channel="receiver-behind", timing="immediate",
+                queue_wait_s=0.3, workers=2, recorder=rec) as dev, \
+            EcuClient(interface="virtual", channel="receiver-behind") as ecu:
+        _SlowFire(dev, 0.5)
+        ecu.send_engine_state(800)
+        ecu.sleep(0.05)
+        handles = [ecu.send_command(1 + i % 4, "MAIN", 700) for i in range(16)]
+        results = [ecu.await_result(h, timeout=30) for h in handles]
+    assert {r.status for r in results} <= {Status.OK, Status.OVERLOAD}
+    assert results[0].status == Status.OK
+    reasons = [c["reason"] for c in rec.commands if c["status"] == "OVERLOAD"]
+    assert any("the receiver has been behind the bus for 300 ms or more" in r
+               for r in reasons), reasons
+
+
 def test_commands_behind_a_flood_of_unknown_frames_are_simulated_during_it():
     """The receiver reads at most a batch before it simulates: frames streaming in
     without end do not keep a queued command waiting."""
