@@ -90,26 +90,29 @@ def test_a_queued_command_waits_no_longer_than_the_bound():
     assert stats.worst_queue_wait_s < 0.05 + 0.03 + 0.5
 
 
-class _StallOnEngineState(ListRecorder):
-    """Holds the receiver 300 ms on the first engine state it receives, as a receiver far
-    behind a flood would be: the frames sent meanwhile wait in the interface's queue."""
+class _SlowReader(ListRecorder):
+    """Holds the receiver ``delay_s`` on each frame of ``frame_id`` it reads (only the first
+    if ``once``): a receiver far behind a flood, or one that cannot keep up, so the frames
+    sent meanwhile wait in the interface's queue."""
 
-    def __init__(self) -> None:
+    def __init__(self, frame_id: int, delay_s: float, once: bool = False) -> None:
         super().__init__()
+        self.frame_id, self.delay_s, self.once = frame_id, delay_s, once
         self.stalled = threading.Event()
 
     def frame(self, direction, msg):
         super().frame(direction, msg)
-        if direction == "rx" and msg.arbitration_id == 0x110 and not self.stalled.is_set():
+        if (direction == "rx" and msg.arbitration_id == self.frame_id
+                and not (self.once and self.stalled.is_set())):
             self.stalled.set()
-            time.sleep(0.3)
+            time.sleep(self.delay_s)
 
 
 def test_time_in_the_interfaces_queue_counts_towards_the_allowed_wait():
     """Commands that already waited 300 ms in the bus's queue, with 100 ms allowed, are
     answered OVERLOAD as they are read, not queued to be refused when their turn comes;
     the next command is simulated."""
-    rec = _StallOnEngineState()
+    rec = _SlowReader(0x110, 0.3, once=True)        # the first engine state
     with Device(interface="virtual", channel="queue-counts", timing="immediate",
                 queue_wait_s=0.1, recorder=rec) as dev, \
             EcuClient(interface="virtual", channel="queue-counts") as ecu:
@@ -124,28 +127,13 @@ def test_time_in_the_interfaces_queue_counts_towards_the_allowed_wait():
                                      for r in reasons), reasons
 
 
-class _SlowReader(ListRecorder):
-    """Holds the receiver ``delay_s`` on every command it reads: a receiver that cannot keep
-    up, so of commands sent at once each is read later after its reception than the one
-    before."""
-
-    def __init__(self, delay_s: float) -> None:
-        super().__init__()
-        self.delay_s = delay_s
-
-    def frame(self, direction, msg):
-        super().frame(direction, msg)
-        if direction == "rx" and msg.arbitration_id == 0x100:
-            time.sleep(self.delay_s)
-
-
 def test_a_receiver_that_stays_behind_sheds_queued_work():
     """Commands sent at once and read 30 ms apart (each lags 30 ms more; 75 ms is a quarter
     of the 300 ms allowed wait), with 0.5 s shots on two workers keeping some queued (the
     receiver only reads): once the lag has lasted 300 ms, a command that finds another
     waiting is refused as one read by a receiver behind the bus. Every command is answered
     once."""
-    rec = _SlowReader(0.03)
+    rec = _SlowReader(0x100, 0.03)                  # every command
     with Device(interface="virtual", channel="receiver-behind", timing="immediate",
                 queue_wait_s=0.3, workers=2, recorder=rec) as dev, \
             EcuClient(interface="virtual", channel="receiver-behind") as ecu:
