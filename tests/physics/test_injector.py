@@ -182,3 +182,51 @@ def test_a_main_that_starts_while_the_pilot_still_injects_reports_its_injection(
         assert main.injected and main.quantity_mg > 20
         assert main.start_of_injection_s == 0.0 and main.hydraulic_delay_s == 0.0
         assert main.end_of_injection_s > 1e-3
+
+
+@pytest.mark.parametrize("solver", ["fast", "reference"])
+def test_past_rest_the_coil_current_decays_once_from_its_value_at_rest(solver):
+    """The paper's drive switches the coil off without a quench: the current decays as
+    exp(-t R / L) (tau 0.25 ms) and is still ~0.8 A where the injector comes to rest. A
+    pulse soon after starts from that current, the same as re-running the first shot up to
+    it; long after, from rest (None). Decaying the window-end state from the time of rest
+    (the old closed form) counted the decay in between twice and gave None throughout."""
+    inj = Injector(solver=solver)
+    first = inj.fire(0.0, 1e-3, 500e5)
+    assert first.at_rest
+    t_rest = first.end_time_s
+    for dt in (t_rest + 1e-5, t_rest + 2e-4, t_rest + 1e-3, 5e-3, 30e-3):
+        rerun = _rerun_state(inj, dt)
+        got = inj.state_at(dt, 500e5)
+        if abs(rerun.current_a) < 1e-6:
+            assert got is None, dt
+            continue
+        assert got is not None, dt
+        assert got.current_a == pytest.approx(rerun.current_a, rel=1e-9), dt
+        assert got.armature_lift_m == pytest.approx(rerun.armature_lift_m, abs=1e-15)
+        assert got.needle_lift_m == pytest.approx(rerun.needle_lift_m, abs=1e-15)
+    # by hand: tau = L / R, from the current at rest
+    p = inj.params
+    tau_s = p.coil_inductance_h / (p.coil_resistance_20c_ohm * (
+        1.0 + p.coil_temperature_coefficient_per_k * (p.coil_temperature_c - 20.0))
+        + p.series_resistance_ohm)
+    at_rest = inj.state_at(t_rest, 500e5).current_a
+    assert at_rest > 0.5
+    assert inj.state_at(t_rest + tau_s, 500e5).current_a == pytest.approx(
+        at_rest * np.exp(-1.0), rel=1e-9)
+    # and the next pulse starts from it
+    second = inj.fire(t_rest + 2e-4, 0.3e-3, 500e5)
+    assert second.inputs["initial_state"]["current_a"] == pytest.approx(
+        _rerun_state_of(first, 2e-4 + t_rest).current_a, rel=1e-9)
+
+
+def _rerun_state_of(shot, dt):
+    inputs = dict(shot.inputs, duration_s=dt, sample_interval_s=None)
+    return simulate_shot(**inputs).final_state
+
+
+def test_the_fast_solver_keeps_a_restart_point_where_the_shot_comes_to_rest():
+    for et_s in (0.1e-3, 1e-3):               # one that never opens, one that does
+        shot = simulate_shot(et_s, 500e5, restart_points=True)
+        assert shot.at_rest
+        assert shot.restart_points[-1, 0] == shot.end_time_s

@@ -250,20 +250,29 @@ class DeviceInjector:
             raise ValueError(
                 f"start_time_s = {time_s!r} s is before the previous pulse's start "
                 f"{self._last_start_s!r} s; pulses must come in time order")
+        m, fast = self._m, self._fast
+        n = m.N_STATE
+        points = self._buffers.restarts[: int(self._buffers.summary[fast.S_RESTARTS])]
+        ref = None
         if last.at_rest and dt >= last.end_time_s:
-            current = float(last._state[0]) * math.exp(
-                -(dt - last.end_time_s) * self._resistance_ohm / self.params.coil_inductance_h)
+            # (Injector.state_at's closed form, from the current where the shot came to rest:
+            # its last restart point; the final state is at the end of the window)
+            if len(points) and points[-1, 0] == last.end_time_s:
+                ref = float(points[-1, 0]), float(points[-1, 1 + m.I_CURRENT])
+            else:   # no room was left for restart points: from the window's end, if past it
+                t_final = max(last._args[0] + self._door.SETTLE_WINDOW_S, last.end_time_s)
+                if dt >= t_final:
+                    ref = t_final, float(last._state[0])
+        if ref is not None:
+            current = ref[1] * math.exp(
+                -(dt - ref[0]) * self._resistance_ohm / self.params.coil_inductance_h)
             if abs(current) < 1e-6:
                 return None
-            m = self._m
             return (current, 0.0, 0.0, float(rail_pressure_pa), 0.0, 0.0, m.SEAT, m.SEAT,
                     True)
         if not last.at_rest and dt >= last.end_time_s:
             return last.final_state_fields()
         # Inside the last shot: continue from its last restart point at or before dt.
-        m, fast = self._m, self._fast
-        n = m.N_STATE
-        points = self._buffers.restarts[: int(self._buffers.summary[fast.S_RESTARTS])]
         k = int(np.searchsorted(points[:, 0], dt, side="right")) - 1
         row = points[k]
         t_k = float(row[0])

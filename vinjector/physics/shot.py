@@ -178,6 +178,24 @@ def simulate_shot(
     )
 
 
+def rest_current(shot: Any, dt_s: float) -> tuple[float, float] | None:
+    """``(t, current_a)`` of a shot that came to rest, from which its coil current decays
+    in closed form up to ``dt_s`` (s after its start): the current where it came to rest
+    (its last restart point, kept there by the fast solver), else the final state's at the
+    end of its window when ``dt_s`` is not before that; None when neither applies (the
+    caller continues the shot instead). The final state is the state at the end of the
+    window, so decaying it from the time of rest counted the decay in between twice."""
+    points = shot.restart_points
+    if points is not None and len(points) and points[-1, 0] == shot.end_time_s:
+        return float(points[-1, 0]), float(points[-1, 1 + model.I_CURRENT])
+    duration_s = shot.inputs["duration_s"]
+    t_final = max(shot.inputs["energizing_time_s"] + SETTLE_WINDOW_S if duration_s is None
+                  else duration_s, shot.end_time_s)
+    if dt_s >= t_final:
+        return t_final, shot.final_state.current_a
+    return None
+
+
 class Injector:
     """One injector with a memory: a pulse that starts before the previous one has come to
     rest continues from the state the previous one left (pilot-main interaction).
@@ -203,11 +221,10 @@ class Injector:
                 f"start_time_s = {time_s!r} s is before the previous pulse's start "
                 f"{self._last_start_s!r} s; pulses must come in time order")
         last = self._last
-        if last.at_rest and dt >= last.end_time_s:
+        rest = rest_current(last, dt) if last.at_rest and dt >= last.end_time_s else None
+        if rest is not None:
             # Closed form past rest: only the coil current still decays (exp(-t R / L)).
-            s = last.final_state
-            if last.inputs["duration_s"] is not None:
-                return None if abs(s.current_a) < 1e-9 else s
+            t_ref, current_ref_a = rest
             fault = InjectorFault.from_dict(last.inputs["fault"]) or InjectorFault()
             p = self.params
             coil_c = p.coil_temperature_c if fault.coil_temperature_c is None \
@@ -215,8 +232,8 @@ class Injector:
             resistance = (0.0 if fault.coil_short else p.coil_resistance_20c_ohm) * (
                 1.0 + p.coil_temperature_coefficient_per_k * (coil_c - 20.0)
             ) + p.series_resistance_ohm
-            current = s.current_a * math.exp(-(dt - last.end_time_s) * resistance
-                                             / p.coil_inductance_h)
+            current = current_ref_a * math.exp(-(dt - t_ref) * resistance
+                                               / p.coil_inductance_h)
             if abs(current) < 1e-6:
                 return None
             return InjectorState.at_rest(rail_pressure_pa).__class__(

@@ -53,7 +53,7 @@ N_SUMMARY = 10
  S_SAMPLES, S_RESTARTS) = range(N_SUMMARY)
 
 # Restart points: (t, state, modes) rows written along the way, at most this far apart in
-# simulated time and after every event, so that a later pulse of the same injector can
+# simulated time, after every event and where the shot comes to rest, so that a later pulse of the same injector can
 # continue from the nearest one instead of re-running the whole shot.
 RESTART_INTERVAL_S = 25e-6
 MAX_RESTARTS = 2048
@@ -123,6 +123,10 @@ def _integrate(c, s0, modes0, t_stop, sample_dt, trace, rtol, atol, A, B, Cn, E,
     while steps < max_steps:
         if model.at_rest_after_pulse(modes):
             at_rest = True
+            # The state at rest is a restart point too: past it only the coil current
+            # decays, from its value here (the closed form of Injector.state_at).
+            if n_restarts == 0 or restarts[n_restarts - 1, 0] != t:
+                n_restarts = _keep_restart(restarts, n_restarts, t, s, modes)
             break
         if t >= t_stop:
             break
