@@ -123,6 +123,36 @@ class _Traces:
     def done(self) -> bool:
         return self.stage.in_flight == 0 or not self.stage.alive
 
+    def finish(self, next_frame, flush, drain_s: float, interval_s: float) -> None:
+        """At the end of the log: the traces still due, then the stage stopped.
+
+        ``next_frame(timeout)`` is the writer's next input (None when none came),
+        ``flush()`` a write-out. The stage is waited for only while it owes traces (at most
+        ``drain_s``; those not back then are missing). With none due -- none asked for, or
+        all back -- it is killed, not waited for: it may still be loading the model
+        (seconds on a busy machine, the whole of a short run), and it holds nothing of the
+        log.
+        """
+        stage = self.stage
+        if stage.in_flight:
+            stage.hurry()   # the device has stopped: the stage may take a CPU now
+            stage.close()
+            # lossless (a virtual run): every trace is due, however far behind
+            deadline = time.monotonic() + (3600.0 if stage.lossless else drain_s)
+            last = time.monotonic()
+            while not self.done and time.monotonic() < deadline:
+                obj = next_frame(interval_s)
+                if isinstance(obj, tuple) and obj and obj[0] == TRACES:
+                    self.results(obj[1])
+                if time.monotonic() - last >= interval_s:
+                    flush()
+                    last = time.monotonic()
+        # what it still owes (time is up, or its output ended unread) will not come
+        self.counts["missing"] += stage.in_flight
+        stage.in_flight = 0
+        stage.kill()
+        stage.wait(5.0)   # reaped: its CPU time counts as ours (os.times)
+
 
 def _cpu_s() -> dict[str, float]:
     """CPU seconds of this process and of the trace stage (once it has ended)."""
@@ -223,28 +253,16 @@ def _main() -> int:
             say("failed " + sink.first_error)
         timer.done()
 
+    def next_frame(timeout: float) -> Any:
+        try:
+            return frames.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     def end(stats: dict[str, Any]) -> None:
         """Traces still due, then statistics, summary and indexes."""
         if traces is not None:
-            traces.stage.hurry()   # the device has stopped: the stage may take a CPU now
-            traces.stage.close()
-            # lossless (a virtual run): every trace is due, however far behind
-            deadline = time.monotonic() + (3600.0 if traces.stage.lossless else drain_s)
-            last = time.monotonic()
-            while not traces.done and time.monotonic() < deadline:
-                try:
-                    obj = frames.get(timeout=interval)
-                except queue.Empty:
-                    obj = ()
-                if isinstance(obj, tuple) and obj and obj[0] == TRACES:
-                    traces.results(obj[1])
-                if time.monotonic() - last >= interval:
-                    flush()
-                    last = time.monotonic()
-            if not traces.done:
-                traces.counts["missing"] += traces.stage.in_flight
-                traces.stage.kill()
-            traces.stage.wait(5.0)   # reaped: its CPU time counts as ours (os.times)
+            traces.finish(next_frame, flush, drain_s, interval)
             stats = dict(stats, traces=dict(traces.counts))
         write_stats(sink, stats)
         sink.finish()
