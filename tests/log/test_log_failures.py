@@ -145,6 +145,60 @@ def test_sink_counts_what_a_full_device_refused(tmp_path):
     assert got["command"] + sink.not_written["command"] == offered["command"]
 
 
+def test_full_disk_counts_the_recomputed_traces_it_could_not_write(small_fs, held_trace_stage):
+    """Shots written before the disk filled announce traces (``has_trace``) that came back
+    from the trace stage after: counted as not written (they were counted written, and
+    close() said nothing was lost)."""
+    from vinjector import default_parameters, simulate_shot
+
+    params = default_parameters()
+    shots = [simulate_shot(300e-6 + i * 10e-6, 800e5, params) for i in range(10)]
+    path = small_fs / "run.mcap"
+    rec = McapRecorder(path)
+    rec.injector_parameters(1, params)
+    start = time.time_ns()
+    for i, shot in enumerate(shots):
+        rec.shot(1, start + i, shot)
+    assert rec.flush()   # the shots are in the file; their traces wait for the held stage
+    st = os.statvfs(small_fs)
+    try:
+        (small_fs / "filler").write_bytes(bytes(st.f_bavail * st.f_frsize))
+    except OSError as exc:
+        assert exc.errno == errno.ENOSPC
+    held_trace_stage.release()
+    failures = rec.close()
+    assert failures is not None and "No space left on device" in failures.first_error
+    assert failures.not_written == {"trace": 10}
+    shots_in_file = [m.data for m in LogFile(path).messages("/injector/1/shot")]
+    assert len(shots_in_file) == 10 and all(s["has_trace"] for s in shots_in_file)
+    assert _in_file(path)["trace"] == 0
+    assert rec.stats()["traces"]["requested"] == 10
+    assert rec.stats()["traces"]["written"] == 0
+
+
+def test_sink_counts_recomputed_traces_once_written_out():
+    """The recomputed traces (the trace stage's) the sink reports written are those that
+    reached the output: not those added since, nor those lost to a failed write-out."""
+    import numpy as np
+
+    from vinjector.log.trace_codec import trace_messages
+
+    trace = np.stack([np.arange(50, dtype=float) * (k + 1) for k in range(len(S.TRACE_SIGNALS))])
+    dev = _SmallDevice(10**6)
+    sink = McapSink(dev, chunk_size=1 << 20)
+    t = time.time_ns()
+    sink.add_trace_messages(1, trace_messages(1, t, t, trace))
+    assert (sink.recomputed_pending, sink.recomputed_written) == (1, 0)
+    assert sink.flush()
+    assert (sink.recomputed_pending, sink.recomputed_written) == (0, 1)
+    dev.room = len(dev.data)   # full from now on
+    sink.add_trace_messages(1, trace_messages(1, t + 1, t + 1, trace))
+    assert not sink.flush()
+    sink.add_trace_messages(1, trace_messages(1, t + 2, t + 2, trace))   # after the failure
+    assert (sink.recomputed_pending, sink.recomputed_written) == (0, 1)
+    assert sink.written["trace"] == 1 and sink.not_written["trace"] == 2
+
+
 def test_serve_reports_a_full_disk(small_fs, capsys):
     """``serve`` keeps answering, then says what its log lost, in one line, exit 1."""
     from vinjector.cli import main

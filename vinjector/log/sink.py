@@ -123,6 +123,10 @@ class McapSink:
         self.written: Counter[str] = Counter()      # reached the output
         self._pending: Counter[str] = Counter()     # added since the last write-out
         self.not_written: Counter[str] = Counter()  # lost to a failed write-out
+        # Of the traces (``written["trace"]`` has every one, a shot's own too), those
+        # recomputed out of line (``add_trace_messages``): written out, and added since.
+        self.recomputed_written = 0
+        self.recomputed_pending = 0
         self.first_error: str | None = None
         self._chunk_bytes = 0
         self.messages = 0
@@ -144,6 +148,7 @@ class McapSink:
             self.first_error = exc if isinstance(exc, str) else _describe(exc)
         self.not_written.update(self._pending)
         self._pending.clear()
+        self.recomputed_pending = 0
         self._spool.buffer.clear()
 
     # ------------------------------------------------------------------ primitives
@@ -184,6 +189,7 @@ class McapSink:
             schema = S.TRACE_SCHEMA if kind == "trace" else S.TRACE_SAMPLE_SCHEMA
             self.add_raw(S.injector_topic(injector, kind), schema, log_time, payload)
         self._pending["trace"] += 1
+        self.recomputed_pending += 1
         self._maybe_flush()
 
     def add(self, topic: str, schema: dict[str, Any], log_time: int, obj: Any) -> None:
@@ -248,6 +254,8 @@ class McapSink:
                 "while the log was written)")
         self.written.update(self._pending)
         self._pending.clear()
+        self.recomputed_written += self.recomputed_pending
+        self.recomputed_pending = 0
 
     def _out_offset(self) -> int | None:
         try:

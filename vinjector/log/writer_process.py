@@ -81,8 +81,9 @@ class _Traces:
 
     def __init__(self, sink, stage) -> None:
         self.sink = sink
-        self.counts = {"requested": 0, "written": 0, "not_recomputed": 0, "skipped": 0,
-                       "missing": 0}
+        # "written" is the sink's (``report``): a trace that came back counts once it is
+        # in the file, not when it is handed to a sink that has failed or fails later
+        self.counts = {"requested": 0, "not_recomputed": 0, "skipped": 0, "missing": 0}
         self._next_id = 0
         self._params_sent: dict[int, Any] = {}
         self.stage = stage
@@ -117,7 +118,14 @@ class _Traces:
                 self.counts["not_recomputed"] += 1
             else:
                 self.sink.add_trace_messages(injector, messages)
-                self.counts["written"] += 1
+
+    def report(self, *, pending: bool = False) -> dict[str, int]:
+        """The counts; ``pending``: the traces added since the last write-out count as
+        written (the statistics written with them)."""
+        sink = self.sink
+        written = sink.recomputed_written + (sink.recomputed_pending if pending else 0)
+        return {"requested": self.counts["requested"], "written": written,
+                **{k: n for k, n in self.counts.items() if k != "requested"}}
 
     @property
     def done(self) -> bool:
@@ -263,7 +271,7 @@ def _main() -> int:
         """Traces still due, then statistics, summary and indexes."""
         if traces is not None:
             traces.finish(next_frame, flush, drain_s, interval)
-            stats = dict(stats, traces=dict(traces.counts))
+            stats = dict(stats, traces=traces.report(pending=True))
         write_stats(sink, stats)
         sink.finish()
         flush()
@@ -272,7 +280,7 @@ def _main() -> int:
         return json.dumps({"written": dict(sink.written), "messages": sink.messages,
                            "not_written": dict(sink.not_written),
                            "first_error": sink.first_error,
-                           "traces": dict(traces.counts) if traces is not None else None,
+                           "traces": traces.report() if traces is not None else None,
                            "cpu_s": _cpu_s()})
 
     reader_thread = threading.Thread(target=reader, daemon=True)
