@@ -32,7 +32,7 @@ try:
         argv = f.read().split(b"\\0")
 except OSError:
     argv = []
-if gate and b"vinjector.log.trace_stage" in argv:
+if gate and any(b"vinjector.log.trace_stage" in arg for arg in argv):
     deadline = time.monotonic() + 120.0   # never left behind for good
     while not os.path.exists(gate) and time.monotonic() < deadline:
         time.sleep(0.01)

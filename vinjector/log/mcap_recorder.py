@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 
 from vinjector.device.records import parameters_metadata
 from vinjector.log import schema as S
+from vinjector.log.child import module_command
 from vinjector.log.items import (
     ATTACHMENT,
     COMMAND,
@@ -539,12 +540,10 @@ class McapRecorder(Recorder):
                 pass
         except OSError as exc:
             raise OSError(f"cannot write {self.path}: {exc}") from None
-        env = dict(os.environ)
         # the child must import this same vinjector, wherever it came from
-        pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        argv, env = module_command("vinjector.log.writer_process")
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "vinjector.log.writer_process"],
+            argv,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,

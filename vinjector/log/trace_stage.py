@@ -28,6 +28,8 @@ import sys
 import threading
 from typing import Any, Callable
 
+from vinjector.log.child import module_command
+
 _BATCH = 16  # results per frame back to the writer
 
 
@@ -160,11 +162,9 @@ class TraceStage:
 
     def __init__(self, config: dict[str, Any], on_results: Callable[[list | None], None],
                  max_backlog: int) -> None:
-        env = dict(os.environ)
-        pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        argv, env = module_command("vinjector.log.trace_stage")
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "vinjector.log.trace_stage"],
+            argv,
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, bufsize=0, close_fds=True)
         self.max_backlog = int(max_backlog)
         self.in_flight = 0       # jobs submitted, result not yet back
