@@ -277,6 +277,13 @@ class SignalSpec:
         if type(value) is int and self.identity:         # the common case, fast
             if self.raw_min <= value <= self.raw_max or value in self.choices:
                 return value
+        elif type(value) is float and self.identity and check and math.isfinite(value):
+            # a number in a scenario (500.0 us), fast: the raw value the path below
+            # computes, when check_raw would let it through
+            raw = int(round(value))
+            if self.raw_min <= raw <= self.raw_max and not self.enumerated \
+                    or raw in self.choices:
+                return raw
         if isinstance(value, enum.Enum):
             value = value.name
         if isinstance(value, str):
@@ -383,7 +390,7 @@ class MessageSpec:
                         return None
                 elif not (low <= v <= high or v in named):
                     return None
-            return tuple((word >> shift) & mask for shift, mask in fields)
+            return tuple([(word >> shift) & mask for shift, mask in fields])
 
         return unpack
 
@@ -438,9 +445,64 @@ def _signal_spec(sig) -> SignalSpec:
     )
 
 
+# A raw value the checks refuse (in a decoder's table of a narrow signal's values).
+_REFUSED = object()
+
+
 def _fast_decoder(spec: MessageSpec):
     """``data -> dict | None``: ``Codec.decode``'s result for a frame that passes every
-    check (same keys in the same order), None for one that does not."""
+    check (same keys in the same order), None for one that does not.
+
+    On the packaged DBC's layout (CRC in byte 0) the checks and the conversion are one pass
+    over the signals: a signal of at most 8 bits is looked up in a table of its decoded
+    value per raw value (``_REFUSED`` where the checks refuse it); a wider one is checked
+    as ``SignalSpec.check_raw`` does and converted by ``to_physical``."""
+    if spec.layout is None or spec.crc_index != 0:
+        return _fast_decoder_generic(spec)
+    plan = []
+    for n, shift, mask in spec.layout:
+        if n in E2E_SIGNALS:            # CRC and Counter: their raw value, unchecked here
+            plan.append((n, shift, mask, tuple(range(mask + 1)), None))
+        elif mask <= 0xFF:
+            sig = spec.signals[n]
+            plan.append((n, shift, mask, tuple(sig.to_physical(r) if _raw_ok(sig, r)
+                                               else _REFUSED for r in range(mask + 1)), None))
+        else:
+            plan.append((n, shift, mask, None, spec.signals[n]))
+    crc0 = e2e.crc_start(spec.frame_id)
+    table = e2e.CRC_TABLE
+    length = spec.length
+    from_bytes = int.from_bytes
+
+    def decode(data: bytes):
+        if len(data) != length:
+            return None
+        crc = crc0
+        for byte in data[1:]:
+            crc = table[crc ^ byte]
+        if crc ^ 0xFF != data[0]:
+            return None
+        word = from_bytes(data, "little")
+        out = {}
+        for n, shift, mask, values, sig in plan:
+            raw = (word >> shift) & mask
+            if values is not None:
+                value = values[raw]
+                if value is _REFUSED:
+                    return None
+            elif (sig.raw_min <= raw <= sig.raw_max and not sig.enumerated
+                  or raw in sig.choices):
+                value = sig.to_physical(raw)
+            else:
+                return None
+            out[n] = value
+        return out
+
+    return decode
+
+
+def _fast_decoder_generic(spec: MessageSpec):
+    """``_fast_decoder`` for any other layout: ``checked_unpacker``, then the conversion."""
     order = list(spec.unpack(bytes(spec.length)))
     names = tuple(n for n in order if n not in E2E_SIGNALS)
     unpack = spec.checked_unpacker(names)
@@ -607,6 +669,25 @@ class Codec:
         buf = bytes(data[: spec.length]).ljust(spec.length, b"\0")
         return spec.unpack(buf)
 
+    def _fast_decoder_of(self, spec: MessageSpec):
+        fast = self._fast_decoders.get(spec.name)
+        if fast is None:
+            fast = self._fast_decoders[spec.name] = _fast_decoder(spec)
+        return fast
+
+    def decoder(self, name: str):
+        """``decode(name, data)`` as a function of ``data`` alone (the same values, the
+        same ``WireError`` for a frame that fails a check), for a receiver's hot path: the
+        message is looked up once, and a good frame (bytes or bytearray) is not copied."""
+        fast = self._fast_decoder_of(self.spec(name))
+        decode = self.decode
+
+        def decode_checked(data: bytes) -> dict[str, Any]:
+            values = fast(data)
+            return values if values is not None else decode(name, data)
+
+        return decode_checked
+
     def decode(self, name_or_id: str | int, data: bytes, *, check: bool = True,
                check_crc: bool = True) -> dict[str, Any]:
         """Physical values of a frame's signals (choice names as str).
@@ -622,10 +703,7 @@ class Codec:
         if check and check_crc:
             # A good frame is decoded without exceptions or a raw dict; a bad one falls
             # through to the checks below, which say what is wrong.
-            fast = self._fast_decoders.get(spec.name)
-            if fast is None:
-                fast = self._fast_decoders[spec.name] = _fast_decoder(spec)
-            values = fast(data)
+            values = self._fast_decoder_of(spec)(data)
             if values is not None:
                 return values
         if check:

@@ -119,7 +119,7 @@ class AliveCounter:
 
     def next(self) -> int:
         value = self._next
-        self._next = next_counter(value)
+        self._next = 0 if value >= COUNTER_MAX else value + 1     # (next_counter, per frame)
         return value
 
     def peek(self) -> int:
@@ -144,8 +144,13 @@ class CounterChecker:
 
     def check(self, counter: int) -> CounterStatus:
         if not 0 <= counter <= COUNTER_MAX:
-            return CounterStatus.BAD_COUNTER
+            return _BAD_COUNTER
         previous, self.last = self.last, counter
-        if previous is None or counter_delta(previous, counter) == 1:
-            return CounterStatus.OK
-        return CounterStatus.BAD_COUNTER
+        # (counter_delta inline: per frame)
+        if previous is None or (counter - previous) % (COUNTER_MAX + 1) == 1:
+            return _OK
+        return _BAD_COUNTER
+
+
+# (an enum member read from its class costs a metaclass lookup, ~10x a global's)
+_OK, _BAD_COUNTER = CounterStatus.OK, CounterStatus.BAD_COUNTER
