@@ -163,14 +163,20 @@ class VirtualClock:
     # ---- scheduling ---------------------------------------------------------------------
     def call_at(self, t_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
         """Call ``fn(*args)`` at time ``t_s`` (now if that has passed)."""
-        timer = Timer(max(self._now_ns, self._ns(t_s)), next(self._seq), fn, args)
-        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
+        # (_ns inline: the device schedules two calls per command)
+        t_ns = int(round(t_s * 1e9)) if math.isfinite(t_s) else self._ns(t_s)
+        if t_ns < self._now_ns:
+            t_ns = self._now_ns
+        seq = next(self._seq)
+        timer = Timer(t_ns, seq, fn, args)
+        heapq.heappush(self._heap, (t_ns, seq, timer))
         return timer
 
     def call_soon(self, fn: Callable[..., Any], *args: Any) -> Timer:
         """Call ``fn(*args)`` now, after the events already due now."""
-        timer = Timer(self._now_ns, next(self._seq), fn, args)
-        heapq.heappush(self._heap, (timer.t_ns, timer.seq, timer))
+        t_ns, seq = self._now_ns, next(self._seq)
+        timer = Timer(t_ns, seq, fn, args)
+        heapq.heappush(self._heap, (t_ns, seq, timer))
         return timer
 
     def call_later(self, delay_s: float, fn: Callable[..., Any], *args: Any) -> Timer:
@@ -204,12 +210,14 @@ class VirtualClock:
     # ---- running ------------------------------------------------------------------------
     def _enter(self) -> None:
         me = threading.current_thread()
-        if self._owner is None or not self._owner.is_alive():
-            self._owner = me
-        elif self._owner is not me:
-            raise ClockError(f"virtual time is driven by thread {self._owner.name!r}; "
-                             f"thread {me.name!r} cannot wait on it (a virtual run is one "
-                             "thread: no Notifier or thread of its own may receive)")
+        owner = self._owner
+        if owner is not me:          # (the owner waiting again, every wait: nothing to do)
+            if owner is None or not owner.is_alive():
+                self._owner = me
+            else:
+                raise ClockError(f"virtual time is driven by thread {owner.name!r}; "
+                                 f"thread {me.name!r} cannot wait on it (a virtual run is "
+                                 "one thread: no Notifier or thread of its own may receive)")
         if self._in_event:
             raise ClockError("a virtual-time event must not wait on the clock (it would "
                              "nest one run inside another): schedule a call instead")
@@ -226,19 +234,21 @@ class VirtualClock:
 
     def _run(self, end_ns: int | None, predicate: Callable[[], Any] | None) -> bool:
         heap = self._heap
+        heappop, heappush = heapq.heappop, heapq.heappush
+        last_ns = end_ns if end_ns is not None else math.inf
         while True:
             if predicate is not None and predicate():
                 return True
             while heap and heap[0][2].cancelled:
-                heapq.heappop(heap)
-            if not heap or (end_ns is not None and heap[0][0] > end_ns):
+                heappop(heap)
+            if not heap or heap[0][0] > last_ns:
                 break
-            t_ns, _seq, timer = heapq.heappop(heap)
+            t_ns, _seq, timer = heappop(heap)
             self._now_ns = t_ns
             if timer.period_ns:
                 timer.t_ns += timer.period_ns
                 timer.seq = next(self._seq)
-                heapq.heappush(heap, (timer.t_ns, timer.seq, timer))
+                heappush(heap, (timer.t_ns, timer.seq, timer))
             self._in_event = True
             try:
                 timer.fn(*timer.args)

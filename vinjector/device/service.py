@@ -39,13 +39,13 @@ class PendingCalls:
     def schedule(self, device_time_s: float, fn: Callable[..., Any], *args: Any) -> None:
         """Call ``fn(*args)`` at device time ``device_time_s``."""
         key = next(self._keys)
-        timers = self._timers
+        self._timers[key] = (self.scheduler.call_at(self.t0_s + device_time_s, self._run, key),
+                             fn, args)
 
-        def run() -> None:
-            if timers.pop(key, None) is not None:
-                fn(*args)
-
-        timers[key] = (self.scheduler.call_at(self.t0_s + device_time_s, run), fn, args)
+    def _run(self, key: int) -> None:
+        entry = self._timers.pop(key, None)
+        if entry is not None:           # (None: flush ran it already)
+            entry[1](*entry[2])
 
     def flush(self) -> None:
         """Run what is pending now, in its order (stopping), including what that schedules
