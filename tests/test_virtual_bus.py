@@ -353,3 +353,46 @@ def test_frame_listener_gets_tuples_and_keeps_what_a_tuple_cannot_say():
     assert len(got) == 5 and [m.arbitration_id for m in drain(rx)] == [0x104]
     for bus in (tx, rx, other):
         bus.shutdown()
+
+
+def test_a_frame_in_flight_when_the_frame_listener_goes_is_queued_as_a_message():
+    """Delivery happens in an event after the send: a frame listener removed in between
+    (``EcuClient.close``) leaves the frame to ``recv``, as a frame sent after it (what a
+    message listener removed in between always did)."""
+    clock = VirtualClock()
+    tx = VirtualTimeBus("in-flight", clock=clock)
+    rx = VirtualTimeBus("in-flight", clock=clock)
+    got: list[tuple] = []
+    rx.set_frame_listener(got.append)
+    clock.sleep(0.003)
+    tx.send_data(0x180, b"\x01\x02")
+    rx.set_frame_listener(None)                 # before the delivery event ran
+    tx.send_data(0x181, b"\x03")
+    clock.run_due()
+    queued = drain(rx)
+    assert got == []
+    assert [(m.arbitration_id, bytes(m.data), m.timestamp, m.is_rx, m.channel)
+            for m in queued] == [(0x180, b"\x01\x02", 0.003, True, "in-flight"),
+                                 (0x181, b"\x03", 0.003, True, "in-flight")]
+    for bus in (tx, rx):
+        bus.shutdown()
+
+
+def test_send_data_delivers_what_send_delivers():
+    """``send_data`` (the device's and the ECU client's path) is ``send`` of a classic data
+    frame: the same tuple to a frame listener, the same message to any other receiver."""
+    clock = VirtualClock()
+    tx = VirtualTimeBus("same-frame", clock=clock)
+    tuples = VirtualTimeBus("same-frame", clock=clock)
+    messages = VirtualTimeBus("same-frame", clock=clock)
+    got: list[tuple] = []
+    tuples.set_frame_listener(got.append)
+    clock.sleep(0.002)
+    tx.send(msg(0x100, 1, 2, 3))
+    tx.send_data(0x100, b"\x01\x02\x03")
+    clock.run_due()
+    assert got[0] == got[1] == (0x100, b"\x01\x02\x03", 0, 0.002, None)
+    a, b = drain(messages)
+    assert a.equals(b, timestamp_delta=0) and a.channel == b.channel and a.is_rx and b.is_rx
+    for bus in (tx, tuples, messages):
+        bus.shutdown()

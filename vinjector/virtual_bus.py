@@ -8,7 +8,8 @@ and the ECU side run on one thread, in one order of events, whatever the machine
 Endpoints are python-can buses (``can.BusABC``): ``send`` and ``recv`` work as usual, and
 ``recv(timeout)`` advances virtual time while it waits, so ECU code written against
 python-can runs on it unchanged (from one thread: no ``can.Notifier``). The device and
-``EcuClient`` register a listener instead of polling (``set_listener``). Delivery takes no
+``EcuClient`` register a frame listener instead of polling (``set_frame_listener``: frames
+as tuples, no ``can.Message`` made for them) and send with ``send_data``. Delivery takes no
 time (as on python-can's virtual bus); arbitration and bit timing are not modelled.
 """
 
@@ -20,7 +21,7 @@ from typing import Any, Callable
 
 import can
 
-from vinjector.bus import EXTENDED, FrameIO, bus_config, frame_flags
+from vinjector.bus import EXTENDED, FrameIO, bus_config, frame_flags, message_of
 from vinjector.clock import ClockError, VirtualClock, WallClock, make_clock
 
 _CHANNEL_CLOCKS: "weakref.WeakValueDictionary[Any, VirtualClock]" = weakref.WeakValueDictionary()
@@ -73,18 +74,13 @@ class VirtualTimeBus(can.BusABC):
         # A frame tuple says all of a classic data frame; anything more rides along whole.
         plain = not (flags & ~EXTENDED or msg.bitrate_switch or msg.error_state_indicator
                      or msg.dlc != len(data))
-        self._fan_out(msg.arbitration_id, data, flags, plain, lambda stamp, is_rx: can.Message(
-            timestamp=stamp, arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
-            data=data, is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator, check=False))
+        self._fan_out(msg.arbitration_id, data, flags, plain, msg)
 
     def _fan_out(self, frame_id: int, data: bytes, flags: int, plain: bool,
-                 make: Callable[[float, bool], can.Message]) -> None:
+                 msg: can.Message | None) -> None:
         """Schedule the frame for delivery, now, to every receiver: as a frame tuple to a
-        frame listener (with the message ``make(timestamp, is_rx)`` in it unless the frame
-        is ``plain``), as that message to the others."""
+        frame listener (with the receiver's copy of ``msg`` in it unless the frame is
+        ``plain``), as that copy to the others (``msg`` None: a classic data frame)."""
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         clock = self.clock
@@ -95,16 +91,31 @@ class VirtualTimeBus(can.BusABC):
             is_rx = peer is not self
             if peer._frame_listener is not None:
                 clock.call_soon(peer._deliver_frame, (
-                    frame_id, data, flags, stamp, None if plain and is_rx else make(stamp, is_rx)))
+                    frame_id, data, flags, stamp,
+                    None if plain and is_rx else self._copy(frame_id, data, msg, stamp, is_rx)))
             else:
-                clock.call_soon(peer._deliver, make(stamp, is_rx))
+                clock.call_soon(peer._deliver, self._copy(frame_id, data, msg, stamp, is_rx))
+
+    def _copy(self, frame_id: int, data: bytes, msg: can.Message | None, stamp: float,
+              is_rx: bool) -> can.Message:
+        """The message one receiver gets of a frame sent (``msg`` None: ``send_data``'s
+        classic data frame)."""
+        if msg is None:
+            return can.Message(timestamp=stamp, arbitration_id=frame_id, is_extended_id=False,
+                               channel=self.channel, dlc=len(data), data=data, is_rx=is_rx,
+                               check=False)
+        return can.Message(
+            timestamp=stamp, arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame, channel=self.channel, dlc=msg.dlc,
+            data=data, is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator, check=False)
 
     def send_data(self, arbitration_id: int, data: bytes) -> None:
         """Send a classic 11-bit data frame given as its ID and bytes: one message per
-        receiver and none in between (the device's path; its log makes its own)."""
-        self._fan_out(arbitration_id, data, 0, True, lambda stamp, is_rx: can.Message(
-            timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=False,
-            channel=self.channel, dlc=len(data), data=data, is_rx=is_rx, check=False))
+        receiver that reads messages, none for a frame listener (the device's and
+        ``EcuClient``'s path)."""
+        self._fan_out(arbitration_id, data, 0, True, None)
 
     def frame_io(self) -> FrameIO:
         """The device's frame I/O on this bus (``bus.FrameIO.open`` asks for it): sends
@@ -112,9 +123,15 @@ class VirtualTimeBus(can.BusABC):
         return _VirtualTimeIO(self)
 
     def _deliver_frame(self, frame: tuple) -> None:
+        if not self._open:
+            return
         listener = self._frame_listener
-        if self._open and listener is not None:
+        if listener is not None:
             listener(frame)
+        else:
+            # the frame listener was taken away after the frame was sent: queued (or
+            # listened to) as a message, as a frame sent now would be
+            self._deliver(message_of(frame, self.channel))
 
     def _deliver(self, msg: can.Message) -> None:
         if not self._open:
