@@ -37,7 +37,7 @@ from typing import Any, Callable
 
 import can
 
-from vinjector.bus import bus_config, open_bus
+from vinjector.bus import ERROR, EXTENDED, REMOTE, bus_config, frame_of, message_of, open_bus
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     REQUIRED_SIGNALS,
@@ -61,6 +61,12 @@ log = logging.getLogger(__name__)
 
 ENGINE_STATE_PERIOD_S = 0.010
 ENGINE_STATE_SIGNALS = REQUIRED_SIGNALS[ENGINE_STATE]     # the order the cyclic frame packs them
+# A frame on one of the device's IDs with one of these flags is not the device's.
+_NOT_THE_DEVICES = EXTENDED | ERROR | REMOTE
+# (read per frame: an enum member read from its class costs a metaclass lookup)
+_BAD_COUNTER = CounterStatus.BAD_COUNTER
+# The Status of a result by its decoded value (a choice name, or a raw value without one).
+_STATUS_OF: dict[Any, Status] = {**{s.name: s for s in Status}, **{int(s): s for s in Status}}
 
 
 @dataclass
@@ -203,19 +209,29 @@ class EcuClient:
                           if n in self.codec.specs)
         self._checkers = {name: CounterChecker() for name in device_tx}
         spec = self.codec.spec
-        self._rx_names = {spec(n).frame_id: n for n in device_tx}
+        # per frame ID of the device's: its name, checked decoder, counter checker, and
+        # whether it is a result frame
+        self._rx = {spec(n).frame_id: (n, self.codec.decoder(n), self._checkers[n],
+                                       n in (RESULT, RESULT2)) for n in device_tx}
         self._cmd_id = spec(INJECTION_CMD).frame_id
-        self._pack_command = spec(INJECTION_CMD).packer(
-            ("Cylinder", "PulseType", "EnergizingTime", "StartDelay"))
+        command_signals = ("Cylinder", "PulseType", "EnergizingTime", "StartDelay")
+        self._pack_command = spec(INJECTION_CMD).packer(command_signals)
+        self._command_signals = tuple(spec(INJECTION_CMD).signals[n] for n in command_signals)
+        self._command_counter = spec(INJECTION_CMD).signals["Counter"]
         result_signals = spec(RESULT).signals
         self._cylinder_raw = result_signals["Cylinder"].raw_by_name
         self._pulse_raw = result_signals["PulseType"].raw_by_name
         self._engine_id = spec(ENGINE_STATE).frame_id
         self._pack_engine = spec(ENGINE_STATE).packer(ENGINE_STATE_SIGNALS)
         self._engine_raws: tuple[int, ...] = ()
-        self._lock = threading.Condition()
+        # (the hot paths take the condition's lock directly: two Python calls fewer)
+        self._mutex = threading.RLock()
+        self._lock = threading.Condition(self._mutex)
         self._send_lock = threading.Lock()
-        self._pending: collections.deque[PendingCommand] = collections.deque()
+        # The commands waiting for their result, per counter (what a result echoes) in the
+        # order sent: a result looks only at those with its counter.
+        self._pending: dict[int, collections.deque[PendingCommand]] = \
+            collections.defaultdict(collections.deque)
         self._half: dict[tuple[str, int], collections.deque] = collections.defaultdict(
             collections.deque)
         self._half_status: dict[str, Any] | None = None
@@ -245,6 +261,10 @@ class EcuClient:
         self._rx_stop = threading.Event()
         self.on_frame: Callable[[can.Message], None] | None = None
         """Called (on the receiver thread) with every frame received, if set."""
+        self.on_frame_data: Callable[[float, int, bytes], None] | None = None
+        """Called with ``(now_s, arbitration ID, data)`` of every frame received, if set
+        (after ``on_frame``): the same frames without a ``can.Message``, which in virtual
+        time is then not made at all (frames arrive as the bus's tuples)."""
 
     # ---- life cycle --------------------------------------------------------------------
     def __enter__(self) -> "EcuClient":
@@ -257,7 +277,7 @@ class EcuClient:
         if self.bus is None:
             self.bus = open_bus(**self.bus_config)
         if self.virtual:
-            self.bus.set_listener(self._on_message)
+            self.bus.set_frame_listener(self._on_frame)
             return self
         if self._rx_thread is None:
             self._rx_thread = threading.Thread(target=self._rx_loop, name="vinjector-ecu-rx",
@@ -270,7 +290,7 @@ class EcuClient:
         opened it."""
         self.stop_engine_state()
         if self.virtual and self.bus is not None:
-            self.bus.set_listener(None)
+            self.bus.set_frame_listener(None)
         self._rx_stop.set()
         if self._rx_thread is not None:
             self._rx_thread.join(2.0)
@@ -281,9 +301,23 @@ class EcuClient:
 
     # ---- sending -----------------------------------------------------------------------
     def _send_frame(self, msg: can.Message) -> None:
+        self._with_retries(self.bus.send, msg, 0.1)
+
+    def _send_data(self, frame_id: int, data: bytes) -> None:
+        """Send a classic 11-bit data frame: in virtual time straight to the receivers
+        (``VirtualTimeBus.send_data``, the same frame as ``send`` would deliver, without a
+        ``can.Message`` that the bus takes apart again), else as a ``can.Message``."""
+        if self.virtual:
+            self._with_retries(self.bus.send_data, frame_id, data)
+        else:
+            self._send_frame(can.Message(arbitration_id=frame_id, data=data,
+                                         is_extended_id=False))
+
+    @staticmethod
+    def _with_retries(send: Callable[..., None], *args: Any) -> None:
         for attempt in range(20):
             try:
-                self.bus.send(msg, timeout=0.1)
+                send(*args)
                 return
             except can.CanError:
                 if attempt == 19:
@@ -308,8 +342,7 @@ class EcuClient:
             if advance_counter:
                 self._counters[message] = AliveCounter(value)
                 self._counters[message].next()
-            self._send_frame(can.Message(arbitration_id=self.codec.frame_id(message),
-                                         data=data, is_extended_id=False))
+            self._send_data(self.codec.frame_id(message), data)
         return data
 
     def send_engine_state(self, rail_pressure_bar: float, engine_speed_rpm: float = 800.0,
@@ -398,8 +431,7 @@ class EcuClient:
             alive = self._counters[ENGINE_STATE]
             data = self._pack_engine(alive.peek(), *self._engine_raws)
             alive.next()
-            self._send_frame(can.Message(arbitration_id=self._engine_id, data=data,
-                                         is_extended_id=False))
+            self._send_data(self._engine_id, data)
 
     @property
     def engine_state_running(self) -> bool:
@@ -428,30 +460,33 @@ class EcuClient:
         signals = {"Cylinder": cylinder, "PulseType": pulse_type,
                    "EnergizingTime": energizing_time_us, "StartDelay": start_delay_us}
         if counter is None and crc is None and check:
-            return self._send_command_checked(signals)
+            return self._send_command_checked(signals, cylinder, pulse_type,
+                                              energizing_time_us, start_delay_us)
         return self._send_tracked(lambda: self.send_signals(
             INJECTION_CMD, signals, counter=counter, crc=crc, check=check), signals)
 
-    def _send_command_checked(self, signals: dict[str, Any]) -> PendingCommand:
+    def _send_command_checked(self, signals: dict[str, Any], cylinder: Any, pulse_type: Any,
+                              energizing_time_us: Any, start_delay_us: Any) -> PendingCommand:
         """``send_command``'s usual case, packed straight from the four raw values (the
         same bytes and the same refusals as ``Codec.encode``: the scenario runner's hot
         path)."""
-        spec = self.codec.spec(INJECTION_CMD)
-        sigs = spec.signals
-        raws = [sigs[n].to_raw(INJECTION_CMD, v, True) for n, v in signals.items()]
-        with self._lock:
+        cyl, pulse, et, sd = self._command_signals
+        raws = (cyl.to_raw(INJECTION_CMD, cylinder, True),
+                pulse.to_raw(INJECTION_CMD, pulse_type, True),
+                et.to_raw(INJECTION_CMD, energizing_time_us, True),
+                sd.to_raw(INJECTION_CMD, start_delay_us, True))
+        with self._mutex:
             with self._send_lock:
                 alive = self._counters[INJECTION_CMD]
-                counter = sigs["Counter"].to_raw(INJECTION_CMD, alive.peek(), True)
+                counter = self._command_counter.to_raw(INJECTION_CMD, alive.peek(), True)
                 data = self._pack_command(counter, *raws)
                 alive.next()
-                self._send_frame(can.Message(arbitration_id=spec.frame_id, data=data,
-                                             is_extended_id=False))
+                self._send_data(self._cmd_id, data)
             handle = PendingCommand(counter=counter, signals=signals,
                                     sent_time=self.clock.now_s(), data=data,
                                     cylinder=raws[0], pulse_type=raws[1],
                                     _event=None if self.virtual else threading.Event())
-            self._pending.append(handle)
+            self._pending[counter].append(handle)
         return handle
 
     def _send_tracked(self, send: Callable[[], bytes], signals: dict[str, Any]) -> PendingCommand:
@@ -462,7 +497,7 @@ class EcuClient:
                                     sent_time=self.clock.now_s(), data=data,
                                     cylinder=raw["Cylinder"], pulse_type=raw["PulseType"],
                                     _event=None if self.virtual else threading.Event())
-            self._pending.append(handle)
+            self._pending[handle.counter].append(handle)
         return handle
 
     def inject(self, cylinder: int, pulse_type: str | int = "MAIN",
@@ -523,7 +558,7 @@ class EcuClient:
         waiting command with this counter if an int is given. Raises ``TimeoutError``."""
         if isinstance(handle, int):
             with self._lock:
-                matches = [p for p in self._pending if p.counter == handle]
+                matches = list(self._pending.get(handle, ()))
                 done = [r for r in self.unmatched if r.cmd_counter == handle]
                 if not matches and done:
                     self.unmatched.remove(done[0])
@@ -537,8 +572,9 @@ class EcuClient:
             arrived = handle.event.wait(timeout)
         if not arrived:
             with self._lock:
-                if handle in self._pending:
-                    self._pending.remove(handle)
+                waiting = self._pending.get(handle.counter)
+                if waiting is not None and handle in waiting:
+                    waiting.remove(handle)
             raise TimeoutError(f"no VINJ_InjectionResult for ECU_InjectionCmd counter "
                                f"{handle.counter} ({handle.signals}) within {timeout:g} s")
         return handle.result
@@ -617,7 +653,7 @@ class EcuClient:
                 continue
             if msg is not None:
                 try:
-                    self._on_message(msg)
+                    self._on_frame(frame_of(msg))
                 except Exception as exc:  # noqa: BLE001 - the frames after it still count
                     log.exception("ECU receiver: handling %s failed", msg)
                     self._rx_failed(f"{msg}: {type(exc).__name__}: {exc}")
@@ -627,28 +663,34 @@ class EcuClient:
             self.rx_errors.append(text)
             del self.rx_errors[:-100]
 
-    def _on_message(self, msg: can.Message) -> None:
-        """One frame received (on the receiver thread, or as a virtual-time event)."""
+    def _on_frame(self, frame: tuple) -> None:
+        """One frame received, as a ``vinjector.bus`` frame tuple ``(id, data, flags,
+        timestamp, message or None)``: on the receiver thread, or as a virtual-time event
+        (where the message is made only for ``on_frame``)."""
         now = self.clock.now_s()
+        frame_id, data, flags = frame[0], frame[1], frame[2]
         if self.on_frame is not None:
-            self.on_frame(msg)
-        name = self._rx_names.get(msg.arbitration_id)
-        if name is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            msg = frame[4]
+            self.on_frame(msg if msg is not None else message_of(frame, self.bus.channel))
+        if self.on_frame_data is not None:
+            self.on_frame_data(now, frame_id, data)
+        rx = self._rx.get(frame_id)
+        if rx is None or flags & _NOT_THE_DEVICES:
             return          # our own frames echoed (udp_multicast) and others
+        name, decode, checker, is_result = rx
         self.frames_received += 1
-        data = bytes(msg.data)
         try:
-            values = self.codec.decode(name, data)
+            values = decode(data)
         except WireError as exc:
             with self._lock:
                 self.e2e_errors.append(str(exc))
             return
-        if self._checkers[name].check(values["Counter"]) is CounterStatus.BAD_COUNTER:
+        if checker.check(values["Counter"]) is _BAD_COUNTER:
             with self._lock:
                 self.e2e_errors.append(f"{name}.Counter = {values['Counter']} after "
-                                       f"{self._checkers[name].last}")
-        with self._lock:
-            if name in (RESULT, RESULT2):
+                                       f"{checker.last}")
+        with self._mutex:
+            if is_result:
                 self._on_result_part(name, values, now)
             else:
                 self._on_status_part(name, values, now)
@@ -664,14 +706,16 @@ class EcuClient:
             return
         first = waiting.popleft()
         merged = {**first, **values} if name == RESULT2 else {**values, **first}
-        for k in ("CRC", "Counter"):
-            merged.pop(k, None)
-        status = merged["Status"]
+        del merged["CRC"], merged["Counter"]         # (every decoded frame has both)
+        value = merged["Status"]
+        status = _STATUS_OF.get(value)
+        if status is None:           # (not a Status: raises as Status itself does)
+            status = Status[value] if isinstance(value, str) else Status(value)
         hd = merged["HydraulicDelay"]
         duration = merged["InjectionDuration"]
         result = InjectionResult(
             cylinder=merged["Cylinder"], pulse_type=merged["PulseType"], cmd_counter=key,
-            status=Status[status] if isinstance(status, str) else Status(status),
+            status=status,
             quantity_mg=float(merged["Quantity"]),
             hydraulic_delay_us=None if isinstance(hd, str) else hd,
             injection_duration_us=None if isinstance(duration, str) else duration,
@@ -682,19 +726,19 @@ class EcuClient:
         pulse_raw = self._pulse_raw.get(result.pulse_type, result.pulse_type)
         # The oldest command with the same echo (counter, cylinder, pulse type); failing
         # that, the oldest with the same counter.
+        waiting = self._pending[key]
         same_counter = None
-        for handle in self._pending:
-            if handle.counter == key:
-                if handle.cylinder == cyl_raw and handle.pulse_type == pulse_raw:
-                    break
-                if same_counter is None:
-                    same_counter = handle
+        for handle in waiting:
+            if handle.cylinder == cyl_raw and handle.pulse_type == pulse_raw:
+                break
+            if same_counter is None:
+                same_counter = handle
         else:
             handle = same_counter
         if handle is None:
             self.unmatched.append(result)
             return
-        self._pending.remove(handle)
+        waiting.remove(handle)
         result.latency_s = now - handle.sent_time
         handle._complete(result)
 
