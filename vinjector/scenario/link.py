@@ -88,9 +88,7 @@ class Wire:
         """``signals`` with a value for every other signal (the codec encodes whole
         messages): the choice meaning "not available"/"default"/"none" where the DBC has
         one, else 0 or the minimum."""
-        out = dict(self._defaults[name])
-        out.update(signals)
-        return out
+        return {**self._defaults[name], **signals}
 
     def encode(self, name: str, signals: dict[str, float], counter: int, *,
                check: bool = True, crc: int | None = None) -> bytes:
@@ -136,22 +134,26 @@ class Link:
         self.frames: collections.deque[tuple[float, int, bytes]] = collections.deque()
         self.frames_keep_s = 120.0
         self._frames_cv = threading.Condition()
-        self.ecu.on_frame = self._on_frame
+        if recorder is not None:
+            self.ecu.on_frame = lambda msg: recorder.frame("rx", msg)
+        # On the wall clock the client's receiver thread fills the log while the runner
+        # reads it and waits on it; in virtual time both are the one thread.
+        self.ecu.on_frame_data = self._log_frame if self.clock.virtual else self._on_frame
         self.engine_signals: dict[str, float] | None = None
         self.ecu.start()
 
     # -- receiving -------------------------------------------------------------------
 
-    def _on_frame(self, msg: can.Message) -> None:
-        t = self.clock.now_s()
-        if self.recorder is not None:
-            self.recorder.frame("rx", msg)
+    def _on_frame(self, t: float, frame_id: int, data: bytes) -> None:
         with self._frames_cv:
-            frames = self.frames
-            frames.append((t, msg.arbitration_id, bytes(msg.data)))
-            while frames[0][0] < t - self.frames_keep_s:
-                frames.popleft()
+            self._log_frame(t, frame_id, data)
             self._frames_cv.notify_all()
+
+    def _log_frame(self, t: float, frame_id: int, data: bytes) -> None:
+        frames = self.frames
+        frames.append((t, frame_id, data))
+        while frames[0][0] < t - self.frames_keep_s:
+            frames.popleft()
 
     @property
     def results_count(self) -> int:
@@ -198,14 +200,16 @@ class Link:
         """Until each of ``pendings`` is answered or past its ``lost_after`` (then the client
         stops waiting for it); fills in each answered one's ``signals``."""
         for p in pendings:
-            if not p.answered:
+            result = p.handle.result        # (p.answered, read once: per command)
+            if result is None:
                 left = p.t_sent + p.lost_after - self.clock.now_s()
                 try:
                     self.ecu.await_result(p.handle, timeout=max(0.0, left))
                 except TimeoutError:
                     pass
-            if p.answered and not p.signals:
-                p.signals = self.wire.numbers(p.handle.result.signals)
+                result = p.handle.result
+            if result is not None and not p.signals:
+                p.signals = self.wire.numbers(result.signals)
 
     # -- sending ---------------------------------------------------------------------
 
@@ -219,7 +223,8 @@ class Link:
         s = self.wire.complete(names.COMMAND, signals)
         handle = self.ecu.send_command(s["Cylinder"], s["PulseType"], s["EnergizingTime"],
                                        s["StartDelay"])
-        self._record_tx(self.wire.cmd_id, handle.data)
+        if self.recorder is not None:
+            self._record_tx(self.wire.cmd_id, handle.data)
         return Pending(handle, tag, group, lost_after)
 
     def send_message(self, name: str, signals: dict[str, float]) -> None:

@@ -129,17 +129,20 @@ class _Tally:
         self.first_missing: tuple[str, float] | None = None
         self.late = 0
         self.worst_late: tuple[float, str] | None = None
+        # (signal, matcher, check) of each expectation with a matcher, for add
+        self._checked = [(e.signal, m, c) for e, m, c in
+                         zip(expect.expectations, matchers, self.checks) if m is not None]
 
     def add(self, p: Pending) -> None:
         self.n += 1
+        latency = p.latency_s
         # A reply after the command was given up on (lost_after) counts as lost.
-        if not (p.answered and p.latency_s <= p.lost_after):
+        if not (p.answered and latency <= p.lost_after):
             self.missing += 1
             if self.first_missing is None:
                 self.first_missing = (p.tag, p.lost_after)
             return
         self.answered += 1
-        latency = p.latency_s
         if latency is not None and (self.latency_max is None or latency > self.latency_max):
             self.latency_max = latency
         deadline = self.expect.deadline_s
@@ -147,11 +150,11 @@ class _Tally:
             self.late += 1
             if self.worst_late is None or latency > self.worst_late[0]:
                 self.worst_late = (latency, p.tag)
-        for e, m, c in zip(self.expect.expectations, self.matchers, self.checks):
-            if m is None:
-                continue
-            v = p.signals.get(e.signal)
-            if self.answered == 1:
+        signals = p.signals
+        first = self.answered == 1
+        for signal, m, c in self._checked:
+            v = signals.get(signal)
+            if first:
                 c.first_value = v
             if not m.check(v):
                 c.bad += 1
@@ -162,8 +165,10 @@ class _Tally:
                     c.num_first = c.num_min = c.num_max = v
                 else:
                     c.nums_differ = c.nums_differ or v != c.num_first
-                    c.num_min = min(c.num_min, v)
-                    c.num_max = max(c.num_max, v)
+                    if v < c.num_min:       # (min() and max() as comparisons: per reply)
+                        c.num_min = v
+                    if v > c.num_max:
+                        c.num_max = v
                 c.nums += 1
 
 

@@ -79,7 +79,10 @@ class Matcher:
         if self.kind == "exact":
             return _close(got, self.value)
         if self.kind == "one_of":
-            return any(_close(got, v) for v in self.values)
+            for v in self.values:           # (a loop, not any(): per reply)
+                if _close(got, v):
+                    return True
+            return False
         if self.kind == "range":
             return (self.minimum is None or got >= self.minimum - 1e-9) and (
                 self.maximum is None or got <= self.maximum + 1e-9

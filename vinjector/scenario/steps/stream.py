@@ -77,11 +77,11 @@ def run(runner, step: StreamStep) -> None:
             runner.sleep_until(target)
         elif now - target > 0.005:
             late_sends += 1
-        sig = dict(step.signals)
-        sig["Cylinder"] = cyls[k % len(cyls)]
+        sig = {**step.signals, "Cylinder": cyls[k % len(cyls)]}
         p = runner.command(sig, f"#{k + 1} cyl {sig['Cylinder']}")
-        first_sent = p.t_sent if k == 0 else first_sent
         last_sent = p.t_sent
+        if k == 0:
+            first_sent = last_sent
         inflight.append(p)
         runner.settle(inflight, tallies)
     runner.settle(inflight, tallies, everything=True)
