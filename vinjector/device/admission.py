@@ -29,6 +29,8 @@ from vinjector.wire import (
 )
 
 Problem = tuple[Status, str]
+# (read per command: an enum member read from its class costs a metaclass lookup)
+_BAD_COUNTER = CounterStatus.BAD_COUNTER
 
 #: A frame timestamp further than this from the wall clock is taken as being on another time
 #: base (hardware clocks, replays): the time the device read the frame is used instead.
@@ -75,7 +77,7 @@ class Admission(NamedTuple):
 def check_counter(checker: CounterChecker, name: str, counter: int) -> Problem | None:
     """The alive counter against the receiver's state (``checker`` moves on)."""
     previous = checker.last
-    if checker.check(counter) is CounterStatus.BAD_COUNTER:
+    if checker.check(counter) is _BAD_COUNTER:
         allowed = "0..14" if previous is None else str(next_counter(previous))
         return Status.BAD_COUNTER, (f"{name}.Counter = {counter} after {previous}; "
                                     f"the allowed value is {allowed}")

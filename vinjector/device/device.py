@@ -99,6 +99,9 @@ from vinjector.wire import (
 )
 
 log = logging.getLogger("vinjector.device")
+# The statuses of every command's answer, read per command (an enum member read from its
+# class costs a metaclass lookup, ~10x a global's).
+_OK, _INJECTOR_FAULT = Status.OK, Status.INJECTOR_FAULT
 
 TIMINGS = ("realtime", "immediate")
 STATUS_PERIOD_S = 0.100
@@ -698,7 +701,7 @@ class Device:
             st.results_sent += 1
             if latency > st.worst_latency_s:
                 st.worst_latency_s = latency
-            if status != Status.OK and status != Status.INJECTOR_FAULT:
+            if status != _OK and status != _INJECTOR_FAULT:
                 st.commands_rejected += 1
                 name = status.name
                 st.rejected_by_status[name] = st.rejected_by_status.get(name, 0) + 1
@@ -1027,8 +1030,9 @@ class Device:
                     self._reset_pending.discard(index)
         else:
             reset = False
+        start_s = job.start_time_s
         last = self._last_start[index]
-        if last is not None and job.start_time_s - last > REST_AFTER_S:
+        if last is not None and start_s - last > REST_AFTER_S:
             # Long after its last pulse an injector is at rest (the model follows a shot
             # at most 1 s; a needle stuck open would otherwise never settle).
             reset = True
@@ -1037,7 +1041,7 @@ class Device:
             if reset:
                 backend.reset(index)
             shot = backend.fire(
-                index, job.start_time_s, job.energizing_time_s, engine.rail_pressure_pa,
+                index, start_s, job.energizing_time_s, engine.rail_pressure_pa,
                 supply_voltage_v=engine.supply_voltage_v,
                 fuel_temperature_c=engine.fuel_temperature_c, fault=job.fault,
                 sample_interval_s=self.trace_interval_s)
@@ -1050,13 +1054,14 @@ class Device:
             self._answer(job.cylinder, job.pulse_raw, job.counter, Status.OVERLOAD,
                          job.rx_time_s, reason=f"simulation failed: {exc}")
             return
-        self._last_start[index] = job.start_time_s
+        self._last_start[index] = start_s
         with self._stats_lock:
             self._stats.shots_simulated += 1
         if self._recording:
-            self._rec.shot(job.cylinder, self.wall_ns(job.start_time_s), full_result(shot))
-        status = Status.INJECTOR_FAULT if fault_is_reported(job.fault) else Status.OK
-        reason = self._fault_types[index].name if status == Status.INJECTOR_FAULT else ""
+            self._rec.shot(job.cylinder, self.wall_ns(start_s), full_result(shot))
+        fault = job.fault
+        status = _INJECTOR_FAULT if fault is not None and fault_is_reported(fault) else _OK
+        reason = self._fault_types[index].name if status == _INJECTOR_FAULT else ""
         if self.timing == "immediate":
             self._answer(job.cylinder, job.pulse_raw, job.counter, status, job.rx_time_s,
                          shot=shot, reason=reason)
