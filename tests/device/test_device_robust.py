@@ -252,7 +252,11 @@ def test_undecodable_datagrams_are_counted_without_a_pause(monkeypatch):
                             >= 1000, timeout=5)
         time.sleep(dev.status_period_s * 2)
         stats = dev.stats()
-        report = ecu.await_status(timeout=5)
+        # The status reports the count: a pair sent before the last errors were counted
+        # may still be on its way to the ECU's receiver (on a busy host, for longer than
+        # two status periods), so wait for the one that does (it fails if none comes).
+        report = ecu.await_status(timeout=5,
+                                  predicate=lambda r: r["RxErrors"] == stats.rx_errors)
         time.sleep(0.05)                                    # VINJ_Status3 right after
     assert stats.rx_errors_by_kind.get("undecodable datagram", 0) + stats.frames_dropped == 1000
     assert pauses == []
