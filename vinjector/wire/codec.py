@@ -344,6 +344,27 @@ class MessageSpec:
         return {name: (word >> shift) & mask for name, shift, mask in self.layout}
 
     # ---- fast paths (the device's receive-to-answer path) ----------------------------
+    def word_reader(self):
+        """On the packaged DBC's layout (CRC in byte 0): a function ``data -> int | None``,
+        the frame as one little-endian integer when it has the right length and a good
+        CRC, else None. What both fast paths check first."""
+        crc0 = e2e.crc_start(self.frame_id)
+        table = e2e.CRC_TABLE
+        length = self.length
+        from_bytes = int.from_bytes
+
+        def word_of(data: bytes):
+            if len(data) != length:
+                return None
+            crc = crc0
+            for byte in data[1:]:
+                crc = table[crc ^ byte]
+            if crc ^ 0xFF != data[0]:
+                return None
+            return from_bytes(data, "little")
+
+        return word_of
+
     def checked_unpacker(self, names: tuple[str, ...]):
         """A function ``data -> tuple | None``: the raw values of signals ``names`` (and the
         Counter last) when ``data`` has the right length, a good CRC and every signal in
@@ -369,20 +390,12 @@ class MessageSpec:
             checks.append((shift, mask, sig.raw_min, sig.raw_max, allowed,
                            frozenset(sig.choices)))
         fields = [where[n] for n in names] + [where["Counter"]]
-        crc0 = e2e.crc_start(self.frame_id)
-        table = e2e.CRC_TABLE
-        length = self.length
-        from_bytes = int.from_bytes
+        word_of = self.word_reader()
 
         def unpack(data: bytes):
-            if len(data) != length:
+            word = word_of(data)
+            if word is None:
                 return None
-            crc = crc0
-            for byte in data[1:]:
-                crc = table[crc ^ byte]
-            if crc ^ 0xFF != data[0]:
-                return None
-            word = from_bytes(data, "little")
             for shift, mask, low, high, allowed, named in checks:
                 v = (word >> shift) & mask
                 if allowed is not None:
@@ -469,20 +482,12 @@ def _fast_decoder(spec: MessageSpec):
                                                else _REFUSED for r in range(mask + 1)), None))
         else:
             plan.append((n, shift, mask, None, spec.signals[n]))
-    crc0 = e2e.crc_start(spec.frame_id)
-    table = e2e.CRC_TABLE
-    length = spec.length
-    from_bytes = int.from_bytes
+    word_of = spec.word_reader()
 
     def decode(data: bytes):
-        if len(data) != length:
+        word = word_of(data)
+        if word is None:
             return None
-        crc = crc0
-        for byte in data[1:]:
-            crc = table[crc ^ byte]
-        if crc ^ 0xFF != data[0]:
-            return None
-        word = from_bytes(data, "little")
         out = {}
         for n, shift, mask, values, sig in plan:
             raw = (word >> shift) & mask
