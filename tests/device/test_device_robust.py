@@ -254,10 +254,15 @@ def test_undecodable_datagrams_are_counted_without_a_pause(monkeypatch):
         stats = dev.stats()
         # The status reports the count: a pair sent before the last errors were counted
         # may still be on its way to the ECU's receiver (on a busy host, for longer than
-        # two status periods), so wait for the one that does (it fails if none comes).
-        report = ecu.await_status(timeout=5,
-                                  predicate=lambda r: r["RxErrors"] == stats.rx_errors)
-        time.sleep(0.05)                                    # VINJ_Status3 right after
+        # two status periods), so take statuses until one does (it fails if none comes
+        # within 5 s). RxErrors is in VINJ_Status3, which follows its pair.
+        deadline = time.monotonic() + 5.0
+        while True:
+            report = ecu.await_status(timeout=5)
+            time.sleep(0.05)                                # VINJ_Status3 right after
+            if (report.signals.get("RxErrors") == stats.rx_errors
+                    or time.monotonic() > deadline):
+                break
     assert stats.rx_errors_by_kind.get("undecodable datagram", 0) + stats.frames_dropped == 1000
     assert pauses == []
     assert report["RxErrors"] == stats.rx_errors
