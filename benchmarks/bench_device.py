@@ -162,7 +162,10 @@ def thread_cpu_s() -> dict[str, float]:
 
 
 #: Device keywords every benchmark device gets (set from the command line in main).
-DEVICE: dict = {"injector": DEVICE_DEFAULT_INJECTOR}
+# shot_memo 0: the benchmark repeats one command, which the device's memo of shots from
+# rest would answer without integrating; the figures are of the path around the physics
+# (``--shot-memo N`` shows the memo's effect).
+DEVICE: dict = {"injector": DEVICE_DEFAULT_INJECTOR, "shot_memo": 0}
 
 
 def run_rate(rate: float, duration: float, injectors: int = 4, energizing_time_us: int = 800,
@@ -851,6 +854,10 @@ def main(argv=None) -> int:
                          "(a fuzz at the bus's speed) and count what was answered and lost")
     ap.add_argument("--injector", default=None,
                     help="the device's injector preset (default: the device's, passenger-car)")
+    ap.add_argument("--shot-memo", type=int, default=0, metavar="N",
+                    help="shots from rest the device keeps per injector (default 0 here: "
+                         "every command integrated; the device's own default is 128, which "
+                         "answers this benchmark's repeated command from its memo)")
     ap.add_argument("--no-overlap", action="store_true",
                     help="in-process: the receiving thread simulates every command itself")
     ap.add_argument("--rate", type=float, default=1000.0)
@@ -883,8 +890,10 @@ def main(argv=None) -> int:
         DEVICE["injector"] = args.injector
     if args.no_overlap:
         DEVICE["overlap"] = False
+    DEVICE["shot_memo"] = args.shot_memo
     if args.mode == "udp":
-        args.serve_option += [f"--injector={DEVICE['injector']}"] + (
+        args.serve_option += [f"--injector={DEVICE['injector']}",
+                              f"--shot-memo={args.shot_memo}"] + (
             ["--no-overlap"] if args.no_overlap else [])
 
     if args.cpus is not None:
@@ -911,7 +920,7 @@ def main(argv=None) -> int:
     affinity = sorted(os.sched_getaffinity(0))
     print(f"vinjector device benchmark: virtual bus, immediate timing, {args.injectors} "
           f"{DEVICE['injector']} injectors, simulation {args.simulation} x {args.workers}"
-          f"{', no overlap' if args.no_overlap else ''}, MAIN "
+          f"{', no overlap' if args.no_overlap else ''}, shot memo {args.shot_memo}, MAIN "
           f"{args.energizing_time_us} us at 800 bar, cylinders round robin, pacing "
           f"{args.pacing}" + (f", MCAP log {args.log}" if args.log else ""), flush=True)
     print(f"machine: {os.cpu_count()} CPUs (this process on {','.join(map(str, affinity))}), "

@@ -9,10 +9,14 @@ targets):
 
 Each line gives the simulated time the run reports, the wall time of the whole process and
 their ratio; ``--log`` adds an MCAP log (traces recomputed in the log writer, lossless in
-virtual time). The shot's own cost in the same minute (``simulate_shot`` on the
+virtual time). Each run is made twice: as users get it (the device's memo of shots from
+rest on: both runs repeat their pulses, so from the second firing on a shot costs a
+look-up) and with ``[device] shot_memo = 0`` (every shot integrated: the figure that
+scales with the shot's cost); ``--memo on|off`` makes one of them. The shot's own cost in the same minute (``simulate_shot`` on the
 passenger-car preset) is printed beside, so figures compare across machines as ratios.
 
-    .venv/bin/python benchmarks/bench_virtual_time.py [--only idle|soak] [--log] [--cpus 0]
+    .venv/bin/python benchmarks/bench_virtual_time.py [--only idle|soak] [--memo on|off]
+        [--log] [--cpus 0]
 """
 
 from __future__ import annotations
@@ -85,9 +89,21 @@ def run(scenario: Path, cpus: str | None, log: Path | None) -> tuple[float, floa
     return float(m.group(1)), wall, summary.split(":", 1)[1].strip()
 
 
+def without_memo(scenario: Path, out: Path) -> Path:
+    """A copy of ``scenario`` with ``shot_memo = 0`` in its ``[device]`` table."""
+    text = scenario.read_text()
+    if "\n[device]\n" not in text:
+        sys.exit(f"{scenario}: no [device] table to add shot_memo = 0 to")
+    out.write_text(text.replace("\n[device]\n", "\n[device]\nshot_memo = 0\n", 1))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", choices=("idle", "soak"), default=None)
+    ap.add_argument("--memo", choices=("on", "off", "both"), default="both",
+                    help="the device's shot memo: on (its default), off (shot_memo = 0), "
+                         "both (default)")
     ap.add_argument("--log", action="store_true", help="record each run to MCAP")
     ap.add_argument("--cpus", default="0",
                     help="taskset CPU list for the run (default 0: one core); '' = no pinning")
@@ -98,16 +114,20 @@ def main() -> None:
         idle = Path(tmp) / "idle-5min.toml"
         idle.write_text(textwrap.dedent(IDLE))
         runs = {"idle": (idle, 20.0), "soak": (ROOT / "scenarios" / "soak.toml", 3.0)}
+        memos = ("on", "off") if args.memo == "both" else (args.memo,)
         for name, (path, target) in runs.items():
             if args.only and name != args.only:
                 continue
-            log = Path(tmp) / f"{name}.mcap" if args.log else None
-            simulated, wall, summary = run(path, cpus, log)
-            size = f", log {log.stat().st_size / 1e6:.1f} MB" if log else ""
-            print(f"{name}: {simulated:.1f} s simulated in {wall:.1f} s wall (whole process"
-                  f"{', one core' if cpus else ''}{size}): {simulated / wall:.1f}x real time "
-                  f"(target >= {target:g}x)")
-            print(f"  {summary}")
+            for memo in memos:
+                if memo == "off":
+                    path = without_memo(path, Path(tmp) / f"{name}-no-memo.toml")
+                log = Path(tmp) / f"{name}-{memo}.mcap" if args.log else None
+                simulated, wall, summary = run(path, cpus, log)
+                size = f", log {log.stat().st_size / 1e6:.1f} MB" if log else ""
+                print(f"{name}, shot memo {memo}: {simulated:.1f} s simulated in {wall:.1f} s "
+                      f"wall (whole process{', one core' if cpus else ''}{size}): "
+                      f"{simulated / wall:.1f}x real time (target >= {target:g}x)")
+                print(f"  {summary}")
 
 
 if __name__ == "__main__":

@@ -164,3 +164,59 @@ def test_a_device_shot_travels_from_a_child_process_whole():
     shot = pickle.loads(pickle.dumps(dev.fire(0.6e-3, 1e-3, 1600e5)))
     assert isinstance(shot, DeviceShot)
     _same(shot, ref.fire(0.6e-3, 1e-3, 1600e5))
+
+
+# An engine cycle repeated: pilot, main inside the pilot's shot, a shot 4 ms on (at rest,
+# current quenched or decaying), the main's pulse at another rail pressure, then the same
+# again 150 ms later (every pulse from rest
+# repeats one already fired).
+REPEATED = [(cycle * 150e-3 + start, et, rail) for cycle in range(3) for start, et, rail in [
+    (0.0, 0.28e-3, 400e5), (0.6e-3, 0.6e-3, 400e5), (4.6e-3, 0.6e-3, 400e5),
+    (8.6e-3, 0.5e-3, 1600e5), (12.6e-3, 0.6e-3, 1600e5)]]   # (the main's pulse, other rail)
+
+
+@pytest.mark.parametrize("preset", preset_names())
+def test_shots_from_rest_answered_from_the_memo_are_the_integrations_own(preset):
+    params = InjectorParameters.preset(preset)
+    kept, none_kept, ref = DeviceInjector(params), DeviceInjector(params, shot_memo=0), \
+        Injector(params)
+    for start, et, rail in REPEATED:
+        a, b, c = kept.fire(start, et, rail), none_kept.fire(start, et, rail), \
+            ref.fire(start, et, rail)
+        _same(a, c)
+        _same(b, c)
+        # and what follows continues from the same restart points
+        probe = start + 0.3e-3
+        assert kept.state_at(probe, rail) == none_kept.state_at(probe, rail)
+    assert none_kept.memo_hits == 0
+    # every pulse that starts at rest with an (energizing time, rail) fired from rest before
+    seen, repeats = set(), 0
+    for i, (start, et, rail) in enumerate(REPEATED):
+        if _starts_at_rest(params, REPEATED[:i], start, rail):
+            repeats += (et, rail) in seen
+            seen.add((et, rail))
+    assert repeats >= 2           # (the paper injector rests least often)
+    assert kept.memo_hits == repeats
+
+
+def _starts_at_rest(params, before, start, rail) -> bool:
+    injector = Injector(params)
+    for s, et, r in before:
+        injector.fire(s, et, r)
+    return injector.state_at(start, rail) is None
+
+
+def test_the_memo_is_bounded_and_its_size_checked():
+    params = InjectorParameters.preset("passenger-car")
+    dev = DeviceInjector(params, shot_memo=3)
+    for i in range(5):
+        dev.fire(i * 0.1, (300 + 50 * i) * 1e-6, 800e5)
+    assert len(dev._memo) == 3 and dev.memo_hits == 0
+    dev.fire(0.5, 300e-6, 800e5)                  # the oldest was let go: integrated again
+    assert dev.memo_hits == 0
+    dev.fire(0.6, 500e-6, 800e5)                  # still kept
+    assert dev.memo_hits == 1
+    with pytest.raises(ValueError, match=r"shot_memo = -1 is outside the allowed range"):
+        DeviceInjector(params, shot_memo=-1)
+    # the reference solver keeps none (it is simulate_shot's own path)
+    assert DeviceInjector(params, solver="reference").shot_memo == 0

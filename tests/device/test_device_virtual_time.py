@@ -463,3 +463,47 @@ def test_mcap_log_times_are_simulated_time_and_two_runs_are_identical(tmp_path):
     rx = [(lt, d) for t, lt, d in first if t == "/can/rx"]
     assert all(ns(d["timestamp"]) == lt for lt, d in rx)
     assert [lt for t, lt, _ in first] == sorted(lt for _, lt, _ in first)
+
+
+# ---- (c) the shot memo: the same answers, logs and statuses ---------------------------------
+def run_cycles(**device_kw):
+    """Ten engine cycles of pilot + main on four cylinders at a fixed state: from the second
+    cycle on every pulse repeats one fired from rest."""
+    rec = ListRecorder()
+    clock, device, ecu = open_pair(recorder=rec, **device_kw)
+    try:
+        ecu.start_engine_state(rail_pressure_bar=700)
+        ecu.sleep(0.02)
+        handles = []
+        for cycle in range(10):
+            for cyl in (1, 3, 4, 2):
+                handles.append(ecu.send_command(cyl, "PILOT1", 250))
+                ecu.sleep(0.0015)
+                handles.append(ecu.send_command(cyl, "MAIN", 700 + 100 * (cycle % 2)))
+                ecu.sleep(0.006)
+        results = [ecu.await_result(h) for h in handles]
+        ecu.sleep(0.2)
+        stats = device.stats()
+        statuses = [(s.received_time, dict(s.signals)) for s in ecu.statuses]
+    finally:
+        close_pair(device, ecu)
+    seen = ([(r.to_dict(), r.received_time, dict(r.signals)) for r in results], statuses,
+            rec.results, [(i, t, s.to_dict()) for i, t, s in rec.shots],
+            clock.now_ns())
+    return seen, stats
+
+
+def test_shots_answered_from_the_memo_change_nothing_observable():
+    kept, kept_stats = run_cycles()
+    none, none_stats = run_cycles(shot_memo=0)
+    assert kept == none
+    assert kept_stats.shots_simulated == none_stats.shots_simulated == 80
+    assert none_stats.shots_from_memo == 0
+    # all but the first of each (cylinder, pulse) from rest: 80 - 4 x 3 (pilot, two mains)
+    assert kept_stats.shots_from_memo == 80 - 12
+
+
+def test_the_memo_size_is_checked():
+    for bad in (-1, 1.5, True, 100_001):
+        with pytest.raises(ValueError, match=r"shot_memo = .* is outside the allowed range"):
+            Device(clock="virtual", interface="virtual", channel="memo-size", shot_memo=bad)

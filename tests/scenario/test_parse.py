@@ -483,3 +483,28 @@ def test_the_device_injector_reaches_the_device_keywords(db):
     assert device_kwargs(scenario.device)["injector"] == "heavy-duty"
     scenario, _ = parse("[[steps]]\nkind = 'wait'\nduration = '1ms'\n", db)
     assert "injector" not in device_kwargs(scenario.device)     # the device's default
+
+
+def test_the_shot_memo_reaches_the_device_keywords(db):
+    from vinjector.scenario.device import device_kwargs
+
+    scenario, mistakes = parse("""\
+        [device]
+        shot_memo = 0
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        """, db)
+    assert mistakes == []
+    assert device_kwargs(scenario.device)["shot_memo"] == 0
+    scenario, _ = parse("[[steps]]\nkind = 'wait'\nduration = '1ms'\n", db)
+    assert "shot_memo" not in device_kwargs(scenario.device)     # the device's default
+    _, mistakes = parse("""\
+        [device]
+        mode = "external"
+        shot_memo = 5
+        [[steps]]
+        kind = "wait"
+        duration = "1ms"
+        """, db)
+    assert [m.message for m in mistakes] == ["`shot_memo` has no effect on an external device"]

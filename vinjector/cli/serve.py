@@ -40,6 +40,17 @@ def _trace_interval(text: str) -> float:
     return parse_duration_s(text)
 
 
+def _shot_memo(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 100_000:
+        raise argparse.ArgumentTypeError(f"--shot-memo {text!r}: expected a whole number of "
+                                         "shots 0..100000 (0 = keep none)")
+    return value
+
+
 def add_subparser(subparsers) -> None:
     p = subparsers.add_parser(
         "serve", help="run the virtual injector on a CAN bus",
@@ -91,6 +102,10 @@ def add_subparser(subparsers) -> None:
                    metavar="WHERE",
                    help="thread: compute shots in the device's threads (default); process: in "
                         "child processes (no GIL contention, several cores; slower start)")
+    p.add_argument("--shot-memo", type=_shot_memo, default=None, metavar="N",
+                   help="shots from rest each injector keeps, to answer a repeated pulse "
+                        "without integrating it again, bit for bit the same (default: the "
+                        "device's, 128; 0 = none)")
     p.add_argument("--log", default=None, metavar="RUN.mcap", help="record the run to MCAP")
     p.add_argument("--trace-interval", type=_trace_interval, default=None, metavar="DURATION",
                    help="sample interval of the shot traces in the log (default 10us with "
@@ -139,7 +154,8 @@ def _device_kwargs(args, recorder) -> dict[str, Any]:
                 queue_limit=args.queue_limit, queue_wait_s=args.queue_wait,
                 workers=args.workers, overlap=args.overlap,
                 simulation=args.simulation,
-                freeze_gc=True)      # our own process: no full-collection stalls later
+                freeze_gc=True,      # our own process: no full-collection stalls later
+                **({} if args.shot_memo is None else {"shot_memo": args.shot_memo}))
 
 
 def run(args) -> int:
@@ -192,7 +208,8 @@ def run(args) -> int:
         why = ("signal " + str(received[0]) if received
                else "another device on the bus, --exclusive" if second else "done")
         print(f"vinjector serve: stopped ({why}); {st.commands_received} commands, "
-              f"{st.shots_simulated} shots, {st.commands_rejected} rejected, "
+              f"{st.shots_simulated} shots ({st.shots_from_memo} from the memo), "
+              f"{st.commands_rejected} rejected, "
               f"{st.overruns} overload, {st.frames_ignored} frames ignored, worst latency "
               f"{st.worst_latency_s * 1e3:.2f} ms; {device.describe_losses()}",
               file=sys.stderr, flush=True)

@@ -28,6 +28,9 @@ class DeviceStats:
 
     commands_received: int = 0
     shots_simulated: int = 0
+    shots_from_memo: int = 0
+    """Of ``shots_simulated``, those answered from an injector's memo of shots from rest
+    (bit for bit the integration's; ``Device(shot_memo=...)``)."""
     commands_rejected: int = 0
     overruns: int = 0
     frames_ignored: int = 0

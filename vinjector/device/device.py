@@ -78,7 +78,7 @@ from vinjector.device.own_ids import EchoWindow, SecondDeviceWatch
 from vinjector.device.recorder import Recorder, SafeRecorder
 from vinjector.device.records import CommandRecord, parameters_metadata
 from vinjector.device.service import SERVICE_TIME_S, PendingCalls, VirtualService
-from vinjector.device.simulation import BACKENDS, full_result, make_backends
+from vinjector.device.simulation import BACKENDS, SHOT_MEMO_SIZE, full_result, make_backends
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
@@ -206,6 +206,12 @@ class Device:
       instead of being simulated;
       ``max_in_flight``: results waiting for their due time before OVERLOAD (default 4096).
     - ``solver``: ``"fast"`` (default) or ``"reference"``.
+    - ``shot_memo``: how many shots from rest each injector keeps (default
+      ``simulation.SHOT_MEMO_SIZE``, 128; 0 = none): a pulse that starts with its injector
+      at rest and unpowered, with an energizing time and engine state it was fired at
+      before, is answered with the kept shot, which is bit for bit the integration's (the
+      shot is a function of those inputs alone) at the cost of a look-up. Only fast-solver
+      shots without a fault or trace are kept; ``stats().shots_from_memo`` counts the hits.
     - ``kernel_filters``: receive only the device's IDs where the interface filters in the
       kernel (socketcan); other interfaces see all frames and count unknown ones.
     - ``status_period_s``: period of ``VINJ_Status`` (default 0.1 s, the DBC's cycle time).
@@ -258,7 +264,8 @@ class Device:
                  kernel_filters: bool = True, status_period_s: float = STATUS_PERIOD_S,
                  drain_timeout_s: float = 2.0, workers: int = 1,
                  simulation: str = "thread", freeze_gc: bool = False,
-                 clock: Any = None, service_time_s: float = SERVICE_TIME_S) -> None:
+                 clock: Any = None, service_time_s: float = SERVICE_TIME_S,
+                 shot_memo: int = SHOT_MEMO_SIZE) -> None:
         if timing not in TIMINGS:
             raise ValueError(f"timing = {timing!r} is not one of: {', '.join(TIMINGS)}")
         if simulation not in BACKENDS:
@@ -267,6 +274,11 @@ class Device:
         self.freeze_gc = bool(freeze_gc)
         if not 1 <= workers <= 8:
             raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
+        if isinstance(shot_memo, bool) or not isinstance(shot_memo, int) \
+                or not 0 <= shot_memo <= 100_000:
+            raise ValueError(f"shot_memo = {shot_memo} is outside the allowed range "
+                             "0..100000 shots")
+        self.shot_memo = int(shot_memo)
         if queue_limit < 1:
             raise ValueError(f"queue_limit = {queue_limit} is outside the allowed range >= 1")
         if not 0.001 <= queue_wait_s <= 60.0:
@@ -442,7 +454,8 @@ class Device:
             if self.simulation == "thread":
                 self._warm_up()
             self._backends = make_backends(self.simulation, self.parameters, self.solver,
-                                           self.workers, self.trace_interval_s)
+                                           self.workers, self.trace_interval_s,
+                                           self.shot_memo)
         except BaseException:
             if opened:
                 self.bus.shutdown()
@@ -1057,6 +1070,8 @@ class Device:
         self._last_start[index] = start_s
         with self._stats_lock:
             self._stats.shots_simulated += 1
+            if getattr(shot, "from_memo", False):
+                self._stats.shots_from_memo += 1
         if self._recording:
             self._rec.shot(job.cylinder, self.wall_ns(start_s), full_result(shot))
         fault = job.fault

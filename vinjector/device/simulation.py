@@ -33,6 +33,14 @@ BACKENDS = ("thread", "process")
 # derives them again (a few microseconds).
 SETUP_CACHE_SIZE = 64
 
+# How many shots from rest an injector keeps, to answer the same pulse again without
+# integrating it. A shot that starts at rest and unpowered is a function of the energizing
+# time and the engine state alone, so the kept shot is the one the integration would give,
+# bit for bit; a scripted run (steady operating points, sweeps revisited) answers most of
+# its commands from here. An ECU whose rail pressure varies continuously misses (one dict
+# look-up). About 2-13 kB per kept shot (its restart points); 0 = keep none.
+SHOT_MEMO_SIZE = 128
+
 
 class DeviceShot(InjectionTimes):
     """One shot of a ``DeviceInjector``: what the device answers with (quantity, hydraulic
@@ -43,7 +51,7 @@ class DeviceShot(InjectionTimes):
 
     __slots__ = ("quantity_mg", "start_of_injection_s", "end_of_injection_s",
                  "peak_rate_mg_per_ms", "end_time_s", "at_rest", "steps", "solver",
-                 "_state", "_modes", "_args", "_initial", "_result")
+                 "from_memo", "_state", "_modes", "_args", "_initial", "_result")
 
     trace = None
     restart_points = None
@@ -52,7 +60,7 @@ class DeviceShot(InjectionTimes):
                  end_of_injection_s: float | None, peak_rate_mg_per_ms: float,
                  end_time_s: float, at_rest: bool, steps: int, state: np.ndarray,
                  modes: np.ndarray, args: tuple, initial: tuple | None,
-                 solver: str) -> None:
+                 solver: str, from_memo: bool = False) -> None:
         self.quantity_mg = quantity_mg
         self.start_of_injection_s = start_of_injection_s
         self.end_of_injection_s = end_of_injection_s
@@ -61,6 +69,7 @@ class DeviceShot(InjectionTimes):
         self.at_rest = at_rest
         self.steps = steps
         self.solver = solver
+        self.from_memo = from_memo   # answered from the injector's memo (not integrated)
         self._state = state          # the final state vector and modes (copies)
         self._modes = modes
         self._args = args            # (energizing time, rail pressure, volts, fuel temperature)
@@ -72,7 +81,8 @@ class DeviceShot(InjectionTimes):
         return (DeviceShot, (self.quantity_mg, self.start_of_injection_s,
                              self.end_of_injection_s, self.peak_rate_mg_per_ms,
                              self.end_time_s, self.at_rest, self.steps, self._state,
-                             self._modes, self._args, self._initial, self.solver))
+                             self._modes, self._args, self._initial, self.solver,
+                             self.from_memo))
 
     def final_state_fields(self) -> tuple:
         """The final state as ``InjectorState``'s fields (as ``from_arrays`` reads them)."""
@@ -134,7 +144,8 @@ class DeviceInjector:
     time per injector (the device's worker for it).
     """
 
-    def __init__(self, params: Any, solver: str = "fast") -> None:
+    def __init__(self, params: Any, solver: str = "fast",
+                 shot_memo: int = SHOT_MEMO_SIZE) -> None:
         from vinjector.physics import Injector, model
         from vinjector.physics import shot as door
         from vinjector.physics.solvers import base, fast
@@ -162,6 +173,15 @@ class DeviceInjector:
             self._short = fast.Buffers()                         # continuations
         self._last: Any = None          # DeviceShot or ShotResult
         self._last_start_s: float | None = None
+        self._points = np.empty((0, 1 + model.N_STATE + model.N_MODES))  # the last shot's
+        if isinstance(shot_memo, bool) or not isinstance(shot_memo, int) \
+                or not 0 <= shot_memo <= 100_000:
+            raise ValueError(f"shot_memo = {shot_memo} is outside the allowed range "
+                             "0..100000 shots")
+        self.shot_memo = int(shot_memo) if self._fast is not None else 0
+        # (et, rail Pa, volts, fuel degC) -> (the shot's DeviceShot arguments, restart points)
+        self._memo: dict[tuple, tuple] = {}
+        self.memo_hits = 0
 
     def reset(self) -> None:
         self._last = None
@@ -252,7 +272,7 @@ class DeviceInjector:
                 f"{self._last_start_s!r} s; pulses must come in time order")
         m, fast = self._m, self._fast
         n = m.N_STATE
-        points = self._buffers.restarts[: int(self._buffers.summary[fast.S_RESTARTS])]
+        points = self._points
         ref = None
         if last.at_rest and dt >= last.end_time_s:
             # (Injector.state_at's closed form, from the current where the shot came to rest:
@@ -314,23 +334,36 @@ class DeviceInjector:
                          "s")
         c0, pl, volts, fuel_c = self._setup(rail_pressure_pa, supply_voltage_v,
                                             fuel_temperature_c)
-        buffers = self._spare
-        t_stop = et + door.SETTLE_WINDOW_S
-        summary = self._integrate(c0, et, pl, state, t_stop, buffers)
-        final = self._final_state(summary, buffers, t_stop)
-        values = summary.tolist()            # Python floats, as float() of each gives
-        soi, eoi = values[fast.S_SOI], values[fast.S_EOI]
-        # (as simulate_shot: no closing without an opening, none before it)
-        if soi != soi:
-            eoi = math.nan
-        elif eoi == eoi and eoi < soi:
-            eoi = math.nan
-        shot = DeviceShot(
-            float(buffers.state[self._m.I_MASS]) * 1e6, None if soi != soi else soi,
-            None if eoi != eoi else eoi, values[fast.S_PEAK] * 1e3, values[fast.S_T_END],
-            bool(values[fast.S_AT_REST]), int(values[fast.S_STEPS]), final,
-            buffers.modes.copy(), (et, pl, volts, fuel_c), state, self.solver)
-        self._spare, self._buffers = self._buffers, buffers
+        key = (et, pl, volts, fuel_c) if state is None and self.shot_memo else None
+        kept = None if key is None else self._memo.get(key)
+        if kept is not None:
+            fields, self._points = kept
+            self.memo_hits += 1
+            shot = DeviceShot(*fields, True)
+        else:
+            buffers = self._spare
+            t_stop = et + door.SETTLE_WINDOW_S
+            summary = self._integrate(c0, et, pl, state, t_stop, buffers)
+            final = self._final_state(summary, buffers, t_stop)
+            values = summary.tolist()            # Python floats, as float() of each gives
+            soi, eoi = values[fast.S_SOI], values[fast.S_EOI]
+            # (as simulate_shot: no closing without an opening, none before it)
+            if soi != soi:
+                eoi = math.nan
+            elif eoi == eoi and eoi < soi:
+                eoi = math.nan
+            fields = (float(buffers.state[self._m.I_MASS]) * 1e6, None if soi != soi else soi,
+                      None if eoi != eoi else eoi, values[fast.S_PEAK] * 1e3,
+                      values[fast.S_T_END], bool(values[fast.S_AT_REST]),
+                      int(values[fast.S_STEPS]), final, buffers.modes.copy(),
+                      (et, pl, volts, fuel_c), state, self.solver)
+            self._spare, self._buffers = self._buffers, buffers
+            self._points = buffers.restarts[: int(values[fast.S_RESTARTS])]
+            if key is not None:
+                if len(self._memo) >= self.shot_memo:
+                    del self._memo[next(iter(self._memo))]      # the oldest kept
+                self._memo[key] = (fields, self._points.copy())
+            shot = DeviceShot(*fields)
         self._last = shot
         self._last_start_s = float(start_time_s)
         return shot
@@ -354,8 +387,10 @@ class DeviceInjector:
 class ThreadBackend:
     """Injectors in this process."""
 
-    def __init__(self, parameters: Sequence[Any], solver: str) -> None:
-        self._injectors = [DeviceInjector(p, solver=solver) for p in parameters]
+    def __init__(self, parameters: Sequence[Any], solver: str,
+                 shot_memo: int = SHOT_MEMO_SIZE) -> None:
+        self._injectors = [DeviceInjector(p, solver=solver, shot_memo=shot_memo)
+                           for p in parameters]
 
     def fire(self, index: int, start_time_s: float, energizing_time_s: float,
              rail_pressure_pa: float, **kwargs: Any):
@@ -369,13 +404,15 @@ class ThreadBackend:
         pass
 
 
-def _child(conn, parameters, solver, trace_interval_s) -> None:  # pragma: no cover - child
+def _child(conn, parameters, solver, trace_interval_s,
+           shot_memo) -> None:  # pragma: no cover - child
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent decides when to stop
     from vinjector.physics import simulate_shot
 
-    injectors = {i: DeviceInjector(p, solver=solver) for i, p in parameters.items()}
+    injectors = {i: DeviceInjector(p, solver=solver, shot_memo=shot_memo)
+                 for i, p in parameters.items()}
     if injectors:
         first = next(iter(injectors.values()))
         simulate_shot(1e-3, 500e5, first.params, solver=solver)
@@ -411,13 +448,15 @@ class ProcessBackend:
     may come from one thread at a time (the worker that owns these injectors)."""
 
     def __init__(self, parameters: Sequence[Any], solver: str, indices: Sequence[int],
-                 trace_interval_s: float | None = None, start_timeout_s: float = 120.0) -> None:
+                 trace_interval_s: float | None = None, start_timeout_s: float = 120.0,
+                 shot_memo: int = SHOT_MEMO_SIZE) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe()
         self._lock = threading.Lock()
         self.process = ctx.Process(
             target=_child, name="vinjector-sim",
-            args=(child_conn, {i: parameters[i] for i in indices}, solver, trace_interval_s),
+            args=(child_conn, {i: parameters[i] for i in indices}, solver, trace_interval_s,
+                  shot_memo),
             daemon=True)
         self.process.start()
         child_conn.close()
@@ -481,15 +520,16 @@ class RoutedBackends:
 
 
 def make_backends(kind: str, parameters: Sequence[Any], solver: str, workers: int,
-                  trace_interval_s: float | None) -> RoutedBackends:
+                  trace_interval_s: float | None,
+                  shot_memo: int = SHOT_MEMO_SIZE) -> RoutedBackends:
     if kind not in BACKENDS:
         raise ValueError(f"simulation = {kind!r} is not one of: {', '.join(BACKENDS)}")
     if kind == "thread":
-        shared = ThreadBackend(parameters, solver)
+        shared = ThreadBackend(parameters, solver, shot_memo)
         return RoutedBackends([shared] * workers)
     backends = [ProcessBackend(parameters, solver,
                                [i for i in range(len(parameters)) if i % workers == w],
-                               trace_interval_s) for w in range(workers)]
+                               trace_interval_s, shot_memo=shot_memo) for w in range(workers)]
     try:
         for b in backends:
             b.wait_ready()

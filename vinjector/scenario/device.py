@@ -23,6 +23,8 @@ def device_kwargs(spec: DeviceSpec) -> dict[str, Any]:
         kwargs["seed"] = spec.seed
     if spec.service_time_s is not None:
         kwargs["service_time_s"] = spec.service_time_s
+    if spec.shot_memo is not None:
+        kwargs["shot_memo"] = spec.shot_memo
     return kwargs
 
 

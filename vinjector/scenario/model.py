@@ -43,6 +43,7 @@ class DeviceSpec:
     seed: int | None = None
     clock: str | None = None  # "virtual"/"wall"; None: the runner's default (virtual in-process)
     service_time_s: float | None = None  # virtual time: None is the device's default
+    shot_memo: int | None = None  # shots from rest kept per injector; None: the device's
 
 
 @dataclass

@@ -158,7 +158,8 @@ class _Parser(Checker):
             self.mistake(path, "`device` must be a table", "`[device]`")
             return spec
         self.check_keys(table, path, ("mode", "injectors", "injector", "timing", "params",
-                                      "tolerance", "seed", "clock", "service_time"),
+                                      "tolerance", "seed", "clock", "service_time",
+                                      "shot_memo"),
                         "[device]")
         try:
             spec.mode = self.get(table, path, "mode", str, "in-process")
@@ -240,9 +241,17 @@ class _Parser(Checker):
                                                 maximum=1.0, limit="the longest service time")
         except Skip:
             pass
+        try:
+            spec.shot_memo = self.get(table, path, "shot_memo", int, None)
+            if spec.shot_memo is not None and not 0 <= spec.shot_memo <= 100_000:
+                self.mistake(path + ("shot_memo",), f"shot_memo = {spec.shot_memo} is outside "
+                             "0 to 100000 shots", "0 (keep none) to 100000; default 128")
+                spec.shot_memo = None
+        except Skip:
+            pass
         if spec.mode == "external":
             for key in ("injectors", "injector", "timing", "params", "tolerance", "seed",
-                        "service_time"):
+                        "service_time", "shot_memo"):
                 if key in table:
                     self.mistake(path + (key,), f"`{key}` has no effect on an external device",
                                  "remove it, or use mode = \"in-process\"")
