@@ -913,7 +913,7 @@ def main(argv=None) -> int:
         # The recorder recomputes each trace in its writer process (traces_in_writer);
         # --traces-in-device makes the device compute and hand them over instead.
         interval = args.trace_interval_us * 1e-6 or None
-        recorder = McapRecorder(args.log, trace_interval_s=interval,
+        recorder = McapRecorder(args.log, trace_interval_s=interval, trace_memo=args.shot_memo,
                                 traces_in_writer=not args.traces_in_device)
         log_started = time.perf_counter()
         trace = interval if args.traces_in_device else None

@@ -14,6 +14,9 @@ Part 2 (``--device``) runs the device on the virtual bus in immediate mode with 
 ``McapRecorder`` and an ECU sending ``--rate`` commands/s, and prints the command-to-result
 latency (device clock: p50/p99/max), lost commands and what reached the file.
 
+Every recorder here has ``trace_memo=0``: the pool of shots repeats, and the trace stage's
+memo would answer the repeats without re-running them; this benchmark measures the re-run.
+
 Targets (issue 4): with full traces logged, p99 <= 1 ms at 1,000 commands/s, nothing lost,
 nothing missing from the file.
 """
@@ -80,7 +83,7 @@ def bench_recorder(seconds: float, rate: float, writer: str, directory: str) -> 
 
     from vinjector import default_parameters
 
-    rec = McapRecorder(path, writer=writer)
+    rec = McapRecorder(path, writer=writer, trace_memo=0)
     for inj in range(1, 5):  # as the device does: the file is verifiable (replay --verify)
         rec.metadata(f"injector.{inj}.parameters",
                      {k: repr(v) for k, v in default_parameters().to_dict().items()})
@@ -147,14 +150,14 @@ def bench_peak(writer: str, directory: str, m: int = 5000, pool=None) -> None:
         if writer == "process":
             # the writer's (and its trace stage's) start-up and shut-down, to take off
             cpu0 = _children_cpu_s()
-            rec = McapRecorder(path2, writer=writer)
+            rec = McapRecorder(path2, writer=writer, trace_memo=0)
             for inj in range(1, 5):
                 rec.injector_parameters(inj, default_parameters())
             rec.shot(1, time.time_ns(), shots[0])
             rec.close()
             fixed = _children_cpu_s() - cpu0
         cpu0 = _children_cpu_s()
-        rec = McapRecorder(path2, writer=writer)
+        rec = McapRecorder(path2, writer=writer, trace_memo=0)
         for inj in range(1, 5):
             rec.injector_parameters(inj, default_parameters())
         t = pc()
@@ -209,7 +212,8 @@ def bench_process_cost(writer: str, directory: str, n: int = 2000, rounds: int =
     base, logged = [], []
     for _ in range(rounds):
         base.append(loop(Recorder()))
-        rec = McapRecorder(os.path.join(directory, "cost.mcap"), writer=writer)
+        rec = McapRecorder(os.path.join(directory, "cost.mcap"), writer=writer,
+                           trace_memo=0)
         logged.append(loop(rec))
         rec.close()
     b, m = min(base), min(logged)
@@ -232,7 +236,7 @@ def bench_device(seconds: float, rate: float, writer: str | None, directory: str
 
     path = os.path.join(directory, "device.mcap")
     channel = f"bench-log-{uuid.uuid4().hex[:6]}"
-    rec = McapRecorder(path, writer=writer) if writer else Recorder()
+    rec = McapRecorder(path, writer=writer, trace_memo=0) if writer else Recorder()
     n = int(seconds * rate)
     with Device(interface="virtual", channel=channel, timing="immediate", recorder=rec,
                 trace_interval_s=10e-6) as device, \

@@ -110,3 +110,19 @@ def test_demo_pulses_are_pilot_main_and_post_of_ecu_size(capsys):
         low, high = (5.0, 80.0) if r["pulse"] == "MAIN" else (0.5, 3.0)
         assert low <= r["quantity_mg"] <= high, r
         assert 150 <= r["hydraulic_delay_us"] <= 450, r
+
+
+def test_the_shot_memo_option_reaches_the_device_and_the_log(tmp_path):
+    from vinjector.cli import build_parser
+    from vinjector.cli.serve import _device_kwargs, _make_recorder
+
+    args = build_parser().parse_args(["serve", "--shot-memo", "0", "--log",
+                                      str(tmp_path / "m.mcap")])
+    assert _device_kwargs(args, None)["shot_memo"] == 0
+    recorder = _make_recorder(args)
+    try:
+        assert recorder.trace_memo == 0
+    finally:
+        recorder.close()
+    args = build_parser().parse_args(["serve"])
+    assert "shot_memo" not in _device_kwargs(args, None)      # the device's default

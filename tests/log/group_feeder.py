@@ -30,7 +30,7 @@ def feed(path: str, rate: float) -> None:
     rng = np.random.default_rng(7)
     pool = [simulate_shot(float(rng.uniform(200e-6, 1500e-6)),
                           float(rng.uniform(300e5, 1800e5))) for _ in range(64)]
-    rec = McapRecorder(path)
+    rec = McapRecorder(path, trace_memo=0)   # every trace re-run: the stage at its dearest
     assert rec.computes_traces
     for inj in range(1, 5):
         rec.injector_parameters(inj, default_parameters())

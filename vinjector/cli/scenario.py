@@ -130,7 +130,10 @@ def run_cmd(args) -> int:
         if args.log:
             from vinjector.log import McapRecorder
 
-            recorder = McapRecorder(_log_path(args.log, scenario.name, len(scenarios) > 1))
+            # (shot_memo = 0: every shot integrated, every trace re-run)
+            memo = scenario.device.shot_memo
+            recorder = McapRecorder(_log_path(args.log, scenario.name, len(scenarios) > 1),
+                                    **({} if memo is None else {"trace_memo": memo}))
         try:
             report = run_scenario(scenario, db=db, interface=args.interface,
                                   channel=args.channel, recorder=recorder, clock=args.clock,

@@ -133,7 +133,8 @@ def _make_recorder(args):
         from vinjector.log.mcap_recorder import McapRecorder
     except ImportError as exc:
         raise UsageError(f"--log {args.log}: MCAP logging is not available ({exc})") from None
-    return McapRecorder(args.log, trace_interval_s=_trace_interval_s(args) or None)
+    memo = {} if args.shot_memo is None else {"trace_memo": args.shot_memo}
+    return McapRecorder(args.log, trace_interval_s=_trace_interval_s(args) or None, **memo)
 
 
 def _trace_interval_s(args) -> float:

@@ -75,6 +75,7 @@ from vinjector.log.sink import (
     metadata_value,
     shot_item,
 )
+from vinjector.log.trace_stage import TRACE_MEMO_SIZE
 
 if TYPE_CHECKING:  # pragma: no cover
     import can
@@ -158,6 +159,10 @@ class McapRecorder(Recorder):
     :param run_metadata: extra entries for the ``vinjector`` metadata record.
     :param writer_nice: niceness added to the writer process (default 10): where CPUs are
         short the device runs first and the writer catches up from the queue.
+    :param trace_memo: recomputed traces the trace stage keeps per injector by the shot's
+        exact inputs (default ``trace_stage.TRACE_MEMO_SIZE``, 64; 0 = none): a repeated
+        shot's trace is the kept one, bit for bit, checked against its logged summary as a
+        fresh one is, for its encoding instead of a re-run.
     """
 
     def __init__(
@@ -177,11 +182,15 @@ class McapRecorder(Recorder):
         writer_idle_priority: bool = True,
         trace_backlog: int = 20_000,
         trace_drain_timeout_s: float = 60.0,
+        trace_memo: int = TRACE_MEMO_SIZE,
     ) -> None:
         if not (flush_interval_s > 0 and math.isfinite(flush_interval_s)):
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size!r}")
+        if isinstance(trace_memo, bool) or not isinstance(trace_memo, int) \
+                or not 0 <= trace_memo <= 100_000:
+            raise ValueError(f"trace_memo must be a whole number 0..100000, got {trace_memo!r}")
         if writer not in ("process", "thread"):
             raise ValueError(f"writer must be 'process' or 'thread', got {writer!r}")
         if compression not in COMPRESSIONS:
@@ -190,6 +199,7 @@ class McapRecorder(Recorder):
         self.flush_interval_s = float(flush_interval_s)
         self.queue_size = int(queue_size)
         self.trace_samples = bool(trace_samples)
+        self.trace_memo = trace_memo
         self.trace_interval_s = trace_interval_s
         self.writer = writer
         self.computes_traces = bool(traces_in_writer and writer == "process"
@@ -247,6 +257,7 @@ class McapRecorder(Recorder):
             "idle_priority": bool(writer_idle_priority),
             "traces": self.computes_traces,
             "trace_backlog": int(trace_backlog),
+            "trace_memo": trace_memo,
             "trace_drain_timeout_s": float(trace_drain_timeout_s),
             "metadata": [(S.METADATA_RUN, run)],
         }

@@ -32,23 +32,84 @@ from vinjector.log.child import module_command
 
 _BATCH = 16  # results per frame back to the writer
 
+# How many recomputed traces the stage keeps per injector, by the shot's exact inputs: a
+# scripted run repeats its shots (the device answers those from its own memo), and the
+# same inputs give the same trace bit for bit, so a repeat costs its encoding (~0.1 ms)
+# instead of a re-run (~1 ms). 0 = keep none.
+TRACE_MEMO_SIZE = 64
 
-def recompute(params: Any, inputs: dict[str, Any], logged: dict[str, Any],
-              interval_s: float):
-    """The trace (stacked as ``schema.TRACE_SIGNALS``) of a logged shot re-run from its
-    exact inputs at ``interval_s``; None when the re-run's summary differs from the logged
-    one. ``simulate_shot`` itself: replay --verify re-runs the same call."""
+
+def rerun(params: Any, inputs: dict[str, Any], interval_s: float):
+    """A logged shot re-run from its exact inputs at ``interval_s``: its summary
+    (``ShotResult.to_dict()``) and its trace stacked as ``schema.TRACE_SIGNALS``.
+    ``simulate_shot`` itself: replay --verify re-runs the same call."""
     import numpy as np
 
     from vinjector.log import schema as S
     from vinjector.physics import simulate_shot
 
     again = simulate_shot(params=params, **dict(inputs, sample_interval_s=interval_s))
-    summary = again.to_dict()
-    if any(summary.get(k) != logged.get(k) for k in logged if k != "inputs"):
-        return None
     tr = again.trace
-    return np.stack([getattr(tr, name) for name in S.TRACE_SIGNALS])
+    return again.to_dict(), np.stack([getattr(tr, name) for name in S.TRACE_SIGNALS])
+
+
+def matches(summary: dict[str, Any], logged: dict[str, Any]) -> bool:
+    """Whether a re-run's summary is the logged one (all but the inputs)."""
+    return not any(summary.get(k) != logged.get(k) for k in logged if k != "inputs")
+
+
+def recompute(params: Any, inputs: dict[str, Any], logged: dict[str, Any],
+              interval_s: float):
+    """The trace (stacked as ``schema.TRACE_SIGNALS``) of a logged shot re-run from its
+    exact inputs at ``interval_s``; None when the re-run's summary differs from the logged
+    one."""
+    summary, trace = rerun(params, inputs, interval_s)
+    return trace if matches(summary, logged) else None
+
+
+def _frozen(value: Any) -> Any:
+    """``value`` (the JSON-like inputs of a shot) as a hashable key: dicts as sorted item
+    tuples, lists as tuples; a type that cannot be a key raises TypeError."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen(v) for v in value)
+    hash(value)
+    return value
+
+
+class TraceMemo:
+    """``recompute`` with the last ``size`` re-runs of each injector kept by their exact
+    inputs and interval; a kept one is checked against each shot's logged summary as a
+    fresh one is. ``forget(injector)`` when its parameters change."""
+
+    def __init__(self, size: int = TRACE_MEMO_SIZE) -> None:
+        self.size = int(size)
+        self.hits = 0
+        self._kept: dict[int, dict] = {}
+
+    def forget(self, injector: int) -> None:
+        self._kept.pop(injector, None)
+
+    def trace(self, injector: int, params: Any, inputs: dict[str, Any],
+              logged: dict[str, Any], interval_s: float):
+        if self.size <= 0:
+            return recompute(params, inputs, logged, interval_s)
+        try:
+            key = (_frozen(inputs), interval_s)
+        except TypeError:
+            return recompute(params, inputs, logged, interval_s)
+        kept = self._kept.setdefault(injector, {})
+        entry = kept.get(key)
+        if entry is None:
+            entry = rerun(params, inputs, interval_s)
+            if len(kept) >= self.size:
+                del kept[next(iter(kept))]          # the oldest
+            kept[key] = entry
+        else:
+            self.hits += 1
+        summary, trace = entry
+        return trace if matches(summary, logged) else None
 
 
 def _set_priority(config: dict[str, Any]) -> None:
@@ -97,6 +158,7 @@ def main() -> int:
     _warm_up()   # at the writer's priority: under SCHED_IDLE on a busy machine this could
     _set_priority(config)   # take many seconds, and the first traces with it
     samples = bool(config.get("trace_samples"))
+    memo = TraceMemo(int(config.get("trace_memo", TRACE_MEMO_SIZE)))
     params: dict[int, Any] = {}
     # read ahead in a thread: the writer never waits on a full pipe for us
     inbox: collections.deque = collections.deque()
@@ -139,7 +201,7 @@ def main() -> int:
                 messages = None
                 if p is not None:
                     try:
-                        trace = recompute(p, inputs, logged, interval)
+                        trace = memo.trace(injector, p, inputs, logged, interval)
                         if trace is not None:
                             messages = trace_messages(injector, log_time, start_ns, trace,
                                                       samples)
@@ -150,6 +212,7 @@ def main() -> int:
                     send()
             elif tag == "params":
                 params[item[1]] = item[2]
+                memo.forget(item[1])
             elif tag == "hurry":
                 _leave_idle()
         if results and not inbox:

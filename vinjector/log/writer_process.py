@@ -67,11 +67,12 @@ def main() -> int:
 
 def _start_trace_stage(config: dict[str, Any], frames: queue.SimpleQueue):
     """The process that recomputes traces; its results come into ``frames``."""
-    from vinjector.log.trace_stage import TraceStage
+    from vinjector.log.trace_stage import TRACE_MEMO_SIZE, TraceStage
 
     return TraceStage(
         {"nice": config.get("trace_nice", 0), "idle_priority": config.get("idle_priority"),
-         "trace_samples": config.get("trace_samples")},
+         "trace_samples": config.get("trace_samples"),
+         "trace_memo": config.get("trace_memo", TRACE_MEMO_SIZE)},
         lambda results: frames.put((TRACES, results)),
         max_backlog=int(config.get("trace_backlog", 20_000)))
 
