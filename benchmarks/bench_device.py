@@ -271,7 +271,7 @@ def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
     else:
         from vinjector.device.simulation import DeviceInjector
 
-        fleet = [DeviceInjector(params) for _ in range(injectors)]
+        fleet = [DeviceInjector(params, shot_memo=DEVICE["shot_memo"]) for _ in range(injectors)]
     fleet[0].fire(0.0, energizing_time_us * 1e-6, rail_bar * 1e5)       # compiled, warm
     fleet[0].reset()
     if kind == "integration":

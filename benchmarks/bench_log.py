@@ -239,7 +239,7 @@ def bench_device(seconds: float, rate: float, writer: str | None, directory: str
     rec = McapRecorder(path, writer=writer, trace_memo=0) if writer else Recorder()
     n = int(seconds * rate)
     with Device(interface="virtual", channel=channel, timing="immediate", recorder=rec,
-                trace_interval_s=10e-6) as device, \
+                trace_interval_s=10e-6, shot_memo=0) as device, \
             EcuClient(interface="virtual", channel=channel) as ecu:
         ecu.start_engine_state(800.0, 2000.0)
         time.sleep(0.05)

@@ -56,7 +56,8 @@ def device_shots_per_second(seconds: float) -> tuple[float, int]:
     from vinjector import InjectorParameters
     from vinjector.device.simulation import DeviceInjector
 
-    injector = DeviceInjector(InjectorParameters.preset(MODERN))
+    # shot_memo=0: every shot integrated (the memo would answer these repeats by a look-up)
+    injector = DeviceInjector(InjectorParameters.preset(MODERN), shot_memo=0)
     clock = [0.0]
 
     def shot():
@@ -70,7 +71,8 @@ def pilot_main_shots_per_second(seconds: float, device: bool = False) -> tuple[f
     from vinjector import Injector, InjectorParameters
     from vinjector.device.simulation import DeviceInjector
 
-    injector = (DeviceInjector if device else Injector)(InjectorParameters.preset(MODERN))
+    params = InjectorParameters.preset(MODERN)
+    injector = DeviceInjector(params, shot_memo=0) if device else Injector(params)
     clock = [0.0]
 
     def pair():
@@ -93,7 +95,8 @@ def device_against_injector(seconds: float) -> tuple[float, float, float]:
     from vinjector.device.simulation import DeviceInjector
 
     params = InjectorParameters.preset(MODERN)
-    fleets = ([Injector(params) for _ in range(4)], [DeviceInjector(params) for _ in range(4)])
+    fleets = ([Injector(params) for _ in range(4)],
+              [DeviceInjector(params, shot_memo=0) for _ in range(4)])
     spent, shots, clock = [0.0, 0.0], 0, 0.0
     for fleet in fleets:
         fleet[0].fire(0.0, 800e-6, 800e5)
