@@ -10,7 +10,9 @@ and for a pilot (0.3 ms) followed by a main (1 ms, 0.3 ms dwell after the pilot'
 
 Issue 15: the same two on the device's own injector (``vinjector.device.simulation.
 DeviceInjector``: the same numbers bit for bit, with the constants kept per engine state,
-the buffers per injector and the result built only when asked for), beside ``Injector``.
+the buffers per injector and the result built only when asked for), beside ``Injector``;
+every one integrated (``shot_memo=0``), and then the 1 ms shot repeated from rest as the
+device answers it by default, from the injector's memo of shots from rest.
 
 Shots per second are counted against the process's CPU time, so that other load on the machine
 does not count against the solver.
@@ -52,12 +54,15 @@ def modern_shots_per_second(seconds: float) -> tuple[float, int]:
     return _rate(lambda: simulate_shot(MODERN_ET_S, MODERN_RAIL_PA, params), seconds)
 
 
-def device_shots_per_second(seconds: float) -> tuple[float, int]:
+def device_shots_per_second(seconds: float, memo: bool = False) -> tuple[float, int]:
+    """The 1 ms modern shot from rest on the device's injector, every one integrated, or
+    (``memo``) answered from its memo of shots from rest as the device's default does."""
     from vinjector import InjectorParameters
-    from vinjector.device.simulation import DeviceInjector
+    from vinjector.device.simulation import SHOT_MEMO_SIZE, DeviceInjector
 
     # shot_memo=0: every shot integrated (the memo would answer these repeats by a look-up)
-    injector = DeviceInjector(InjectorParameters.preset(MODERN), shot_memo=0)
+    injector = DeviceInjector(InjectorParameters.preset(MODERN),
+                              shot_memo=SHOT_MEMO_SIZE if memo else 0)
     clock = [0.0]
 
     def shot():
@@ -133,6 +138,7 @@ def main() -> int:
     modern, n_modern = modern_shots_per_second(args.seconds)
     pair, n_pair = pilot_main_shots_per_second(args.seconds)
     device, n_device = device_shots_per_second(args.seconds)
+    memo, n_memo = device_shots_per_second(args.seconds, memo=True)
     device_pair, n_device_pair = pilot_main_shots_per_second(args.seconds, device=True)
     general_us, device_us, ratio = device_against_injector(args.seconds)
     warm = warm_start_seconds()
@@ -150,6 +156,9 @@ def main() -> int:
           f"{device / modern:.2f} x Injector")
     print(f"pilot + main     {device_pair:10.0f} shots/s   ({n_device_pair} shots)   "
           f"{device_pair / pair:.2f} x Injector")
+    print(f"1 ms shot repeated from rest, from the memo (the device's default): "
+          f"{memo:.0f} shots/s ({n_memo} shots), {1e6 / memo:.1f} us a shot, "
+          f"{memo / device:.0f} x integrating it")
     print(f"the device's pattern (4 round robin at 1000/s, 800 us at 800 bar), alternating: "
           f"Injector {general_us:.0f} us, DeviceInjector {device_us:.0f} us per shot: "
           f"{ratio:.2f}")
