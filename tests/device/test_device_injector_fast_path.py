@@ -162,8 +162,14 @@ def test_a_device_shot_travels_from_a_child_process_whole():
     dev.fire(0.0, 0.3e-3, 1600e5)
     ref.fire(0.0, 0.3e-3, 1600e5)
     shot = pickle.loads(pickle.dumps(dev.fire(0.6e-3, 1e-3, 1600e5)))
-    assert isinstance(shot, DeviceShot)
+    assert isinstance(shot, DeviceShot) and not shot.from_memo
     _same(shot, ref.fire(0.6e-3, 1e-3, 1600e5))
+    # a shot from the memo says so on the other side too (the device counts it there)
+    dev.fire(1.0, 0.3e-3, 1600e5)
+    ref.fire(1.0, 0.3e-3, 1600e5)
+    again = pickle.loads(pickle.dumps(dev.fire(2.0, 0.3e-3, 1600e5)))
+    assert again.from_memo
+    _same(again, ref.fire(2.0, 0.3e-3, 1600e5))
 
 
 # An engine cycle repeated: pilot, main inside the pilot's shot, a shot 4 ms on (at rest,
