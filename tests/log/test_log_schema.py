@@ -103,3 +103,22 @@ def test_trace_signals_are_the_physics_trace_columns():
     from vinjector.physics.result import TRACE_COLUMNS
 
     assert tuple(TRACE_SIGNALS) == tuple(TRACE_COLUMNS)
+
+
+def test_payloads_are_compact_json_of_the_same_values():
+    """``dumps`` (orjson) writes what ``json.loads`` reads back as the same values, compact,
+    and falls back to the json module for what orjson refuses."""
+    import json
+
+    from vinjector.log.schema import dumps
+
+    rng = np.random.default_rng(11)
+    floats = [float(x) for x in 10.0 ** rng.uniform(-12, 18, 500) * rng.choice([-1, 1], 500)]
+    record = {"time_ns": 1_765_000_000_123_456_789, "cylinder": 3, "status": "OK",
+              "reason": "", "floats": floats, "tiny": 1e-05, "flags": [True, False, None],
+              "nested": {"a": [1, 2.5, "x"]}}
+    payload = dumps(record)
+    assert json.loads(payload) == record
+    assert b" " not in payload
+    big = {"n": 2**70}                     # beyond 64 bits: the json module's turn
+    assert json.loads(dumps(big)) == big
