@@ -78,7 +78,8 @@ from vinjector.device.own_ids import EchoWindow, SecondDeviceWatch
 from vinjector.device.recorder import Recorder, SafeRecorder
 from vinjector.device.records import CommandRecord, parameters_metadata
 from vinjector.device.service import SERVICE_TIME_S, PendingCalls, VirtualService
-from vinjector.device.simulation import BACKENDS, SHOT_MEMO_SIZE, full_result, make_backends
+from vinjector.device.simulation import (BACKENDS, SHOT_MEMO_SIZE, check_shot_memo,
+                                         full_result, make_backends)
 from vinjector.virtual_bus import bus_on_clock
 from vinjector.wire import (
     DEVICE_TX_MESSAGES,
@@ -274,11 +275,7 @@ class Device:
         self.freeze_gc = bool(freeze_gc)
         if not 1 <= workers <= 8:
             raise ValueError(f"workers = {workers} is outside the allowed range 1..8")
-        if isinstance(shot_memo, bool) or not isinstance(shot_memo, int) \
-                or not 0 <= shot_memo <= 100_000:
-            raise ValueError(f"shot_memo = {shot_memo} is outside the allowed range "
-                             "0..100000 shots")
-        self.shot_memo = int(shot_memo)
+        self.shot_memo = check_shot_memo(shot_memo)
         if queue_limit < 1:
             raise ValueError(f"queue_limit = {queue_limit} is outside the allowed range >= 1")
         if not 0.001 <= queue_wait_s <= 60.0:

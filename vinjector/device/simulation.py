@@ -42,6 +42,15 @@ SETUP_CACHE_SIZE = 64
 SHOT_MEMO_SIZE = 128
 
 
+def check_shot_memo(shot_memo: Any) -> int:
+    """``shot_memo`` as a whole number of shots 0..100000, else ValueError naming it."""
+    if isinstance(shot_memo, bool) or not isinstance(shot_memo, int) \
+            or not 0 <= shot_memo <= 100_000:
+        raise ValueError(f"shot_memo = {shot_memo} is outside the allowed range "
+                         "0..100000 shots")
+    return shot_memo
+
+
 class DeviceShot(InjectionTimes):
     """One shot of a ``DeviceInjector``: what the device answers with (quantity, hydraulic
     delay, injection duration, end of injection), read straight from the solver's buffers;
@@ -174,11 +183,8 @@ class DeviceInjector:
         self._last: Any = None          # DeviceShot or ShotResult
         self._last_start_s: float | None = None
         self._points = np.empty((0, 1 + model.N_STATE + model.N_MODES))  # the last shot's
-        if isinstance(shot_memo, bool) or not isinstance(shot_memo, int) \
-                or not 0 <= shot_memo <= 100_000:
-            raise ValueError(f"shot_memo = {shot_memo} is outside the allowed range "
-                             "0..100000 shots")
-        self.shot_memo = int(shot_memo) if self._fast is not None else 0
+        memo = check_shot_memo(shot_memo)
+        self.shot_memo = memo if self._fast is not None else 0   # (the fast solver's shots)
         # (et, rail Pa, volts, fuel degC) -> (the shot's DeviceShot arguments, restart points)
         self._memo: dict[tuple, tuple] = {}
         self.memo_hits = 0
