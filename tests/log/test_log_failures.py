@@ -76,6 +76,9 @@ def test_full_disk_every_record_counted(small_fs, writer):
     for kind in ("frame", "command", "shot", "result"):
         # every record is either in the file or counted: nothing unaccounted
         assert got[kind] + failures.not_written.get(kind, 0) == offered[kind], kind
+    # a shot's own trace goes out with its shot: every shot in the file has its trace, and
+    # every trace not in the file is that of a shot counted as not written
+    assert got["trace"] == got["shot"]
     line = failures.line()
     assert line.startswith(f"vinjector: log {path}: ") and "\n" not in line
     assert f"{failures.not_written['command']:,} command" in line
