@@ -714,7 +714,26 @@ def fmt(r: dict) -> str:
                f"(an {r['socket_worst_answer_status']} answer); OK answers p50 "
                f"{r['socket_ok_p50_ms']:.1f} ms, p99 {r['socket_ok_p99_ms']:.1f} ms; OVERLOAD "
                f"answers p50 {r['socket_overload_p50_ms']:.1f} ms, p99 "
-               f"{r['socket_overload_p99_ms']:.1f} ms"))
+               f"{r['socket_overload_p99_ms']:.1f} ms" + receiver_margin(r)))
+
+
+def receiver_margin(r: dict) -> str:
+    """Under overload (most commands shed, so the receiving thread simulates little
+    itself): what the receiver can read and answer per second at its CPU per command, and
+    how long it then needs to work off the backlog a freeze of the device leaves, per ms of
+    freeze (rate / (capacity - rate)). A late OVERLOAD answer is one that waited in the
+    socket for that catch-up: "beyond the freezes" grows with this factor, which falls as
+    the machine gets faster."""
+    rx_us = r["device_threads_us_per_cmd"].get("vinjector-rx", 0.0)
+    if r["device_overruns"] * 2 < r["commands"] or rx_us <= 0.0:
+        return ""
+    capacity = 1e6 / rx_us
+    rate = r["achieved_rate_cmd_per_s"]
+    catch_up = (f"{rate / (capacity - rate):.2f} ms per ms of freeze" if capacity > rate
+                else "never (the receiver alone is slower than the bus)")
+    return (f"\n      receiver: {rx_us:.0f} us of CPU per command, so it keeps up with "
+            f"{capacity:,.0f} cmd/s; at {rate:,.0f} cmd/s it catches up after a freeze in "
+            f"{catch_up}")
 
 
 def passes(r: dict, p99_limit_ms: float, key: str = "p99_ms") -> bool:
