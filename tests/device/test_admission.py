@@ -116,6 +116,9 @@ LIMITS = dict(queue_limit=128, queue_wait_s=0.1, max_in_flight=4096)
 def test_overload(state, words):
     problem = queue_problem(**state, **LIMITS)
     assert problem[0] == Status.OVERLOAD and words in problem[1]
+    # unexplained (nothing logs or records the reason): the same decision
+    quiet = queue_problem(**state, **LIMITS, explain=False)
+    assert quiet[0] == Status.OVERLOAD and (quiet[1] == "" or quiet[1] == problem[1])
 
 
 def test_room_in_the_queue_is_no_problem():

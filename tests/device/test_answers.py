@@ -61,6 +61,31 @@ def test_raw_fields_of_a_bad_command_are_masked_to_their_bits(frames):
     assert (r1["Cylinder"], r1["PulseType"], r1["CmdCounter"]) == (15, "POST1", 14)
 
 
+def test_a_rejection_from_the_memo_is_the_pair_packed_afresh(frames, monkeypatch):
+    """Rejections (no shot) are answered from a memo of packed pairs: each is, byte for byte,
+    what packing it anew gives and says what was asked; the memo stays within its bound."""
+    import itertools
+
+    from vinjector.device import answers
+
+    monkeypatch.setattr(answers, "REJECTION_MEMO_SIZE", 50)
+    # every field varied on its own (values beyond 4 bits too), twice over: a pair kept for
+    # other values of any one field would be answered for this one
+    asked = list(itertools.product((0, 1), (0, 14), (1, 2, 17), (0, 2, 18), (3, 4, 19),
+                                   (Status.OVERLOAD, Status.BAD_CRC)))
+    for args in asked + asked[::-1] + asked[:40] * 2:
+        pair = frames.pack(*args)
+        assert pair == ResultFrames(CODEC).pack(*args)     # a fresh one has nothing kept
+        r1, r2 = decode_pair(pair)
+        counter, counter2, cylinder, pulse, cmd_counter, status = args
+        assert (r1["Counter"], r2["Counter"]) == (counter, counter2)
+        for r in (r1, r2):
+            assert (r["Cylinder"], r["CmdCounter"], r["Status"]) == (
+                cylinder & 0xF, cmd_counter & 0xF, status.name)
+        assert len(frames._rejections) <= 50
+    assert frames._rejections       # it was used
+
+
 def test_the_record_is_what_was_sent(frames):
     record = frames.record(2, 2, 11, Status.OK, shot(), "", 5_000, 4_000, 250e-6)
     assert record["quantity_mg"] == 9.75                  # as sent, not as computed

@@ -136,12 +136,13 @@ class ReceiverLag:
 
 def queue_problem(*, accepting: bool, waiting: int, queue_limit: int, wait_s: float,
                   queue_wait_s: float, in_flight: int, max_in_flight: int,
-                  behind_s: float | None = None) -> Problem | None:
+                  behind_s: float | None = None, explain: bool = True) -> Problem | None:
     """OVERLOAD, or None: the device is stopping, ``queue_limit`` commands wait, the
     receiver is persistently behind (``behind_s``: how late this command was read, given
     when ``ReceiverLag`` says so, else None) while commands wait, the queue ahead would take
     longer than ``queue_wait_s`` (``wait_s``, counted from the command's reception), or
-    ``max_in_flight`` results are pending.
+    ``max_in_flight`` results are pending. ``explain=False``: the reason is left empty (a
+    device that neither logs nor records it saves formatting one per refused command).
 
     The receiver rule is load shedding: simulating takes the CPU the receiver needs, so
     while it cannot keep up, refusing new work lets it catch up and answer every refusal in
@@ -150,19 +151,19 @@ def queue_problem(*, accepting: bool, waiting: int, queue_limit: int, wait_s: fl
         return Status.OVERLOAD, "device stopping"
     if waiting >= queue_limit:
         return Status.OVERLOAD, (f"{waiting} commands waiting for simulation; the allowed "
-                                 f"queue is {queue_limit}")
+                                 f"queue is {queue_limit}" if explain else "")
     if behind_s is not None and waiting:
         return Status.OVERLOAD, (f"read {behind_s * 1e3:.0f} ms after its reception with "
                                  f"{waiting} commands waiting for simulation: the receiver "
                                  f"has been behind the bus for "
-                                 f"{queue_wait_s * 1e3:g} ms or more")
+                                 f"{queue_wait_s * 1e3:g} ms or more" if explain else "")
     if wait_s > queue_wait_s:
         return Status.OVERLOAD, (f"{waiting} commands waiting for simulation would take "
                                  f"{wait_s * 1e3:.0f} ms; the allowed wait is "
-                                 f"{queue_wait_s * 1e3:g} ms")
+                                 f"{queue_wait_s * 1e3:g} ms" if explain else "")
     if in_flight >= max_in_flight:
         return Status.OVERLOAD, (f"{in_flight} results pending; the allowed number is "
-                                 f"{max_in_flight}")
+                                 f"{max_in_flight}" if explain else "")
     return None
 
 

@@ -56,10 +56,17 @@ class DeviceStats:
     """Longest time from reception to the start of simulation of a command."""
 
 
+#: Answers without a shot (every rejection) kept as bytes, at most this many pairs: a flood
+#: is answered from a few dozen distinct ones (the two alive counters, the echoed cylinder,
+#: pulse type and counter, the status), and packing a pair costs more than looking it up.
+REJECTION_MEMO_SIZE = 4096
+
+
 class ResultFrames:
     """The result pair of the contract in ``codec``: bytes to send, and the record."""
 
     def __init__(self, codec: Codec) -> None:
+        self._rejections: dict[tuple, tuple[bytes, bytes]] = {}
         result, result2 = codec.spec(RESULT), codec.spec(RESULT2)
         self.quantity = result.signals["Quantity"].raw_scale(1.0, "NOT_INJECTED")      # mg
         self.hydraulic_delay = result.signals["HydraulicDelay"].raw_scale(
@@ -78,14 +85,22 @@ class ResultFrames:
         to their 4 bits), ``status``, and the values of ``shot`` (``quantity_mg``,
         ``hydraulic_delay_s``, ``injection_duration_s``; None: quantity 0, times
         NOT_INJECTED)."""
-        if shot is not None:
-            quantity_raw = self.quantity.raw(shot.quantity_mg)
-            hd = self.hydraulic_delay.raw(shot.hydraulic_delay_s)
-            duration = self.duration.raw(shot.injection_duration_s)
-        else:
-            quantity_raw = 0
-            hd, duration = self.hydraulic_delay.missing, self.duration.missing
         cyl, pulse, echo, code = cylinder & 0xF, pulse_raw & 0xF, cmd_counter & 0xF, int(status)
+        if shot is None:
+            key = (counter, counter2, cyl, pulse, echo, code)
+            pair = self._rejections.get(key)
+            if pair is None:
+                pair = (self._pack_result(counter, cyl, pulse, echo, code, 0,
+                                          self.hydraulic_delay.missing),
+                        self._pack_result2(counter2, cyl, pulse, echo, code,
+                                           self.duration.missing))
+                if len(self._rejections) >= REJECTION_MEMO_SIZE:
+                    self._rejections.clear()
+                self._rejections[key] = pair
+            return pair
+        quantity_raw = self.quantity.raw(shot.quantity_mg)
+        hd = self.hydraulic_delay.raw(shot.hydraulic_delay_s)
+        duration = self.duration.raw(shot.injection_duration_s)
         return (self._pack_result(counter, cyl, pulse, echo, code, quantity_raw, hd),
                 self._pack_result2(counter2, cyl, pulse, echo, code, duration))
 

@@ -102,7 +102,8 @@ from vinjector.wire import (
 log = logging.getLogger("vinjector.device")
 # The statuses of every command's answer, read per command (an enum member read from its
 # class costs a metaclass lookup, ~10x a global's).
-_OK, _INJECTOR_FAULT = Status.OK, Status.INJECTOR_FAULT
+_OK, _INJECTOR_FAULT, _OVERLOAD = Status.OK, Status.INJECTOR_FAULT, Status.OVERLOAD
+_STATUS_NAMES = {status: status.name for status in Status}
 
 TIMINGS = ("realtime", "immediate")
 STATUS_PERIOD_S = 0.100
@@ -713,9 +714,9 @@ class Device:
                 st.worst_latency_s = latency
             if status != _OK and status != _INJECTOR_FAULT:
                 st.commands_rejected += 1
-                name = status.name
+                name = _STATUS_NAMES[status]
                 st.rejected_by_status[name] = st.rejected_by_status.get(name, 0) + 1
-                if status == Status.OVERLOAD:
+                if status == _OVERLOAD:
                     st.overruns += 1
         if not self._recording:
             return
@@ -911,8 +912,6 @@ class Device:
         if problem is None:
             cylinder, _pulse, et_us, sd_us = values
             fault = self._faults[cylinder - 1]
-            job = _Job(next(self._seq), cylinder, pulse_raw, counter, et_us * 1e-6,
-                       sd_us * 1e-6, rx_time, engine, fault, record)
             if record is not None:
                 record["fault"] = fault.to_dict() if fault is not None else None
             w = (cylinder - 1) % self.workers
@@ -940,9 +939,13 @@ class Device:
                     accepting=self._accepting and not self._worker_stop, waiting=waiting,
                     queue_limit=self.queue_limit, wait_s=wait_s,
                     queue_wait_s=self.queue_wait_s, in_flight=in_flight,
-                    max_in_flight=self.max_in_flight, behind_s=behind_s)
+                    max_in_flight=self.max_in_flight, behind_s=behind_s,
+                    explain=record is not None or log.isEnabledFor(logging.DEBUG))
                 if problem is None:
-                    queue.append(job)
+                    # (made only for a command taken: a flood is mostly refused)
+                    queue.append(_Job(next(self._seq), cylinder, pulse_raw, counter,
+                                      et_us * 1e-6, sd_us * 1e-6, rx_time, engine, fault,
+                                      record))
                     if virtual:
                         done_ns = self._service.book(w, now_ns)
                         self._pending.schedule(done_ns / 1e9 - self._t0_perf,
