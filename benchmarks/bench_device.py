@@ -299,10 +299,13 @@ def shot_cost_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
 
 
 def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 800,
-                   rail_bar: float = 800.0, n: int = 1500) -> tuple[float, float]:
+                   rail_bar: float = 800.0, n: int = 1500,
+                   refused: bool = False) -> tuple[float, float | None]:
     """CPU us per command of the device's own path without any bus (frames handed to
     ``Device._handle``, the shot, the answer packed; sending is a no-op), and of the shot
-    alone in the same pattern: what the device's Python costs around the physics."""
+    alone in the same pattern: what the device's Python costs around the physics.
+    ``refused``: every command finds the queue full and is answered OVERLOAD (a flood's
+    path: what the receiver pays per command before any read or send); no shot cost then."""
     from vinjector.wire import Codec
 
     class NullIO:
@@ -325,7 +328,8 @@ def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 80
 
     codec = Codec()
     dev = Device(interface="virtual", channel=f"bench-pure-{uuid.uuid4().hex[:8]}",
-                 timing="immediate", injectors=injectors, **DEVICE)
+                 timing="immediate", injectors=injectors,
+                 **dict(DEVICE, **({"queue_limit": 1} if refused else {})))
     dev.start()
     try:
         dev._rx_stop.set()
@@ -337,20 +341,26 @@ def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 80
         frames = [(0x100, codec.encode("ECU_InjectionCmd", {
             "Cylinder": 1 + i % injectors, "PulseType": "MAIN",
             "EnergizingTime": energizing_time_us, "StartDelay": 0}, i % 15), 0, 0.0, None)
-            for i in range(n)]
-        clock = [0.0]
+            for i in range(n + 1 if refused else n)]
+        clock = [1.0]
         dev.now_s = lambda: clock[0]        # received at the commanded rate
+        if refused:
+            dev._handle(frames.pop(0))      # one queued, never simulated: the queue is full
         t0 = time.thread_time()
         for i, frame in enumerate(frames):
             clock[0] = 1.0 + i / rate
             dev._handle(frame)
-            dev._simulate_next(0, block=False)
+            if not refused:
+                dev._simulate_next(0, block=False)
         path = (time.thread_time() - t0) / n * 1e6
-        if dev.stats().shots_simulated != n:
-            raise RuntimeError(f"device path: {dev.stats()}")
+        stats = dev.stats()
+        if (stats.overruns if refused else stats.shots_simulated) != n:
+            raise RuntimeError(f"device path: {stats}")
     finally:
         dev._io = NullIO()
         dev.stop()
+    if refused:
+        return path, None
     return path, shot_cost_us(rate, injectors, energizing_time_us, rail_bar, n)
 
 
@@ -780,6 +790,10 @@ def print_device_path(args) -> None:
     print(f"      the shot on the device's injector (DeviceInjector) {own:.0f} us, its "
           f"compiled integration alone {bare:.0f} us: device path / integration "
           f"{path / bare:.2f}", flush=True)
+    refused, _ = device_path_us(args.rate, args.injectors, args.energizing_time_us, n=5000,
+                                refused=True)
+    print(f"      a refused command (the queue full: answered OVERLOAD), the same path: "
+          f"{refused:.1f} us", flush=True)
 
 
 def main_udp(args) -> int:
