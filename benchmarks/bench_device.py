@@ -13,9 +13,12 @@ Modes:
   python-can's virtual bus, as a user's test has them.
 * ``--mode udp``: the device is ``vinjector serve --interface udp_multicast`` in a process
   of its own (how users run it beside their ECU code on one machine); the ECU is a lean
-  load generator in this process (commands encoded before the run, results read from the
-  socket), so the ECU side costs little of the machine. The device's CPU time comes from
-  its process's kernel accounting; its losses from its VINJ_Status3.
+  load generator in this process (commands encoded before the run and sent from a socket
+  whose echoes the kernel filters out; result frames only stored while the run lasts and
+  paired after it), so the ECU side takes as little of the two CPUs from the device as it
+  can. Both sides use hop limit 0 (``--hop-limit``): the frames stay on this host. The
+  device's CPU time comes from its process's kernel accounting; its losses from its
+  VINJ_Status3.
 
 Targets: p99 <= 1 ms at 1,000 commands/s with nothing lost; ceiling (highest rate with
 p99 < 5 ms, nothing lost, no OVERLOAD) >= 2,000 commands/s in-process (issue 3) and
@@ -68,6 +71,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import math
 import os
 import resource
 import subprocess
@@ -373,37 +377,42 @@ def proc_cpu_s(pid: int) -> float:
 
 class LeanEcu:
     """The ECU side of ``--mode udp``: commands encoded before the run and sent with one
-    ``sendto`` each, results read from the socket by one thread and paired by their echo
-    (CmdCounter, Cylinder, PulseType: 4 cylinders x 4 pulse types against 15 counter values
-    repeat only every 240 commands, so pairing stays unambiguous with the queue full)."""
+    ``sendto`` each; during the run the receiving thread only stores each result frame
+    with its kernel and read times (decoding, checking and pairing them there cost more
+    CPU than the device's own receiver, CPU the device under test then lacked), and
+    ``collect`` pairs them afterwards by their echo (CmdCounter, Cylinder, PulseType: 4
+    cylinders x 4 pulse types against 15 counter values repeat only every 240 commands, so
+    pairing stays unambiguous with the queue full)."""
 
     PULSES = (0, 1, 2, 3)        # PILOT2, PILOT1, MAIN, POST1: echoed only, same shot
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, hop_limit: int = 1) -> None:
         import can
 
         from vinjector.bus import FrameIO
         from vinjector.wire import Codec
 
         self.codec = Codec()
-        self.bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port)
+        self.bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port,
+                           hop_limit=hop_limit)
         self.io = FrameIO.open(self.bus)
         spec = self.codec.spec
         self._res = spec("VINJ_InjectionResult").checked_unpacker(
             ("Cylinder", "PulseType", "CmdCounter", "Status"))
         self._res2 = spec("VINJ_InjectionResult2").checked_unpacker(
             ("Cylinder", "PulseType", "CmdCounter", "Status"))
-        self._ids = {spec(n).frame_id: n for n in ("VINJ_InjectionResult",
-                                                   "VINJ_InjectionResult2", "VINJ_Status",
-                                                   "VINJ_Status2", "VINJ_Status3")}
+        self._result_ids = (spec("VINJ_InjectionResult").frame_id,
+                            spec("VINJ_InjectionResult2").frame_id)
+        self._status_ids = {spec(n).frame_id: n for n in ("VINJ_Status", "VINJ_Status2",
+                                                          "VINJ_Status3")}
         self.status: dict = {}
         self.e2e_errors = 0
-        self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._pending: dict = {}
-        self._half: dict = {}
         self._engine_counter = 0
-        self.sent = self.received = self.status_out = self.results = None
+        self.frames: list = []          # (frame_id, data, kernel time, read time) of results
+        self.sent_perf: list = []
+        self.sent_wall_s: list = []
+        self.sent = self.received = self.results = None
         self.answers = 0
         self.duplicates = 0
         self._thread = threading.Thread(target=self._rx, name="lean-ecu-rx", daemon=True)
@@ -437,63 +446,76 @@ class LeanEcu:
         return datagrams, keys
 
     def start_run(self, n: int) -> None:
-        with self._lock:
-            self.sent = np.full(n, np.nan)
-            self.received = np.full(n, np.nan)
-            self.sent_wall = np.full(n, np.nan)
-            self.received_kernel = np.full(n, np.nan)   # wall clock, as SO_TIMESTAMPNS
-            self.results = np.full(n, -1, dtype=np.int64)
-            self._pending = {}
-            self._half = {}
-            self.answers = 0
-            self.duplicates = 0
+        self.sent_perf = [math.nan] * n
+        self.sent_wall_s = [math.nan] * n
+        self.frames = []
+        self.answers = 0
+        self.duplicates = 0
 
-    def sent_command(self, i: int, key, t: float) -> None:
-        with self._lock:
-            self.sent[i] = t
-            self.sent_wall[i] = time.time()
-            self._pending.setdefault(key, collections.deque()).append(i)
+    def sent_command(self, i: int, t: float) -> None:
+        self.sent_perf[i] = t
+        self.sent_wall_s[i] = time.time()
+
+    def result_frames(self) -> int:
+        return len(self.frames)
 
     def _rx(self) -> None:
         batch: list = []
-        ids = self._ids
+        results, status_ids = self._result_ids, self._status_ids
+        perf = time.perf_counter
         while not self._stop.is_set():
             self.io.recv_batch(0.05, 256, batch)
-            now = time.perf_counter()
+            now = perf()
+            frames = self.frames
             for fid, data, _flags, ts, _m in batch:
-                name = ids.get(fid)
-                if name is None:
-                    continue            # our own commands and engine state, echoed
-                if name.startswith("VINJ_Status"):
+                if fid in results:
+                    frames.append((fid, data, ts, now))
+                elif fid in status_ids:
                     try:
-                        self.status.update(self.codec.decode(name, data))
+                        self.status.update(self.codec.decode(status_ids[fid], data))
                     except Exception:  # noqa: BLE001
                         self.e2e_errors += 1
-                    continue
-                values = (self._res if name == "VINJ_InjectionResult" else self._res2)(data)
-                if values is None:
-                    self.e2e_errors += 1
-                    continue
-                cyl, pulse, echo, status, _c = values
-                key = (echo, cyl, pulse)
-                other = "2" if name == "VINJ_InjectionResult" else "1"
-                with self._lock:
-                    halves = self._half.get((other, key))
-                    if not halves:
-                        self._half.setdefault(("1" if other == "2" else "2", key),
-                                              collections.deque()).append(status)
-                        continue
-                    halves.popleft()
-                    waiting = self._pending.get(key)
-                    if not waiting:
-                        self.duplicates += 1
-                        continue
-                    i = waiting.popleft()
-                    self.received[i] = now
-                    self.received_kernel[i] = ts   # the later half's arrival
-                    self.results[i] = status
-                    self.answers += 1
             batch.clear()
+
+    def collect(self, keys: list) -> None:
+        """Pair the stored result frames with the commands of ``keys`` (in the order sent):
+        a command is answered when both halves with its echo came, after it was sent.
+        Sets ``sent``, ``sent_wall``, ``received`` (read time), ``received_kernel`` (the
+        later half's kernel time, wall clock) and ``results`` (the status; -1: none)."""
+        n = len(keys)
+        self.sent = np.array(self.sent_perf, dtype=float)
+        self.sent_wall = np.array(self.sent_wall_s, dtype=float)
+        self.received = np.full(n, np.nan)
+        self.received_kernel = np.full(n, np.nan)
+        self.results = np.full(n, -1, dtype=np.int64)
+        pending: dict = {}
+        for i, key in enumerate(keys):
+            pending.setdefault(key, collections.deque()).append(i)
+        half: dict = {}
+        first_id = self._result_ids[0]
+        sent = self.sent
+        for fid, data, ts, now in self.frames:
+            values = (self._res if fid == first_id else self._res2)(data)
+            if values is None:
+                self.e2e_errors += 1
+                continue
+            cyl, pulse, echo, status, _c = values
+            key = (echo, cyl, pulse)
+            mine, other = (1, 2) if fid == first_id else (2, 1)
+            halves = half.get((other, key))
+            if not halves:
+                half.setdefault((mine, key), collections.deque()).append(status)
+                continue
+            halves.popleft()
+            waiting = pending.get(key)
+            if not waiting or not sent[waiting[0]] <= now:
+                self.duplicates += 1
+                continue
+            i = waiting.popleft()
+            self.received[i] = now
+            self.received_kernel[i] = ts   # the later half's arrival
+            self.results[i] = status
+            self.answers += 1
 
     def close(self) -> None:
         self._stop.set()
@@ -504,9 +526,10 @@ class LeanEcu:
 class ServeProcess:
     """``vinjector serve`` on udp_multicast in a process of its own."""
 
-    def __init__(self, port: int, injectors: int, extra: list[str]) -> None:
+    def __init__(self, port: int, injectors: int, extra: list[str], hop_limit: int = 1) -> None:
         cmd = [sys.executable, "-m", "vinjector", "serve", "--interface", "udp_multicast",
-               "--channel", GROUP, "--bus-option", f"port={port}", "--timing", "immediate",
+               "--channel", GROUP, "--bus-option", f"port={port}",
+               "--bus-option", f"hop_limit={hop_limit}", "--timing", "immediate",
                "--injectors", str(injectors), *extra]
         env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
         self.proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
@@ -577,9 +600,14 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     engine_thread.start()
     time.sleep(0.05)
     before = dict(ecu.status)
-    sock, dest = ecu.io.sock, ecu.io._dest
+    # From the ECU's send socket, as its engine states go: the kernel's filter keeps their
+    # echoes out of its receive queue, so the ECU reads only the device's frames.
+    # (the kernel counts what its filter drops among the socket's drops: each one sent is
+    # counted as ``io.send`` counts it, so that the ECU's drop count stays true)
+    io = ecu.io
+    sock, dest = io.tx, io._dest
     dev0, ru0 = serve.cpu_s(), resource.getrusage(resource.RUSAGE_SELF)
-    threads0 = serve.thread_cpu_s()
+    threads0, ecu_threads0 = serve.thread_cpu_s(), thread_cpu_s()
     t0 = start = time.perf_counter()
     behind_max, moves, moved_s = 0.0, 0, 0.0
     for i in range(n):
@@ -596,20 +624,21 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
                 t0 += lag
                 moves += 1
                 moved_s += lag
-        # registered before it goes out: its answer may come before this thread runs again
-        ecu.sent_command(i, keys[i], time.perf_counter())
+        ecu.sent_command(i, time.perf_counter())
+        io._own_sent += 1
         sock.sendto(datagrams[i], dest)
     send_span = time.perf_counter() - start
     deadline = time.perf_counter() + grace_s
-    while ecu.answers < n and time.perf_counter() < deadline:
+    while ecu.result_frames() < 2 * n and time.perf_counter() < deadline:
         time.sleep(0.01)
     dev1, ru1 = serve.cpu_s(), resource.getrusage(resource.RUSAGE_SELF)
-    threads1 = serve.thread_cpu_s()
+    threads1, ecu_threads1 = serve.thread_cpu_s(), thread_cpu_s()
     time.sleep(0.25)                      # the next status pair carries the counts
     after = dict(ecu.status)
     stop_engine.set()
     engine_thread.join(2)
     gaps = probe.stop()
+    ecu.collect(keys)
     statuses = ecu.results.copy()
     answered = statuses >= 0
     lost = int((~answered).sum())
@@ -690,6 +719,9 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
         "device_threads_us_per_cmd": {k: round((v - threads0.get(k, 0.0)) / n * 1e6, 1)
                                       for k, v in threads1.items()
                                       if v - threads0.get(k, 0.0) > 0},
+        "ecu_threads_us_per_cmd": {k: round((v - ecu_threads0.get(k, 0.0)) / n * 1e6, 1)
+                                   for k, v in ecu_threads1.items()
+                                   if v - ecu_threads0.get(k, 0.0) > 0},
     }
 
 
@@ -715,7 +747,8 @@ def fmt(r: dict) -> str:
                f"device's own count: {r['device_overruns']} OVERLOAD, "
                f"{r['device_frames_lost']} frames lost, {r['device_rx_errors']} receive "
                f"errors; device CPU by thread (us per command): "
-               f"{r['device_threads_us_per_cmd']}\n"
+               f"{r['device_threads_us_per_cmd']}; ECU side: "
+               f"{r['ecu_threads_us_per_cmd']}\n"
                f"      at the ECU's socket (kernel receive time; the benchmark's own receive "
                f"delay, p99 {r['ecu_receive_delay_p99_ms']:.1f} ms, max "
                f"{r['ecu_receive_delay_max_ms']:.1f} ms, left out): worst "
@@ -805,14 +838,15 @@ def main_udp(args) -> int:
     port = args.port or random.randrange(20000, 60000)
     affinity = sorted(os.sched_getaffinity(0))
     print(f"vinjector device benchmark: vinjector serve in its own process, the ECU in this "
-          f"one, udp_multicast {GROUP} port {port}, immediate timing, {args.injectors} "
+          f"one, udp_multicast {GROUP} port {port} hop limit {args.hop_limit}, immediate "
+          f"timing, {args.injectors} "
           f"injectors, {args.energizing_time_us} us at 800 bar, cylinders round robin, pacing "
           f"{args.pacing}" + (f", serve {' '.join(args.serve_option)}"
                                if args.serve_option else ""), flush=True)
     print(f"machine: {os.cpu_count()} CPUs (this process on {','.join(map(str, affinity))}), "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
-    serve = ServeProcess(port, args.injectors, args.serve_option)
-    ecu = LeanEcu(port)
+    serve = ServeProcess(port, args.injectors, args.serve_option, args.hop_limit)
+    ecu = LeanEcu(port, args.hop_limit)
     report = {"main": None, "ceiling": None, "steps": []}
     try:
         def run(rate, duration=None):
@@ -879,6 +913,10 @@ def main(argv=None) -> int:
                          "udp_multicast")
     ap.add_argument("--port", type=int, default=None,
                     help="udp_multicast port with --mode udp (default: a random one)")
+    ap.add_argument("--hop-limit", type=int, default=0, metavar="N",
+                    help="--mode udp: the multicast hop limit of both sides (default 0: the "
+                         "frames stay on this host, as the README's tip; python-can's "
+                         "default is 1, which also sends every frame onto the LAN)")
     ap.add_argument("--serve-option", action="append", default=[],
                     help="extra argument for vinjector serve with --mode udp (repeatable, "
                          "e.g. --serve-option=--queue-limit=32)")
