@@ -567,6 +567,18 @@ class ServeProcess:
             out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
         return out
 
+    def thread_stat_paths(self, name: str) -> list[str]:
+        """The /proc stat files of serve's threads called ``name``."""
+        paths = []
+        for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+            try:
+                with open(f"/proc/{self.proc.pid}/task/{tid}/comm") as fh:
+                    if fh.read().strip() == name:
+                        paths.append(f"/proc/{self.proc.pid}/task/{tid}/stat")
+            except OSError:
+                continue
+        return paths
+
     def stop(self) -> str:
         import signal
 
@@ -574,6 +586,56 @@ class ServeProcess:
         self.proc.wait(30)
         self._reader.join(5)
         return "".join(line for line in self.lines if "stopped" in line).strip()
+
+
+class ThreadSampler:
+    """The CPU time of a thread of another process (its /proc stat file), sampled every
+    ``every_s`` by a thread of this one: ``samples`` rows of (perf_counter time, CPU s)."""
+
+    def __init__(self, paths: list[str], every_s: float = 0.02) -> None:
+        self.paths, self.every_s = paths, every_s
+        self.tick = os.sysconf("SC_CLK_TCK")
+        self.samples: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lean-ecu-sampler",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            total = 0
+            for path in self.paths:
+                try:
+                    with open(path) as fh:
+                        fields = fh.read().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                total += int(fields[11]) + int(fields[12])
+            self.samples.append((time.perf_counter(), total / self.tick))
+
+    def stop(self) -> np.ndarray:
+        self._stop.set()
+        self._thread.join(2)
+        return np.array(self.samples, dtype=float).reshape(-1, 2)
+
+
+def receiver_before(samples: np.ndarray, answered_at: np.ndarray, t_s: float,
+                    span_s: float = 0.5) -> tuple[float, float, float] | None:
+    """In the ``span_s`` before ``t_s``: the device receiver's share of a CPU, the answers
+    per second the ECU got, and the receiver's CPU per answer (us); None without samples.
+    A receiver on the CPU that answers at half its usual rate was slowed by the machine,
+    not by waiting for it."""
+    if len(samples) < 2:
+        return None
+    i0 = int(np.searchsorted(samples[:, 0], t_s - span_s))
+    i1 = int(np.searchsorted(samples[:, 0], t_s)) - 1
+    if i1 <= i0:
+        return None
+    (a, cpu_a), (b, cpu_b) = samples[i0], samples[i1]
+    answers = int(((answered_at >= a) & (answered_at < b)).sum())
+    share = (cpu_b - cpu_a) / (b - a)
+    return share, answers / (b - a), ((cpu_b - cpu_a) / answers * 1e6 if answers else
+                                      float("nan"))
 
 
 def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProcess,
@@ -589,6 +651,7 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     ecu._counter_next = (counter0 + n) % 15
     ecu.start_run(n)
     probe = FreezeProbe()
+    sampler = ThreadSampler(serve.thread_stat_paths("vinjector-rx"))
     stop_engine = threading.Event()
 
     def engine() -> None:
@@ -638,6 +701,7 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     stop_engine.set()
     engine_thread.join(2)
     gaps = probe.stop()
+    rx_samples = sampler.stop()
     ecu.collect(keys)
     statuses = ecu.results.copy()
     answered = statuses >= 0
@@ -666,6 +730,11 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     # answer waited for this process's receive thread.
     lat_socket = (ecu.received_kernel - ecu.sent_wall)[answered] * 1e3
     socket_worst, socket_beyond = worst_beyond_freezes(sent_all, lat_socket, gaps)
+    # The receiver just before the worst answer (as read), beside its whole-run figures.
+    received_all = ecu.received[answered]
+    before_worst = (receiver_before(rx_samples, received_all,
+                                    float(received_all[int(np.argmax(lat_all))]))
+                    if len(lat_all) and np.isfinite(lat_all).all() else None)
     receive_delay = (ecu.received - ecu.sent)[answered] * 1e3 - lat_socket
     # Which answers make the tail: the simulated ones (they waited in the device's queue) or
     # the refused ones (answered as read: their time is the receiver's own backlog).
@@ -695,6 +764,7 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
         "ecu_receive_delay_p99_ms": pct(receive_delay[np.isfinite(receive_delay)], 99),
         "ecu_receive_delay_max_ms": float(np.nanmax(receive_delay)) if len(receive_delay)
         else float("nan"),
+        "receiver_before_worst": before_worst,
         "answers_clear_of_freezes_max_ms": float(lat_all[~hit_all].max())
         if (~hit_all).any() else float("nan"),
         "lost": lost, "overload": overload, "other_status": other,
@@ -774,9 +844,13 @@ def receiver_margin(r: dict) -> str:
     rate = r["achieved_rate_cmd_per_s"]
     catch_up = (f"{rate / (capacity - rate):.2f} ms per ms of freeze" if capacity > rate
                 else "never (the receiver alone is slower than the bus)")
+    before = r.get("receiver_before_worst")
+    last = ("" if not before else
+            f"; in the 0.5 s before the worst answer it was on a CPU {before[0]:.0%} of the "
+            f"time and answered {before[1]:,.0f} cmd/s, {before[2]:.0f} us of CPU each")
     return (f"\n      receiver: {rx_us:.0f} us of CPU per command, so it keeps up with "
             f"{capacity:,.0f} cmd/s; at {rate:,.0f} cmd/s it catches up after a freeze in "
-            f"{catch_up}")
+            f"{catch_up}{last}")
 
 
 def passes(r: dict, p99_limit_ms: float, key: str = "p99_ms") -> bool:
