@@ -375,6 +375,11 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / tick
 
 
+#: How long the lean ECU's receiving thread waits between reads that emptied its socket
+#: (an answer's read time is up to this much after its arrival; its kernel time is not).
+RX_POLL_S = 0.001
+
+
 class LeanEcu:
     """The ECU side of ``--mode udp``: commands encoded before the run and sent with one
     ``sendto`` each; during the run the receiving thread only stores each result frame
@@ -475,6 +480,10 @@ class LeanEcu:
                         self.status.update(self.codec.decode(status_ids[fid], data))
                     except Exception:  # noqa: BLE001
                         self.e2e_errors += 1
+            if len(batch) < 256:
+                # (one wake-up per datagram cost the ECU more CPU than reading it: wait a
+                # little so that each read takes what came meanwhile)
+                time.sleep(RX_POLL_S)
             batch.clear()
 
     def collect(self, keys: list) -> None:
@@ -592,7 +601,7 @@ class ThreadSampler:
     """The CPU time of a thread of another process (its /proc stat file), sampled every
     ``every_s`` by a thread of this one: ``samples`` rows of (perf_counter time, CPU s)."""
 
-    def __init__(self, paths: list[str], every_s: float = 0.02) -> None:
+    def __init__(self, paths: list[str], every_s: float = 0.05) -> None:
         self.paths, self.every_s = paths, every_s
         self.tick = os.sysconf("SC_CLK_TCK")
         self.samples: list[tuple[float, float]] = []
