@@ -208,6 +208,32 @@ def test_every_command_answered_exactly_once_under_overload():
         assert ecu.inject(2, "MAIN", 800).status == Status.OK
 
 
+def test_the_receiver_leaves_the_shots_to_the_worker_while_it_sheds_load():
+    # A flood already waiting when the device starts: the receiver reads it in one batch,
+    # takes the first command and answers the rest OVERLOAD (queue_limit 1); shedding, it
+    # hands the shot to the worker instead of simulating with the socket unread. A lone
+    # command afterwards (nothing waiting, the worker idle) it simulates itself.
+    import can
+
+    bus = can.Bus(interface="virtual", channel="receiver-sheds")
+    dev = Device(bus=bus, timing="immediate", queue_limit=1)
+    try:
+        with EcuClient(interface="virtual", channel="receiver-sheds") as ecu:
+            ecu.send_engine_state(800)
+            handles = [ecu.send_command(1 + i % 4, "MAIN", 800) for i in range(20)]
+            dev.start()
+            statuses = [ecu.await_result(h, timeout=10).status for h in handles]
+            assert statuses == [Status.OK] + [Status.OVERLOAD] * 19
+            stats = dev.stats()
+            assert (stats.shots_simulated, stats.shots_by_receiver) == (1, 0)
+            assert ecu.inject(2, "MAIN", 800).status == Status.OK
+            stats = dev.stats()
+            assert (stats.shots_simulated, stats.shots_by_receiver) == (2, 1)
+    finally:
+        dev.stop()
+        bus.shutdown()
+
+
 def test_stop_answers_queued_commands():
     dev = Device(interface="virtual", channel="stopq", timing="realtime")
     dev.start()

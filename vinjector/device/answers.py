@@ -31,6 +31,9 @@ class DeviceStats:
     shots_from_memo: int = 0
     """Of ``shots_simulated``, those answered from an injector's memo of shots from rest
     (bit for bit the integration's; ``Device(shot_memo=...)``)."""
+    shots_by_receiver: int = 0
+    """Of ``shots_simulated``, those the receiving thread simulated itself (nothing else
+    waiting, the worker idle, no OVERLOAD in the frames just read)."""
     commands_rejected: int = 0
     overruns: int = 0
     frames_ignored: int = 0

@@ -28,9 +28,12 @@ queue again, so a flood cannot keep a queued command waiting.
 With one in-process worker (the default) the receiver also simulates a queued command
 itself when the worker is idle and nothing else is waiting: no hand-off between threads per
 command at ordinary rates (two Python threads handing work to each other cost a wake-up and
-the GIL's trip across CPUs each time). When commands queue up, it wakes the worker, which
-simulates while the receiver goes on reading: the solver's integration runs without the
-GIL (numba ``nogil``), so receiving and simulating use both cores. One lock per worker
+the GIL's trip across CPUs each time). When commands queue up, or the frames it just read
+brought OVERLOAD answers (it is shedding load: its reading bounds a refusal's delay, and a
+shot would leave the socket unread that long), it wakes the worker, which simulates while
+the receiver goes on reading: the solver's integration runs without the GIL (numba
+``nogil``), so receiving and simulating use both cores (``stats().shots_by_receiver``
+counts the shots the receiver ran itself). One lock per worker
 makes "take the oldest queued command and simulate it" one step, whichever thread does it,
 so each injector's pulses keep their order.
 
@@ -382,6 +385,7 @@ class Device:
         # whichever thread (receiver or worker) takes it: each injector's order is kept.
         self._sim_locks = [threading.Lock() for _ in range(self.workers)]
         self._worker_busy = [False] * self.workers
+        self._rx_ident: int | None = None       # the receiving thread's, once it runs
         self._rx_stop = threading.Event()
         self._worker_stop = False
         self._accepting = True
@@ -772,6 +776,7 @@ class Device:
     # ---- receiving ---------------------------------------------------------------------
     def _rx_loop(self) -> None:
         _name_os_thread("vinjector-rx")
+        self._rx_ident = threading.get_ident()
         io = self._io
         handle = self._handle
         batch: list[tuple] = []
@@ -779,18 +784,27 @@ class Device:
         inline = self._inline
         busy = self._worker_busy
         stop = self._rx_stop
+        stats = self._stats
+        handed = False          # the queue is the worker's until it has emptied it
         while not stop.is_set():
             # Inline: with a command queued and the worker idle, only take what is already
             # waiting, then simulate.
-            wait = 0.0 if inline and queue and not busy[0] else 0.05
+            wait = 0.0 if inline and queue and not busy[0] and not handed else 0.05
+            overruns = stats.overruns
             io.recv_batch(wait, RX_BATCH, batch)
+            if not queue:
+                handed = False
             if batch:
                 for frame in batch:
                     handle(frame)
                 batch.clear()
             if inline and queue and not busy[0]:
-                if len(queue) > 1 and self._overlap:
-                    # Commands queue up: the worker simulates, this thread reads on.
+                if (handed or len(queue) > 1 or stats.overruns != overruns) and self._overlap:
+                    # Commands queue up, or this thread is shedding load (it answered
+                    # OVERLOAD just now): the worker simulates, this thread reads on. Its
+                    # reading is what bounds a refusal's delay; a shot here (~1 ms on a
+                    # slow machine) is that long with the socket unread.
+                    handed = True
                     with self._queue_lock:
                         self._queue_cvs[0].notify()
                 else:
@@ -1072,6 +1086,8 @@ class Device:
             self._stats.shots_simulated += 1
             if getattr(shot, "from_memo", False):
                 self._stats.shots_from_memo += 1
+            if threading.get_ident() == self._rx_ident:
+                self._stats.shots_by_receiver += 1
         if self._recording:
             self._rec.shot(job.cylinder, self.wall_ns(start_s), full_result(shot))
         fault = job.fault
