@@ -216,7 +216,8 @@ def test_the_receiver_leaves_the_shots_to_the_worker_while_it_sheds_load():
     import can
 
     bus = can.Bus(interface="virtual", channel="receiver-sheds")
-    dev = Device(bus=bus, timing="immediate", queue_limit=1)
+    # (queue_wait 10 s: however slowly the threads start, the first command is taken)
+    dev = Device(bus=bus, timing="immediate", queue_limit=1, queue_wait_s=10.0)
     try:
         with EcuClient(interface="virtual", channel="receiver-sheds") as ecu:
             ecu.send_engine_state(800)
@@ -226,6 +227,7 @@ def test_the_receiver_leaves_the_shots_to_the_worker_while_it_sheds_load():
             assert statuses == [Status.OK] + [Status.OVERLOAD] * 19
             stats = dev.stats()
             assert (stats.shots_simulated, stats.shots_by_receiver) == (1, 0)
+            time.sleep(0.2)         # the worker back to waiting: nothing is its own now
             assert ecu.inject(2, "MAIN", 800).status == Status.OK
             stats = dev.stats()
             assert (stats.shots_simulated, stats.shots_by_receiver) == (2, 1)
