@@ -385,7 +385,7 @@ class Device:
         # whichever thread (receiver or worker) takes it: each injector's order is kept.
         self._sim_locks = [threading.Lock() for _ in range(self.workers)]
         self._worker_busy = [False] * self.workers
-        self._rx_ident: int | None = None       # the receiving thread's, once it runs
+        self._rx_thread: threading.Thread | None = None     # (none in virtual time)
         self._rx_stop = threading.Event()
         self._worker_stop = False
         self._accepting = True
@@ -776,7 +776,6 @@ class Device:
     # ---- receiving ---------------------------------------------------------------------
     def _rx_loop(self) -> None:
         _name_os_thread("vinjector-rx")
-        self._rx_ident = threading.get_ident()
         io = self._io
         handle = self._handle
         batch: list[tuple] = []
@@ -1086,7 +1085,7 @@ class Device:
             self._stats.shots_simulated += 1
             if getattr(shot, "from_memo", False):
                 self._stats.shots_from_memo += 1
-            if threading.get_ident() == self._rx_ident:
+            if threading.current_thread() is self._rx_thread:
                 self._stats.shots_by_receiver += 1
         if self._recording:
             self._rec.shot(job.cylinder, self.wall_ns(start_s), full_result(shot))
