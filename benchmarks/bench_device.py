@@ -151,17 +151,26 @@ def worst_beyond_freezes(sent: np.ndarray, lat_ms: np.ndarray, gaps) -> tuple[fl
     return float(lat_ms[k]), float(lat_ms[k]) - frozen * 1e3
 
 
+TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def stat_cpu_s(path: str) -> float:
+    """CPU seconds (user + system) in a /proc ``stat`` file (of a process or a thread);
+    OSError when it is gone."""
+    with open(path) as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) * TICK_S
+
+
 def thread_cpu_s() -> dict[str, float]:
     """CPU seconds (user + system) of each live thread of this process, by thread name."""
-    tick = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = {}
     for t in threading.enumerate():
         try:
-            with open(f"/proc/self/task/{t.native_id}/stat") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
+            cpu = stat_cpu_s(f"/proc/self/task/{t.native_id}/stat")
         except (OSError, TypeError):
             continue
-        out[t.name] = out.get(t.name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+        out[t.name] = out.get(t.name, 0.0) + cpu
     return out
 
 
@@ -369,10 +378,7 @@ def device_path_us(rate: float, injectors: int = 4, energizing_time_us: int = 80
 
 
 def proc_cpu_s(pid: int) -> float:
-    tick = os.sysconf("SC_CLK_TCK")
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / tick
+    return stat_cpu_s(f"/proc/{pid}/stat")
 
 
 #: How long the lean ECU's receiving thread waits between reads that emptied its socket
@@ -561,32 +567,28 @@ class ServeProcess:
     def cpu_s(self) -> float:
         return proc_cpu_s(self.proc.pid)
 
-    def thread_cpu_s(self) -> dict[str, float]:
-        """CPU seconds of each of serve's threads, by name."""
-        tick = os.sysconf("SC_CLK_TCK")
-        out: dict[str, float] = {}
+    def threads(self) -> list[tuple[str, str]]:
+        """(name, /proc stat file) of each of serve's threads."""
+        out = []
         for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+            task = f"/proc/{self.proc.pid}/task/{tid}"
             try:
-                with open(f"/proc/{self.proc.pid}/task/{tid}/comm") as fh:
-                    name = fh.read().strip()
-                with open(f"/proc/{self.proc.pid}/task/{tid}/stat") as fh:
-                    fields = fh.read().rsplit(")", 1)[1].split()
+                with open(f"{task}/comm") as fh:
+                    out.append((fh.read().strip(), f"{task}/stat"))
             except OSError:
                 continue
-            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
         return out
 
-    def thread_stat_paths(self, name: str) -> list[str]:
-        """The /proc stat files of serve's threads called ``name``."""
-        paths = []
-        for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU seconds of each of serve's threads, by name."""
+        out: dict[str, float] = {}
+        for name, stat in self.threads():
             try:
-                with open(f"/proc/{self.proc.pid}/task/{tid}/comm") as fh:
-                    if fh.read().strip() == name:
-                        paths.append(f"/proc/{self.proc.pid}/task/{tid}/stat")
+                cpu = stat_cpu_s(stat)
             except OSError:
                 continue
-        return paths
+            out[name] = out.get(name, 0.0) + cpu
+        return out
 
     def stop(self) -> str:
         import signal
@@ -603,7 +605,6 @@ class ThreadSampler:
 
     def __init__(self, paths: list[str], every_s: float = 0.05) -> None:
         self.paths, self.every_s = paths, every_s
-        self.tick = os.sysconf("SC_CLK_TCK")
         self.samples: list[tuple[float, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="lean-ecu-sampler",
@@ -612,15 +613,13 @@ class ThreadSampler:
 
     def _run(self) -> None:
         while not self._stop.wait(self.every_s):
-            total = 0
+            total = 0.0
             for path in self.paths:
                 try:
-                    with open(path) as fh:
-                        fields = fh.read().rsplit(")", 1)[1].split()
+                    total += stat_cpu_s(path)
                 except OSError:
                     continue
-                total += int(fields[11]) + int(fields[12])
-            self.samples.append((time.perf_counter(), total / self.tick))
+            self.samples.append((time.perf_counter(), total))
 
     def stop(self) -> np.ndarray:
         self._stop.set()
@@ -660,7 +659,7 @@ def run_rate_udp(rate: float, duration: float, ecu: "LeanEcu", serve: ServeProce
     ecu._counter_next = (counter0 + n) % 15
     ecu.start_run(n)
     probe = FreezeProbe()
-    sampler = ThreadSampler(serve.thread_stat_paths("vinjector-rx"))
+    sampler = ThreadSampler([stat for name, stat in serve.threads() if name == "vinjector-rx"])
     stop_engine = threading.Event()
 
     def engine() -> None:
